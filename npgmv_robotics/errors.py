@@ -1,0 +1,12 @@
+"""The one error type users see: a ValueError that names the offending field."""
+
+from __future__ import annotations
+
+
+class ConfigError(ValueError):
+    """A bad input, reported in one line that names the field (a dotted config key or an argument)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        self.message = message
+        super().__init__(f"{field}: {message}")
