@@ -1,0 +1,187 @@
+"""The linear subsystem of the plant (paper eqs. 2-3) and the error weighting P_c (eq. 5).
+
+    x(t+1) = A x(t) + B u0(t-k) + D xi(t)          (2)
+    y(t)   = C x(t) + E u0(t-k)                     (3)
+
+`C`, `E` give the output the controller regulates (after the weighting P_c is augmented into the
+state it is the weighted output y_p of eq. 5); `C_meas`, `E_meas` give the output that is measured
+(joint positions for an arm), which the Kalman filter uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+def as_matrix(value, rows: int | None, cols: int | None, field: str) -> np.ndarray:
+    """A finite float matrix of the given shape (None: any), or ConfigError naming `field`."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(field, "must be a matrix of numbers") from None
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    if arr.ndim == 1:
+        arr = arr.reshape(-1, 1) if cols == 1 else arr.reshape(1, -1)
+    if arr.ndim != 2:
+        raise ConfigError(field, f"must be a 2-D matrix, got {arr.ndim} dimensions")
+    if (rows is not None and arr.shape[0] != rows) or (cols is not None and arr.shape[1] != cols):
+        want = f"({'any' if rows is None else rows}, {'any' if cols is None else cols})"
+        raise ConfigError(field, f"has shape {arr.shape}, expected {want}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(field, "contains NaN or infinite entries")
+    return arr
+
+
+@dataclass(frozen=True, init=False)
+class LinearSubsystem:
+    """The linear subsystem W_0 = z^-k W_0k of eqs. (2)-(3), shapes checked once at construction.
+
+    Attributes: A (n, n), B (n, m), C (p, n), D (n, q), E (p, m), delay k >= 0 (samples),
+    C_meas (r, n) and E_meas (r, m) for the measured output (default: C, E).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    E: np.ndarray
+    delay: int
+    C_meas: np.ndarray
+    E_meas: np.ndarray
+
+    def __init__(self, A, B, C, D=None, E=None, delay: int = 0, C_meas=None, E_meas=None) -> None:
+        A = as_matrix(A, None, None, "linear.A")
+        n = A.shape[0]
+        if A.shape[1] != n:
+            raise ConfigError("linear.A", f"must be square, got shape {A.shape}")
+        B = as_matrix(B, n, None, "linear.B")
+        m = B.shape[1]
+        C = as_matrix(C, None, n, "linear.C")
+        p = C.shape[0]
+        D = np.zeros((n, 1)) if D is None else as_matrix(D, n, None, "linear.D")
+        E = np.zeros((p, m)) if E is None else as_matrix(E, p, m, "linear.E")
+        if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
+            raise ConfigError("linear.delay", f"must be an integer >= 0 (samples), got {delay!r}")
+        if C_meas is None:
+            C_meas, E_meas = C, E
+        else:
+            C_meas = as_matrix(C_meas, None, n, "linear.C_meas")
+            E_meas = (np.zeros((C_meas.shape[0], m)) if E_meas is None
+                      else as_matrix(E_meas, C_meas.shape[0], m, "linear.E_meas"))
+        for name, value in dict(A=A, B=B, C=C, D=D, E=E, delay=int(delay), C_meas=C_meas,
+                                E_meas=E_meas).items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def is_strictly_proper(self) -> bool:
+        """E = 0: u0(t-k) reaches the output only one sample later."""
+        return not np.any(self.E)
+
+
+@dataclass(frozen=True)
+class Weighting:
+    """A discrete linear filter P_c(z^-1) in state-space form: w(t+1) = Aw w + Bw y, y_p = Cw w + Dw y."""
+
+    Aw: np.ndarray
+    Bw: np.ndarray
+    Cw: np.ndarray
+    Dw: np.ndarray
+
+    def __post_init__(self) -> None:
+        nw = np.asarray(self.Aw).shape[0] if np.asarray(self.Aw).size else 0
+        Dw = as_matrix(self.Dw, None, None, "controller.Pc.D")
+        p_out, p_in = Dw.shape
+        object.__setattr__(self, "Dw", Dw)
+        object.__setattr__(self, "Aw", as_matrix(self.Aw, nw, nw, "controller.Pc.A") if nw
+                           else np.zeros((0, 0)))
+        object.__setattr__(self, "Bw", as_matrix(self.Bw, nw, p_in, "controller.Pc.B") if nw
+                           else np.zeros((0, p_in)))
+        object.__setattr__(self, "Cw", as_matrix(self.Cw, p_out, nw, "controller.Pc.C") if nw
+                           else np.zeros((p_out, 0)))
+
+    @property
+    def n_states(self) -> int:
+        return self.Aw.shape[0]
+
+    def filter(self, signal: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
+        """Apply P_c to a sequence (T, p_in) -> (T, p_out), from filter state w0 (default: at rest on
+        signal[0], i.e. the signal held at its first value for all earlier times)."""
+        signal = np.asarray(signal, dtype=float)
+        w = self.rest_state(signal[0]) if w0 is None else np.array(w0, dtype=float)
+        out = np.empty((signal.shape[0], self.Dw.shape[0]))
+        for i, s in enumerate(signal):
+            out[i] = self.Cw @ w + self.Dw @ s
+            w = self.Aw @ w + self.Bw @ s
+        return out
+
+    def rest_state(self, y: np.ndarray) -> np.ndarray:
+        """The filter state after the input has been constant at y forever: w = (I - Aw)^-1 Bw y."""
+        if not self.n_states:
+            return np.zeros(0)
+        return np.linalg.solve(np.eye(self.n_states) - self.Aw, self.Bw @ y)
+
+
+def pd_weighting(Kp, Kd, ts: float) -> Weighting:
+    """P_c(z^-1) = K_P + K_D (1 - z^-1)/Ts, the discrete PD of the paper's example (section V).
+
+    One filter state per joint holds y(t-1): y_p(t) = (K_P + K_D/Ts) y(t) - (K_D/Ts) y(t-1).
+    """
+    Kp = np.atleast_2d(np.asarray(Kp, dtype=float))
+    Kd = np.atleast_2d(np.asarray(Kd, dtype=float))
+    n = Kp.shape[0]
+    return Weighting(Aw=np.zeros((n, n)), Bw=np.eye(n), Cw=-Kd / ts, Dw=Kp + Kd / ts)
+
+
+def double_integrator(n_joints: int, ts: float, delay: int = 0,
+                      accel_noise_std: float = 1.0) -> LinearSubsystem:
+    """One zero-order-hold double integrator per joint: the arm's linear part with u0 = q_ddot.
+
+    State x = [q (n), v (n)]; x(t+1) = [[I, Ts I], [0, I]] x(t) + [Ts^2/2 I; Ts I] u0(t-k);
+    y = q. D models white acceleration noise of the given standard deviation (rad/s^2), which
+    the Kalman filter uses as process noise.
+    """
+    if not ts > 0 or not np.isfinite(ts):
+        raise ConfigError("controller.ts", f"sample time must be > 0 s, got {ts!r}")
+    n, eye, zero = n_joints, np.eye(n_joints), np.zeros((n_joints, n_joints))
+    A = np.block([[eye, ts * eye], [zero, eye]])
+    B = np.vstack([0.5 * ts**2 * eye, ts * eye])
+    C = np.hstack([eye, zero])
+    return LinearSubsystem(A, B, C, D=accel_noise_std * B, delay=delay)
+
+
+def augment_weighting(plant: LinearSubsystem, Pc: Weighting) -> LinearSubsystem:
+    """Augment the weighting y_p = P_c y into the state model (eq. 5): y_p = C_p x_a + E_p u0(t-k).
+
+    x_a = [x; w] with w(t+1) = Aw w + Bw (C x + E u0(t-k)). The measured output stays y = C x + E u0.
+    """
+    n, nw = plant.n_states, Pc.n_states
+    if Pc.Dw.shape[1] != plant.n_outputs:
+        raise ConfigError("controller.Pc", f"weights {Pc.Dw.shape[1]} outputs, the plant has "
+                          f"{plant.n_outputs}")
+    A = np.block([[plant.A, np.zeros((n, nw))], [Pc.Bw @ plant.C, Pc.Aw]])
+    B = np.vstack([plant.B, Pc.Bw @ plant.E])
+    D = np.vstack([plant.D, np.zeros((nw, plant.D.shape[1]))])
+    Cp = np.hstack([Pc.Dw @ plant.C, Pc.Cw])
+    Ep = Pc.Dw @ plant.E
+    C_meas = np.hstack([plant.C_meas, np.zeros((plant.C_meas.shape[0], nw))])
+    return LinearSubsystem(A, B, Cp, D=D, E=Ep, delay=plant.delay, C_meas=C_meas,
+                           E_meas=plant.E_meas)

@@ -1,0 +1,216 @@
+"""The NPGMV controller of Grimble & Majecki (Theorem 4.1), for any linear subsystem (eqs. 2-3)
+driven through a nonlinear input subsystem W_1k.
+
+Offline (constructor): C_N A_N and V_N (eq. 7), the factor Y of eq. (20), P_CN and F_CN^0
+(Theorem 3.1), C_phi (eq. 39) and the k-step predictor (eqs. 9-10).
+
+Online (`future_controls`): the optimality condition (33)/(40),
+
+    P_CN (R - C_N A_N x^(t+k|t)) - Y U^0 + F_Ck,N U = 0,   U^0 = W_1k,N(U),
+
+with W_1k frozen at the predicted state x^(t+k|t) (the state at which u(t) acts), so that
+U^0 = G U + w is affine in U. Y is upper triangular, so the (N+1)-block system is block upper
+triangular and is solved by block back-substitution from u(t+N) down to u(t): N+1 solves of
+size m. The first block is applied (eq. 44). See docs/theory.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+import numpy as np
+import scipy.linalg
+
+from .errors import ConfigError
+from .estimation import KStepPredictor
+from .linear import LinearSubsystem, as_matrix
+
+
+class PlantInput(Protocol):
+    """The nonlinear input subsystem W_1k: u -> u0, as an affine map at a given linear state."""
+
+    def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(G, w) such that u0 = G u + w at the linear state x_pred."""
+        ...
+
+
+def relative_degree(linear: LinearSubsystem) -> int:
+    """The smallest d >= 0 whose Markov parameter (E for d = 0, C A^(d-1) B) is non-zero."""
+    if np.any(linear.E):
+        return 0
+    AiB = linear.B
+    for d in range(1, linear.n_states + 1):
+        if np.any(np.abs(linear.C @ AiB) > 1e-14 * max(1.0, np.abs(linear.C).max())):
+            return d
+        AiB = linear.A @ AiB
+    raise ConfigError("linear", "the input u0 never reaches the output (all Markov parameters "
+                      "are zero)")
+
+
+class NPGMV:
+    """Nonlinear Predictive GMV control law (Theorem 4.1, eqs. 40-46).
+
+    Parameters
+    ----------
+    linear : the linear subsystem (weighted output y_p = C x + E u0(t-k), eq. 5).
+    horizon : N >= 0; N = 0 is the NGMV controller.
+    lam : lambda_j of the GPC cost (13): a scalar or N+1 values (Lambda_N^2 = diag(lambda_j^2)).
+    Fc : the control weighting F_ck: an m x m matrix, a callable u -> F_ck(u) (nonlinear weighting,
+        solved by Newton's method per block), or None for zero.
+    plant_input : W_1k as a `PlantInput`; None is the identity (a linear plant, u0 = u).
+
+    A strictly proper model (E = 0) would give V_N an all-zero leading block row, so that u0(t)
+    is not seen by the first predicted output. The controller then predicts from
+    t+k+d (d the relative degree): the model's output is replaced by y(t+d) = C A^d x(t) +
+    C A^(d-1) B u0(t-k), and `preview_offset` = k + d tells which reference samples it needs:
+    references[i] = r_p(t + preview_offset + i), i = 0..N.
+
+    The factor Y of eq. (20) is the upper-triangular Y = L^T of the Cholesky factor L of
+    V_N^T V_N + Lambda_N^2. With F_ck != 0 the choice of factor matters: a lower-triangular factor
+    with Lambda = 0 gives Y = V_N, P_CN = I and collapses the law to N = 0.
+    """
+
+    def __init__(self, linear: LinearSubsystem, horizon: int, lam: float | Sequence[float] = 0.0,
+                 Fc: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
+                 plant_input: PlantInput | None = None) -> None:
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
+            raise ConfigError("controller.horizon", f"must be an integer >= 0, got {horizon!r}")
+        self.linear = linear
+        self.horizon = N = int(horizon)
+        m, p = linear.n_inputs, linear.n_outputs
+        self.n_inputs, self.n_outputs = m, p
+        self.delay = linear.delay
+        self.lead = relative_degree(linear)
+        self.preview_offset = self.delay + self.lead
+        A, B = linear.A, linear.B
+        Ad = np.linalg.matrix_power(A, self.lead)
+        C_out = linear.C @ Ad
+        E_out = linear.E if self.lead == 0 else linear.C @ np.linalg.matrix_power(
+            A, self.lead - 1) @ B
+
+        # eq. (7): C_N A_N = [C; C A; ...; C A^N], V_N block lower triangular Toeplitz
+        CA = [C_out]
+        for _ in range(N):
+            CA.append(CA[-1] @ A)
+        self.CNAN = np.vstack(CA)
+        markov = [E_out] + [CA[i] @ B for i in range(N)]  # E, C B, C A B, ...
+        V = np.zeros(((N + 1) * p, (N + 1) * m))
+        for i in range(N + 1):
+            for j in range(i + 1):
+                V[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[i - j]
+        self.V_N = V
+
+        lam_arr = np.broadcast_to(np.asarray(lam, dtype=float), (N + 1,)) \
+            if np.ndim(lam) == 0 else np.asarray(lam, dtype=float)
+        if lam_arr.shape != (N + 1,) or not np.all(np.isfinite(lam_arr)):
+            raise ConfigError("controller.lam", f"must be a finite scalar or {N + 1} values "
+                              f"(one per step of the horizon), got {lam!r}")
+        self.Lambda2 = np.kron(np.diag(lam_arr**2), np.eye(m))
+
+        # eq. (20): Y^T Y = V_N^T V_N + Lambda_N^2, Y = L^T upper triangular
+        YtY = V.T @ V + self.Lambda2
+        try:
+            L = np.linalg.cholesky(YtY)
+        except np.linalg.LinAlgError:
+            L = None
+        if L is None or np.linalg.cond(YtY) > 1e14:
+            raise ConfigError("controller.lam", "V_N^T V_N + Lambda_N^2 (eq. 20) is singular: give "
+                              "lam > 0 or a model whose input reaches the weighted output")
+        self.Y = L.T
+        # Theorem 3.1: P_CN = Y^-T V_N^T, F_CN^0 = -Y^-T Lambda_N^2; eq. (39): C_phi = P_CN C_N A_N
+        self.P_CN = scipy.linalg.solve_triangular(L, V.T, lower=True)
+        self.F_CN0 = -scipy.linalg.solve_triangular(L, self.Lambda2, lower=True)
+        self.C_phi = self.P_CN @ self.CNAN
+        self.predictor = KStepPredictor(linear)
+
+        self.plant_input = plant_input
+        self._Fc_callable = callable(Fc)
+        if Fc is None:
+            self.Fc = np.zeros((m, m))
+        elif self._Fc_callable:
+            self.Fc = Fc
+        else:
+            self.Fc = as_matrix(Fc, m, m, "controller.Fc")
+        # block views of Y for the back-substitution: diagonal blocks and the strip to their right
+        self._Y_diag = [self.Y[i * m:(i + 1) * m, i * m:(i + 1) * m] for i in range(N + 1)]
+        self._Y_right = [self.Y[i * m:(i + 1) * m, (i + 1) * m:] for i in range(N + 1)]
+        self.last_U0: np.ndarray | None = None
+        self.last_affine: tuple[np.ndarray, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ online
+    def weighted_error_term(self, x_pred: np.ndarray, references: np.ndarray) -> np.ndarray:
+        """b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_phi x^(t+k|t)  (eqs. 17, 39)."""
+        return self.P_CN @ references.ravel() - self.C_phi @ x_pred
+
+    def future_controls(self, x_hat: np.ndarray, references: np.ndarray,
+                        past_u0: np.ndarray | None = None) -> np.ndarray:
+        """U_t,N of shape (N+1, m) satisfying condition (40); row 0 is u(t) (eq. 44).
+
+        x_hat: x^(t|t); references: (N+1, p) weighted references r_p(t+preview_offset+i);
+        past_u0: (k, m) last k values of u0, oldest first (eq. 9).
+        """
+        N, m = self.horizon, self.n_inputs
+        past = np.zeros((self.delay, m)) if past_u0 is None else past_u0
+        x_pred = self.predictor.predict(x_hat, past)
+        b = self.weighted_error_term(x_pred, np.asarray(references))
+        if self.plant_input is None:
+            G, w = None, None
+        else:
+            G, w = self.plant_input.affine_at(x_pred)
+        self.last_affine = (G, w)
+        U = np.empty((N + 1, m))
+        U0 = np.empty((N + 1) * m)
+        for i in range(N, -1, -1):
+            c = b[i * m:(i + 1) * m] - self._Y_right[i] @ U0[(i + 1) * m:]
+            u = self._solve_block(self._Y_diag[i], G, w, c)
+            U[i] = u
+            U0[i * m:(i + 1) * m] = u if G is None else G @ u + w
+        self.last_U0 = U0.reshape(N + 1, m)
+        return U
+
+    def _solve_block(self, Yii: np.ndarray, G: np.ndarray | None, w: np.ndarray | None,
+                     c: np.ndarray) -> np.ndarray:
+        """Solve Y_ii W_1k(u) - F_ck(u) = c for one block u (m,)."""
+        YG = Yii if G is None else Yii @ G
+        rhs = c if w is None else c - Yii @ w
+        if not self._Fc_callable:
+            return np.linalg.solve(YG - self.Fc, rhs)
+        u = np.linalg.solve(YG - self._fc_jacobian(np.zeros(self.n_inputs)), rhs)
+        for _ in range(50):
+            r = YG @ u - self.Fc(u) - rhs
+            if np.linalg.norm(r) <= 1e-12 * max(1.0, np.linalg.norm(rhs)):
+                break
+            u = u - np.linalg.solve(YG - self._fc_jacobian(u), r)
+        return u
+
+    def _fc_jacobian(self, u: np.ndarray) -> np.ndarray:
+        """dF_ck/du by central differences (a user may give Fc.jacobian instead)."""
+        jac = getattr(self.Fc, "jacobian", None)
+        if jac is not None:
+            return np.asarray(jac(u))
+        h = 1e-6 * max(1.0, np.abs(u).max())
+        J = np.empty((self.n_inputs, self.n_inputs))
+        for j in range(self.n_inputs):
+            e = np.zeros(self.n_inputs)
+            e[j] = h
+            J[:, j] = (self.Fc(u + e) - self.Fc(u - e)) / (2 * h)
+        return J
+
+    # ------------------------------------------------------------------ checks
+    def condition_residual(self, U: np.ndarray, x_hat: np.ndarray, references: np.ndarray,
+                           past_u0: np.ndarray | None = None) -> np.ndarray:
+        """The left side of condition (33), P_CN (R - Y^) + F_CN^0 U^0 + F_Ck,N U, evaluated
+        literally with Y^ = C_N A_N x^(t+k|t) + V_N U^0 (eq. 11); zero at the optimum."""
+        N, m = self.horizon, self.n_inputs
+        past = np.zeros((self.delay, m)) if past_u0 is None else past_u0
+        x_pred = self.predictor.predict(x_hat, past)
+        U = np.asarray(U).reshape(N + 1, m)
+        if self.plant_input is None:
+            U0 = U.ravel()
+        else:
+            G, w = self.plant_input.affine_at(x_pred)
+            U0 = (U @ G.T + w).ravel()
+        Y_hat = self.CNAN @ x_pred + self.V_N @ U0
+        FU = (np.array([self.Fc(u) for u in U]) if self._Fc_callable else U @ self.Fc.T).ravel()
+        return self.P_CN @ (np.asarray(references).ravel() - Y_hat) + self.F_CN0 @ U0 + FU
