@@ -1,0 +1,109 @@
+"""NPGMV on a Pinocchio arm: measured q -> Kalman filter -> k-step predictor -> NPGMV -> tau.
+
+The linear subsystem is one ZOH double integrator per joint (u0 = q_ddot) with k samples of
+transport delay, the PD weighting P_c = K_P + K_D (1 - z^-1)/Ts augmented into the state
+(eq. 5); the nonlinear subsystem W_1k is the arm's inverse dynamics map tau -> q_ddot (eq. 47);
+the control weighting is F_ck = -rho I (the paper's example uses rho = 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ConfigError
+from .estimation import SteadyStateKalmanFilter
+from .interfaces import Preview
+from .linear import LinearSubsystem, Weighting, augment_weighting, double_integrator, pd_weighting
+from .npgmv import NPGMV
+from .plant_input import ManipulatorInput
+
+
+def arm_linear_model(n_joints: int, ts: float, Kp: np.ndarray, Kd: np.ndarray, delay: int = 0,
+                     accel_noise_std: float = 1.0) -> tuple[LinearSubsystem, Weighting]:
+    """The arm's weighted linear subsystem, state [q, q_dot, q(t-1)], and its weighting P_c."""
+    Pc = pd_weighting(Kp, Kd, ts)
+    return augment_weighting(double_integrator(n_joints, ts, delay, accel_noise_std), Pc), Pc
+
+
+class ArmNPGMVController:
+    """The NPGMV controller (Theorem 4.1) for a fixed-base arm with nq = nv revolute/prismatic
+    joints, with the controller interface `reset()` / `step(q_measured, preview) -> tau`."""
+
+    name = "npgmv"
+
+    def __init__(self, robot, ts: float, Kp: np.ndarray, Kd: np.ndarray, horizon: int,
+                 rho: float = 1.0, lam: float = 0.0, delay: int = 0,
+                 meas_noise_std: float = 1e-5, accel_noise_std: float = 10.0,
+                 tau_limit: np.ndarray | None = None) -> None:
+        n = robot.nv
+        if robot.nq != n:
+            raise ConfigError("robot", "NPGMV on arms with continuous joints (nq != nv) is not "
+                              "supported yet")
+        if not np.isfinite(rho) or rho <= 0:
+            raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
+        self.robot, self.ts, self.n = robot, ts, n
+        self.linear, self.Pc = arm_linear_model(n, ts, Kp, Kd, delay, accel_noise_std)
+        self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.eye(n),
+                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n)))
+        self.horizon, self.delay, self.rho = horizon, delay, rho
+        self.preview_samples = self.law.preview_offset + horizon
+        self.filter = SteadyStateKalmanFilter(self.linear, meas_noise_std)
+        self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
+        self.reset()
+
+    def reset(self) -> None:
+        N, n = self.horizon, self.n
+        self._past_u0 = np.zeros((self.delay, n))
+        self._started = False
+        # weighted references r_p over the window, kept in a doubled ring so that the N+1 current
+        # values are always one contiguous slice
+        self._rp_ring = np.zeros((2 * (N + 1), n))
+        self._rp_head = 0
+        self._w_ref = np.zeros(self.Pc.n_states)
+
+    def _start(self, q0: np.ndarray, preview: Preview) -> None:
+        n = self.n
+        self.filter.reset(np.concatenate([q0, np.zeros(n), self.Pc.rest_state(q0)]))
+        window = preview.q
+        self._w_ref = self.Pc.rest_state(window[0])
+        rp = self.Pc.filter(window, self._w_ref)
+        for sample in window:
+            self._w_ref = self.Pc.Aw @ self._w_ref + self.Pc.Bw @ sample
+        current = rp[self.law.preview_offset:]
+        self._rp_ring[: self.horizon + 1] = current
+        self._rp_ring[self.horizon + 1:] = current
+        self._rp_head = 0
+        self._started = True
+
+    def _advance_references(self, newest: np.ndarray) -> np.ndarray:
+        """Push r_p(t + L) for the newest preview sample and return the N+1 current values."""
+        Pc, N1 = self.Pc, self.horizon + 1
+        rp = Pc.Cw @ self._w_ref + Pc.Dw @ newest
+        self._w_ref = Pc.Aw @ self._w_ref + Pc.Bw @ newest
+        head = self._rp_head
+        self._rp_ring[head] = rp
+        self._rp_ring[head + N1] = rp
+        self._rp_head = head = (head + 1) % N1
+        return self._rp_ring[head:head + N1]
+
+    def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        delayed = self._past_u0[0] if self.delay else None
+        if not self._started:
+            self._start(q_measured, preview)
+            references = self._rp_ring[: self.horizon + 1]
+        else:
+            references = self._advance_references(preview.q[-1])
+        x_hat = self.filter.update(q_measured, np.zeros(self.n) if delayed is None else delayed)
+        U = self.law.future_controls(x_hat, references, self._past_u0)
+        tau = U[0]
+        # u0(t) the model believes was applied: through the torque limit the controller knows
+        G, w = self.law.last_affine
+        applied = tau if self.tau_limit is None else np.clip(tau, -self.tau_limit, self.tau_limit)
+        u0 = G @ applied + w
+        if self.delay:
+            self.filter.predict(delayed)
+            self._past_u0[:-1] = self._past_u0[1:]
+            self._past_u0[-1] = u0
+        else:
+            self.filter.predict(u0)
+        return tau

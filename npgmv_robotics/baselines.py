@@ -1,0 +1,61 @@
+"""Baseline controllers with the same interface as NPGMV: the paper's PD and computed torque."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .interfaces import Preview
+
+
+class PDController:
+    """The discrete PD the paper's NPGMV design starts from (section V):
+
+        tau(t) = K_P e(t) + K_D (e(t) - e(t-1)) / Ts,   e = q_d - q,
+
+    i.e. tau = C_PD e with C_PD = K_P + K_D (1 - z^-1)/Ts, the same P_c the NPGMV weighting uses.
+    """
+
+    name = "pd"
+    preview_samples = 0
+
+    def __init__(self, Kp: np.ndarray, Kd: np.ndarray, ts: float, difference=None) -> None:
+        self.Kp, self.Kd, self.ts = np.asarray(Kp, float), np.asarray(Kd, float), ts
+        self._difference = difference or (lambda q0, q1: q1 - q0)
+        self._e_prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._e_prev = None
+
+    def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        e = self._difference(q_measured, preview.q[0])
+        e_prev = e if self._e_prev is None else self._e_prev
+        self._e_prev = e
+        return self.Kp @ e + self.Kd @ (e - e_prev) / self.ts
+
+
+class ComputedTorqueController:
+    """Computed torque: tau = H(q) (q_dd_d + K_D e_dot + K_P e) + C(q, q_dot) q_dot + g(q).
+
+    q_dot is the backward difference of the measured positions (the same information PD and
+    NPGMV get).
+    """
+
+    name = "computed_torque"
+    preview_samples = 0
+
+    def __init__(self, robot, Kp: np.ndarray, Kd: np.ndarray, ts: float) -> None:
+        self.robot, self.ts = robot, ts
+        self.Kp, self.Kd = np.asarray(Kp, float), np.asarray(Kd, float)
+        self._q_prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._q_prev = None
+
+    def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        robot = self.robot
+        q_prev = q_measured if self._q_prev is None else self._q_prev
+        self._q_prev = q_measured
+        v = robot.difference(q_prev, q_measured) / self.ts
+        e = robot.difference(q_measured, preview.q[0])
+        a_ref = preview.a + self.Kd @ (preview.v - v) + self.Kp @ e
+        return robot.mass_matrix(q_measured) @ a_ref + robot.nle(q_measured, v)

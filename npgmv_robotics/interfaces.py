@@ -1,0 +1,34 @@
+"""The small interface every controller has, and what the simulator hands it each step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Preview:
+    """The reference as a controller sees it at step i (time t = i Ts).
+
+    q: (L+1, nq) desired positions at t, t+Ts, ..., t+L Ts (held after the reference ends);
+    v, a: (nv,) desired velocity (rad/s) and acceleration (rad/s^2) at t.
+    """
+
+    index: int
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+class Controller(Protocol):
+    """Anything with `reset()` and `step(q_measured, preview) -> tau` (N·m or N)."""
+
+    name: str
+    preview_samples: int  # L: how many samples beyond t the controller looks at
+
+    def reset(self) -> None: ...
+
+    def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray: ...

@@ -1,0 +1,30 @@
+"""The nonlinear input subsystem W_1k of an arm: torques to joint accelerations (eq. 47).
+
+    u0 = W_1k(tau) = H(q)^-1 (tau - C(q, q_dot) q_dot - g(q))
+
+evaluated at the linear subsystem's state, which holds q and q_dot. It is affine in tau at a
+given state: u0 = G tau + w with G = H(q)^-1 and w = -H(q)^-1 (C(q, q_dot) q_dot + g(q)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+
+class ManipulatorInput:
+    """W_1k for a Pinocchio arm, read off the linear state x at slices `q_slice`, `v_slice`."""
+
+    def __init__(self, robot, q_slice: slice, v_slice: slice) -> None:
+        self.robot = robot
+        self.q_slice, self.v_slice = q_slice, v_slice
+        self._model, self._data = robot.model, robot.model.createData()
+
+    def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(G, w) with u0 = G tau + w at the state x_pred (H^-1 from Pinocchio's ABA-based
+        computeMinverse, one factorisation per control step)."""
+        q, v = x_pred[self.q_slice], x_pred[self.v_slice]
+        Minv = pin.computeMinverse(self._model, self._data, q)
+        G = np.triu(Minv) + np.triu(Minv, 1).T
+        nle = pin.nonLinearEffects(self._model, self._data, q, v)
+        return G, -G @ nle

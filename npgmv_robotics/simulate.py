@@ -1,0 +1,130 @@
+"""The closed loop: sample q, ask the controller for tau, hold it for Ts through the actuators
+(saturation, optional transport delay), integrate Pinocchio's forward dynamics with RK4.
+
+The simulator knows nothing about which controller it runs: only `reset()`, `step()` and
+`preview_samples` (see interfaces.py).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+from .interfaces import Controller, Preview
+from .reference import Reference
+
+
+class SimulationError(RuntimeError):
+    """The closed loop produced something unusable (a non-finite measurement or torque)."""
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """The simulated actuators and sensors.
+
+    tau_limit: (nv,) symmetric torque saturation (N·m or N); actuation_delay: samples between a
+    command and its effect; substeps: RK4 steps per Ts; meas_noise_std: white noise on the
+    measured q (rad); seed: of that noise.
+    """
+
+    tau_limit: np.ndarray
+    actuation_delay: int = 0
+    substeps: int = 4
+    meas_noise_std: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Sampled closed-loop signals, row i at t = i Ts: q, v (true), q_ref, tau (applied after
+    saturation and delay), tau_cmd (what the controller asked), step_time_s per control step."""
+
+    controller: str
+    ts: float
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    q_ref: np.ndarray
+    tau: np.ndarray
+    tau_cmd: np.ndarray
+    step_time_s: np.ndarray
+    wall_s: float
+
+
+def rk4_step(robot, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float):
+    """One RK4 step of q_dot = v, v_dot = aba(q, v, tau), positions through pinocchio.integrate."""
+    fd, integ = robot.forward_dynamics, robot.integrate
+    a1 = fd(q, v, tau)
+    q2, v2 = integ(q, 0.5 * h * v), v + 0.5 * h * a1
+    a2 = fd(q2, v2, tau)
+    q3, v3 = integ(q, 0.5 * h * v2), v + 0.5 * h * a2
+    a3 = fd(q3, v3, tau)
+    q4, v4 = integ(q, h * v3), v + h * a3
+    a4 = fd(q4, v4, tau)
+    q_next = integ(q, (h / 6.0) * (v + 2 * v2 + 2 * v3 + v4))
+    return q_next, v + (h / 6.0) * (a1 + 2 * a2 + 2 * a3 + a4)
+
+
+def simulate(robot, controller: Controller, reference: Reference, plant: PlantOptions,
+             q0: np.ndarray | None = None, progress: Callable[[int, int], None] | None = None
+             ) -> SimulationResult:
+    """Run the closed loop over the whole reference (one control step per reference sample)."""
+    ts, T, nv = reference.ts, reference.n_samples, robot.nv
+    if plant.substeps < 1:
+        raise ConfigError("plant.substeps", f"must be >= 1, got {plant.substeps}")
+    rng = np.random.default_rng(plant.seed)
+    q = np.array(reference.q[0] if q0 is None else q0, dtype=float)
+    v = np.zeros(nv)
+    limit = np.asarray(plant.tau_limit, float)
+    pending = [np.zeros(nv)] * plant.actuation_delay  # commands still in the actuator
+    h = ts / plant.substeps
+    L = controller.preview_samples
+    out_q, out_v = np.empty((T, robot.nq)), np.empty((T, nv))
+    out_tau, out_cmd, times = np.empty((T, nv)), np.empty((T, nv)), np.empty(T)
+    controller.reset()
+    wall0 = time.perf_counter()
+    for i in range(T):
+        q_meas = q + rng.normal(0.0, plant.meas_noise_std, q.shape) if plant.meas_noise_std else q
+        if not np.all(np.isfinite(q_meas)):
+            raise SimulationError(f"non-finite measurement at t = {i * ts:.4f} s; the run was "
+                                  "stopped")
+        q_d, v_d, a_d = reference.sample(i)
+        preview = Preview(i, i * ts, reference.window(i, L), v_d, a_d)
+        t0 = time.perf_counter()
+        tau_cmd = controller.step(q_meas, preview)
+        times[i] = time.perf_counter() - t0
+        if not np.all(np.isfinite(tau_cmd)):
+            raise SimulationError(f"{controller.name}: non-finite torque at t = {i * ts:.4f} s; "
+                                  "the run was stopped")
+        tau = np.clip(tau_cmd, -limit, limit)
+        if pending:
+            pending.append(tau)
+            tau = pending.pop(0)
+        out_q[i], out_v[i], out_tau[i], out_cmd[i] = q, v, tau, tau_cmd
+        for _ in range(plant.substeps):
+            q, v = rk4_step(robot, q, v, tau, h)
+        if progress is not None:
+            progress(i + 1, T)
+    wall = time.perf_counter() - wall0
+    return SimulationResult(controller.name, ts, reference.times, out_q, out_v, reference.q,
+                            out_tau, out_cmd, times, wall)
+
+
+def stderr_progress(label: str) -> Callable[[int, int], None]:
+    """A progress callback printing a one-line bar to stderr every 5 %."""
+    state = {"last": -1}
+
+    def report(i: int, total: int) -> None:
+        pct = (100 * i) // total
+        if pct // 5 != state["last"]:
+            state["last"] = pct // 5
+            bar = "#" * (pct // 5) + "." * (20 - pct // 5)
+            end = "\n" if i == total else "\r"
+            print(f"{label:>24s} [{bar}] {pct:3d}%", end=end, file=sys.stderr, flush=True)
+
+    return report
