@@ -1,0 +1,226 @@
+"""TOML scenario files -> validated settings, one clear error per bad field.
+
+A scenario is a TOML file (or the name of one shipped in npgmv_robotics/scenarios/). Every key
+is checked: unknown keys, wrong types, non-finite numbers and out-of-range values raise
+`ConfigError` naming the dotted key. `--set KEY=VALUE` overrides apply before validation.
+Relative paths resolve against the scenario's folder, then the project's root folder.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+CONTROLLER_TYPES = ("npgmv", "pd", "computed_torque")
+
+
+# --------------------------------------------------------------------------- value checkers
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, f"must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(key, f"must be finite, got {value!r}")
+    return float(value)
+
+
+def positive(key: str, value: Any) -> float:
+    x = _number(key, value)
+    if x <= 0:
+        raise ConfigError(key, f"must be > 0, got {value!r}")
+    return x
+
+
+def non_negative(key: str, value: Any) -> float:
+    x = _number(key, value)
+    if x < 0:
+        raise ConfigError(key, f"must be >= 0, got {value!r}")
+    return x
+
+
+def count(minimum: int) -> Callable[[str, Any], int]:
+    def check(key: str, value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f"must be an integer, got {value!r}")
+        if value < minimum:
+            raise ConfigError(key, f"must be >= {minimum}, got {value!r}")
+        return value
+    return check
+
+
+def text(key: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(key, f"must be a non-empty string, got {value!r}")
+    return value
+
+
+def one_of(options: Sequence[str]) -> Callable[[str, Any], str]:
+    def check(key: str, value: Any) -> str:
+        if value not in options:
+            raise ConfigError(key, f"must be one of {', '.join(options)}; got {value!r}")
+        return value
+    return check
+
+
+def per_joint(item: Callable[[str, Any], float]) -> Callable[[str, Any], float | list[float]]:
+    """A scalar for every joint, or one value per joint (length checked against the robot later)."""
+    def check(key: str, value: Any) -> float | list[float]:
+        if isinstance(value, list):
+            if not value:
+                raise ConfigError(key, "must not be an empty list")
+            return [item(f"{key}[{i}]", v) for i, v in enumerate(value)]
+        return item(key, value)
+    return check
+
+
+def string_list(key: str, value: Any) -> list[str]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(key, f"must be a list of strings, got {value!r}")
+    return list(value)
+
+
+# section -> key -> (checker, default); a default of None means "absent unless given"
+SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
+    "": {"name": (text, None), "description": (text, None)},
+    "robot": {"urdf": (text, None), "model": (text, None), "package_dirs": (string_list, None)},
+    "trajectory": {"file": (text, None), "settle_s": (non_negative, 0.5)},
+    "controller": {
+        "type": (one_of(CONTROLLER_TYPES), "npgmv"),
+        "ts": (positive, 0.002),
+        "horizon": (count(0), 10),
+        "rho": (positive, 1.0),
+        "lam": (non_negative, 0.0),
+        "kp": (per_joint(positive), 2000.0),
+        "kd": (per_joint(positive), 100.0),
+        "delay": (count(0), None),
+    },
+    "plant": {
+        "tau_limit": (per_joint(positive), None),
+        "delay": (count(0), 0),
+        "substeps": (count(1), 4),
+        "meas_noise_std": (non_negative, 0.0),
+        "seed": (count(0), 0),
+    },
+    "estimator": {"meas_noise_std": (positive, 1e-5), "accel_noise_std": (positive, 10.0)},
+}
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated scenario: `sections[section][key]` holds every key with its default filled in.
+    `source` is the file it came from (for resolving relative paths)."""
+
+    source: Path
+    sections: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def get(self, dotted: str) -> Any:
+        section, _, key = dotted.rpartition(".")
+        return self.sections[section][key]
+
+    @property
+    def name(self) -> str:
+        return self.sections[""]["name"] or self.source.stem
+
+    def resolve_path(self, key: str) -> Path:
+        """The file named by `key`, relative to the scenario's folder or the project root."""
+        raw = Path(self.get(key)).expanduser()
+        for candidate in ([raw] if raw.is_absolute() else
+                          [self.source.parent / raw, PROJECT_ROOT / raw, Path.cwd() / raw]):
+            if candidate.is_file():
+                return candidate
+        raise ConfigError(key, f"file not found: {str(raw)!r}")
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def find_scenario(spec: str) -> Path:
+    """A TOML path, or the name of a shipped scenario."""
+    path = Path(spec).expanduser()
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ConfigError("config", f"file not found: {spec!r}")
+        return path
+    shipped = SCENARIO_DIR / f"{spec}.toml"
+    if shipped.is_file():
+        return shipped
+    raise ConfigError("config", f"no scenario file or shipped scenario named {spec!r}; shipped: "
+                      f"{', '.join(scenario_names())}")
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """'controller.horizon=10' -> ('controller.horizon', 10); values are TOML literals, and a
+    bare word is a string (controller.type=pd)."""
+    key, sep, raw = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError("--set", f"expected KEY=VALUE, got {item!r}")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def _flatten(data: dict[str, Any]) -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            if key not in SCHEMA or not key:
+                raise ConfigError(key, f"unknown section; known: {', '.join(s for s in SCHEMA if s)}")
+            for sub, v in value.items():
+                if isinstance(v, dict):
+                    raise ConfigError(f"{key}.{sub}", "unknown section")
+                flat[f"{key}.{sub}"] = v
+        else:
+            flat[key] = value
+    return flat
+
+
+def validate(flat: dict[str, Any], source: Path) -> Config:
+    """Check every key of a flattened scenario against SCHEMA and fill in the defaults."""
+    sections: dict[str, dict[str, Any]] = {
+        s: {k: default for k, (_, default) in keys.items()} for s, keys in SCHEMA.items()}
+    for dotted, value in flat.items():
+        section, _, key = dotted.rpartition(".")
+        if section not in SCHEMA or key not in SCHEMA[section]:
+            known = ", ".join(SCHEMA[section]) if section in SCHEMA else "a known section"
+            raise ConfigError(dotted, f"unknown key (expected one of: {known})")
+        checker, _ = SCHEMA[section][key]
+        sections[section][key] = checker(dotted, value)
+    robot = sections["robot"]
+    if (robot["urdf"] is None) == (robot["model"] is None):
+        raise ConfigError("robot", "give exactly one of robot.urdf (a path) or robot.model "
+                          "(an example-robot-data name)")
+    if sections["controller"]["delay"] is None:
+        sections["controller"]["delay"] = sections["plant"]["delay"]
+    return Config(source=source, sections=sections)
+
+
+def load_config(spec: str, overrides: Sequence[str] = ()) -> Config:
+    """Read, override and validate a scenario (a TOML path or a shipped scenario's name)."""
+    path = find_scenario(spec)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("config", f"{path}: TOML syntax error: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError("config", f"cannot read {path}: {exc}") from None
+    flat = _flatten(data)
+    for item in overrides:
+        key, value = parse_override(item)
+        if key in ("robot.urdf", "robot.model"):  # choosing one robot source drops the other
+            flat.pop("robot.model" if key == "robot.urdf" else "robot.urdf", None)
+        flat[key] = value
+    return validate(flat, path)

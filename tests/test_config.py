@@ -1,0 +1,86 @@
+"""Scenario files: defaults, overrides, and one error naming the key for each bad field."""
+
+import numpy as np
+import pytest
+
+from npgmv_robotics.config import load_config, parse_override, scenario_names
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.scenario import Setup, build_controller
+
+
+def test_shipped_scenario_has_the_papers_design():
+    cfg = load_config("paper-two-link")
+    assert "paper-two-link" in scenario_names()
+    assert cfg.get("controller.ts") == 0.002
+    assert cfg.get("controller.kd") == 100.0 and cfg.get("controller.kp") == 2000.0
+    assert cfg.get("controller.rho") == 1.0 and cfg.get("plant.tau_limit") == 1e4
+    assert cfg.resolve_path("robot.urdf").name == "two_link_planar.urdf"
+
+
+def test_overrides_take_toml_literals_and_bare_words():
+    assert parse_override("controller.horizon=10") == ("controller.horizon", 10)
+    assert parse_override("controller.type=pd") == ("controller.type", "pd")
+    assert parse_override("controller.kp=[1.0, 2.0]") == ("controller.kp", [1.0, 2.0])
+    cfg = load_config("paper-two-link", ["controller.rho=0.1", "controller.type=pd"])
+    assert cfg.get("controller.rho") == 0.1 and cfg.get("controller.type") == "pd"
+
+
+def test_controller_delay_follows_the_plant_unless_given():
+    assert load_config("paper-two-link", ["plant.delay=3"]).get("controller.delay") == 3
+    cfg = load_config("paper-two-link", ["plant.delay=3", "controller.delay=1"])
+    assert cfg.get("controller.delay") == 1
+
+
+@pytest.mark.parametrize("override, key", [
+    ("controller.horizn=3", "controller.horizn"),
+    ("plant.colour=1", "plant.colour"),
+    ("controller.horizon=-1", "controller.horizon"),
+    ("controller.horizon=2.5", "controller.horizon"),
+    ("controller.ts=0", "controller.ts"),
+    ("controller.ts=-0.001", "controller.ts"),
+    ("controller.rho=nan", "controller.rho"),
+    ("controller.kp=inf", "controller.kp"),
+    ("controller.kd=[1.0, 'a']", r"controller.kd\[1\]"),
+    ("plant.delay=-2", "plant.delay"),
+    ("plant.tau_limit=0", "plant.tau_limit"),
+    ("controller.type=lqr", "controller.type"),
+    ("robot.urdf=/no/such/arm.urdf", "robot.urdf"),
+    ("trajectory.file=missing.toml", "trajectory.file"),
+    ("controller.kp=[1.0, 2.0, 3.0]", "controller.kp"),
+])
+def test_each_bad_field_is_named(override, key):
+    with pytest.raises(ConfigError, match=key):
+        cfg = load_config("paper-two-link", [override])
+        setup = Setup.from_config(cfg)
+        build_controller(cfg, setup.robot)
+
+
+def test_unknown_scenario_and_bad_toml(tmp_path):
+    with pytest.raises(ConfigError, match="no scenario"):
+        load_config("no-such-scenario")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller\nts = 1")
+    with pytest.raises(ConfigError, match="TOML syntax"):
+        load_config(str(bad))
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config(str(tmp_path / "absent.toml"))
+
+
+def test_robot_source_must_be_exactly_one(tmp_path):
+    cfg = tmp_path / "two.toml"
+    cfg.write_text('[robot]\nurdf = "a.urdf"\nmodel = "ur5"\n')
+    with pytest.raises(ConfigError, match="exactly one"):
+        load_config(str(cfg))
+
+
+def test_user_scenario_resolves_paths_next_to_it(tmp_path):
+    root = load_config("paper-two-link").resolve_path("robot.urdf").parent.parent
+    (tmp_path / "arm.urdf").write_text((root / "urdf" / "two_link_planar.urdf").read_text())
+    (tmp_path / "ref.toml").write_text(
+        "waypoints = [[0.0, 0.0], [0.2, -0.1]]\nmax_velocity = 1.0\nmax_acceleration = 5.0\n"
+        "max_jerk = 50.0\n")
+    (tmp_path / "mine.toml").write_text('[robot]\nurdf = "arm.urdf"\n[trajectory]\n'
+                                        'file = "ref.toml"\n[controller]\nhorizon = 3\n')
+    setup = Setup.from_config(load_config(str(tmp_path / "mine.toml")))
+    assert setup.reference.q.shape[1] == 2
+    np.testing.assert_allclose(setup.plant.tau_limit, 1e4)  # from the URDF's effort limits
