@@ -1,0 +1,238 @@
+"""Results of a closed-loop run: metrics as a JSON-ready dict, and PNG plots.
+
+`metrics` summarises one `SimulationResult` (tracking error, torques, saturation, timing).
+`plot_run` draws one run (angles, error, torques). `plot_compare` draws several runs on the same
+axes, one column per joint: rows 1 and 2 are the paper's Fig. 6 (joint angles for the PD loop and
+NPGMV with increasing prediction horizon N) and Fig. 7 (the corresponding torques); row 3 adds the
+tracking error q_ref - q, which separates runs whose angle curves lie on top of each other.
+
+Errors are plain differences q_ref - q, so the arm must have nq == nv (no continuous joints stored
+as cos/sin pairs).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: this module only ever writes files
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .errors import ConfigError  # noqa: E402
+from .simulate import SimulationResult  # noqa: E402
+
+METRIC_KEYS = (
+    "controller",
+    "horizon",
+    "rms_error_rad",
+    "max_error_rad",
+    "peak_torque_Nm",
+    "saturated_fraction",
+    "step_time_us_median",
+    "step_time_us_p99",
+    "sim_wall_s",
+    "duration_s",
+    "real_time_factor",
+)
+
+# A command counts as saturated when |tau_cmd| >= tau_limit * (1 - SAT_RTOL).
+SAT_RTOL = 1e-9
+
+PD_COLOUR = "0.45"  # grey; the reference is dashed black
+DPI = 120
+
+
+def _tracking_error(result: SimulationResult) -> np.ndarray:
+    """(T, nq) error q_ref - q; raises ConfigError unless q and q_ref have the same shape."""
+    q, q_ref = np.asarray(result.q, float), np.asarray(result.q_ref, float)
+    if q.shape != q_ref.shape or q.ndim != 2:
+        raise ConfigError("result.q_ref", f"shape {q_ref.shape} does not match q {q.shape}")
+    return q_ref - q
+
+
+def _plain(value):
+    """numpy scalars/arrays (possibly nested in lists, tuples, dicts) to plain Python objects."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def metrics(result: SimulationResult, tau_limit: np.ndarray, horizon: int | None = None,
+            extra: dict | None = None) -> dict:
+    """Summary numbers of one run, as a JSON-serialisable dict of plain Python values.
+
+    Keys (see METRIC_KEYS), plus those of `extra` (numpy values in it are converted):
+      controller, horizon (the NPGMV prediction horizon N of the paper's Figs. 6-7, None for
+      baselines); rms_error_rad (per joint, RMS of q_ref - q over all samples); max_error_rad
+      (max |q_ref - q| over joints and samples); peak_torque_Nm (per joint, max |tau| applied);
+      saturated_fraction (fraction of samples where any joint's |tau_cmd| >= tau_limit (1 - 1e-9));
+      step_time_us_median, step_time_us_p99 (controller step wall time, µs); sim_wall_s;
+      duration_s (t[-1]); real_time_factor (duration_s / sim_wall_s; None if sim_wall_s <= 0).
+
+    tau_limit: scalar or (nv,) symmetric torque limit (N·m or N), as in PlantOptions.
+    """
+    err = _tracking_error(result)
+    tau = np.asarray(result.tau, float)
+    tau_cmd = np.asarray(result.tau_cmd, float)
+    steps = np.asarray(result.step_time_s, float)
+    T = err.shape[0]
+    if T == 0:
+        raise ConfigError("result", "empty run (no samples)")
+    if tau.shape != tau_cmd.shape or tau.shape[0] != T or steps.shape != (T,):
+        raise ConfigError("result", f"inconsistent shapes: q {err.shape}, tau {tau.shape}, "
+                                    f"tau_cmd {tau_cmd.shape}, step_time_s {steps.shape}")
+    nv = tau.shape[1]
+    limit = np.asarray(tau_limit, float)
+    if limit.shape not in ((), (nv,)) or np.any(~(limit > 0)):
+        raise ConfigError("tau_limit", f"must be a positive scalar or ({nv},) array, got "
+                                       f"{np.asarray(tau_limit)!r}")
+    saturated = np.any(np.abs(tau_cmd) >= limit * (1.0 - SAT_RTOL), axis=1)
+    duration = float(result.t[-1])
+    wall = float(result.wall_s)
+    out = {
+        "controller": str(result.controller),
+        "horizon": None if horizon is None else int(horizon),
+        "rms_error_rad": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
+        "max_error_rad": float(np.max(np.abs(err))),
+        "peak_torque_Nm": np.max(np.abs(tau), axis=0).tolist(),
+        "saturated_fraction": float(np.count_nonzero(saturated)) / T,
+        "step_time_us_median": float(np.median(steps)) * 1e6,
+        "step_time_us_p99": float(np.percentile(steps, 99)) * 1e6,
+        "sim_wall_s": wall,
+        "duration_s": duration,
+        "real_time_factor": duration / wall if wall > 0 and math.isfinite(wall) else None,
+    }
+    if extra:
+        clash = sorted(set(extra) & set(METRIC_KEYS))
+        if clash:
+            raise ConfigError("extra", f"keys {clash} would overwrite computed metrics")
+        out.update(_plain(dict(extra)))
+    return out
+
+
+def _joint_colours(n: int) -> list:
+    return [plt.get_cmap("tab10")(j % 10) for j in range(n)]
+
+
+def plot_run(result: SimulationResult, path: str | Path, title: str = "") -> Path:
+    """One run in one PNG (dpi 120): joint angles q with the reference dashed black, the tracking
+    error q_ref - q, and the applied torques tau, stacked on a shared time axis (compare the
+    paper's Figs. 6 and 7, which show these signals for several runs). Returns the path written."""
+    path = Path(path)
+    err = _tracking_error(result)
+    t = np.asarray(result.t, float)
+    nq, nv = err.shape[1], np.asarray(result.tau).shape[1]
+    colours = _joint_colours(max(nq, nv))
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 8), layout="constrained")
+    ax_q, ax_e, ax_tau = axes
+    for j in range(nq):
+        ax_q.plot(t, result.q[:, j], color=colours[j], lw=1.8, label=f"$q_{{{j + 1}}}$")
+    for j in range(nq):  # on top, dashed black, so that it shows over a close-tracking q
+        ax_q.plot(t, result.q_ref[:, j], color="k", lw=1.0, ls="--",
+                  label="reference $q_d$" if j == 0 else None)
+    for j in range(nq):
+        ax_e.plot(t, err[:, j], color=colours[j], lw=1.2, label=f"joint {j + 1}")
+    for j in range(nv):
+        ax_tau.plot(t, result.tau[:, j], color=colours[j], lw=1.2, label=f"$\\tau_{{{j + 1}}}$")
+    ax_q.set_ylabel("angle [rad]")
+    ax_e.set_ylabel("error [rad]")
+    ax_tau.set_ylabel("torque [N·m]")
+    ax_tau.set_xlabel("time [s]")
+    ax_q.set_title("joint angles")
+    ax_e.set_title("tracking error $q_d - q$")
+    ax_tau.set_title("applied torques")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8, framealpha=0.85)
+    ax_e.axhline(0.0, color="k", lw=0.6)
+    ax_tau.set_xlim(t[0], t[-1])
+    fig.suptitle(title or f"{result.controller}: closed-loop run")
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def _run_colours(labels: Sequence[str]) -> list:
+    """Grey for PD-like labels; the other runs take tab10 colours (grey, index 7, skipped)."""
+    palette = [c for i, c in enumerate(plt.get_cmap("tab10").colors) if i != 7]
+    colours, k = [], 0
+    for label in labels:
+        if label.strip().upper().startswith("PD"):
+            colours.append(PD_COLOUR)
+        else:
+            colours.append(palette[k % len(palette)])
+            k += 1
+    return colours
+
+
+def plot_compare(results: list[tuple[str, SimulationResult]], path: str | Path,
+                 title: str = "") -> Path:
+    """Several labelled runs ("PD", "N = 10", ...) of the same reference in one PNG (dpi 120), one
+    column per joint: row 1 the joint angles with the reference drawn once, dashed black (the
+    paper's Fig. 6); row 2 the applied torques (Fig. 7); row 3 the tracking error q_ref - q, which
+    tells apart runs whose angle curves overlap; its axis turns symlog when one run's peak error is
+    more than 10x another's. PD-labelled runs are grey; one legend below the grid. Returns the
+    path written."""
+    if not results:
+        raise ConfigError("results", "nothing to compare (empty list)")
+    path = Path(path)
+    labels = [label for label, _ in results]
+    first = results[0][1]
+    nq = np.asarray(first.q).shape[1]
+    for label, res in results:
+        if np.asarray(res.q).shape[1] != nq:
+            raise ConfigError("results", f"run {label!r} has {np.asarray(res.q).shape[1]} joints, "
+                                         f"the first has {nq}")
+    colours = _run_colours(labels)
+    fig, axes = plt.subplots(3, nq, sharex=True, squeeze=False, figsize=(5.2 * nq + 1.0, 9.5),
+                             layout="constrained")
+    t0 = np.asarray(first.t, float)
+    errors = [_tracking_error(res) for _, res in results]
+    for j in range(nq):
+        ax_q, ax_tau, ax_e = axes[:, j]
+        for (label, res), err, colour in zip(results, errors, colours):
+            t = np.asarray(res.t, float)
+            lw = 1.8 if colour == PD_COLOUR else 1.3
+            ax_q.plot(t, res.q[:, j], color=colour, lw=lw, label=label)
+            ax_tau.plot(t, res.tau[:, j], color=colour, lw=lw, label=label)
+            ax_e.plot(t, err[:, j], color=colour, lw=lw, label=label)
+        ax_q.plot(t0, first.q_ref[:, j], color="k", ls="--", lw=1.1, label="reference $q_d$")
+        ax_e.axhline(0.0, color="k", lw=0.6)
+        ax_q.set_title(f"joint {j + 1}: angle $q_{{{j + 1}}}$ (Fig. 6)")
+        ax_tau.set_title(f"joint {j + 1}: torque $\\tau_{{{j + 1}}}$ (Fig. 7)")
+        ax_e.set_title(f"joint {j + 1}: tracking error $q_{{d,{j + 1}}} - q_{{{j + 1}}}$")
+        ax_q.set_ylabel("angle [rad]")
+        ax_tau.set_ylabel("torque [N·m]")
+        ax_e.set_ylabel("error [rad]")
+        ax_e.set_xlabel("time [s]")
+        ax_e.set_xlim(t0[0], t0[-1])
+        # When one run's error dwarfs the others (PD against NPGMV, typically by 10-100x), a
+        # linear axis flattens the small ones to a line: switch to symlog, linear below the
+        # power of ten under the smallest run's peak error.
+        peaks = [float(np.max(np.abs(err[:, j]))) for err in errors]
+        small = min((p for p in peaks if p > 0), default=0.0)
+        if small > 0 and max(peaks) > 10 * small:
+            ax_e.set_yscale("symlog", linthresh=10.0 ** math.floor(math.log10(small)))
+            ax_e.set_ylabel("error [rad] (symlog)")
+        for ax in (ax_q, ax_tau, ax_e):
+            ax.grid(True, alpha=0.3)
+    # One legend for the whole figure, below the grid (the suptitle takes the top), so that it
+    # hides no curve; the colours are the same in every panel.
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside lower center", ncol=min(len(names), 6), fontsize=9,
+               frameon=False)
+    fig.suptitle(title or "Position control for varying N: angles, torques, tracking error")
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path

@@ -1,0 +1,151 @@
+"""Tests for npgmv_robotics.report: metrics of a hand-built run, and the PNG plots."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.report import METRIC_KEYS, metrics, plot_compare, plot_run
+from npgmv_robotics.simulate import SimulationResult
+
+T, TS = 500, 0.002
+OFFSET = 0.01  # joint 1: q = q_ref - OFFSET, so the error is +OFFSET everywhere
+NOISE = 0.002  # joint 2: q = q_ref + seeded white noise of this std
+TAU_LIMIT = np.array([50.0, 20.0])
+SAT_J1 = range(10, 30)  # tau_cmd[:, 0] = 60 > 50 here
+SAT_J2 = range(20, 35)  # tau_cmd[:, 1] = -20 exactly at the limit here (overlaps 20..29)
+NEAR_LIMIT = 300  # tau_cmd[300, 0] = 50 (1 - 1e-12): counts as saturated
+BELOW_LIMIT = 301  # tau_cmd[301, 0] = 0.999 * 50: does not
+N_SATURATED = len(set(SAT_J1) | set(SAT_J2) | {NEAR_LIMIT})  # 25 + 1
+WALL_S = 0.25
+
+
+def make_result(offset: float = OFFSET, noise_seed: int = 1, name: str = "synthetic",
+                torque_gain: float = 1.0) -> tuple[SimulationResult, np.ndarray]:
+    """A hand-built run; returns it and the noise put on joint 2."""
+    rng = np.random.default_rng(noise_seed)
+    t = np.arange(T) * TS
+    q_ref = np.column_stack([0.5 * np.sin(2 * np.pi * t), 0.3 * np.cos(4 * np.pi * t)])
+    noise = rng.normal(0.0, NOISE, T)
+    q = q_ref.copy()
+    q[:, 0] -= offset
+    q[:, 1] += noise
+    v = np.gradient(q, TS, axis=0)
+    tau_cmd = torque_gain * np.column_stack([30.0 * np.sin(2 * np.pi * t + 0.3),
+                                             10.0 * np.cos(4 * np.pi * t)])
+    tau_cmd[list(SAT_J1), 0] = 60.0
+    tau_cmd[list(SAT_J2), 1] = -20.0
+    tau_cmd[NEAR_LIMIT, 0] = 50.0 * (1 - 1e-12)
+    tau_cmd[BELOW_LIMIT, 0] = 0.999 * 50.0
+    tau = np.clip(tau_cmd, -TAU_LIMIT, TAU_LIMIT)
+    steps = rng.uniform(20e-6, 40e-6, T)
+    steps[::50] = 200e-6  # ten slow steps: they set the 99th percentile
+    res = SimulationResult(name, TS, t, q, v, q_ref, tau, tau_cmd, steps, WALL_S)
+    return res, noise
+
+
+@pytest.fixture(scope="module")
+def run() -> tuple[SimulationResult, np.ndarray]:
+    return make_result()
+
+
+def test_metric_keys_and_json_round_trip(run):
+    res, _ = run
+    m = metrics(res, TAU_LIMIT, horizon=np.int64(10))
+    assert tuple(m) == METRIC_KEYS
+    back = json.loads(json.dumps(m, allow_nan=False))
+    assert back == m
+    assert m["controller"] == "synthetic" and m["horizon"] == 10 and type(m["horizon"]) is int
+    for key in ("max_error_rad", "saturated_fraction", "step_time_us_median", "step_time_us_p99",
+                "sim_wall_s", "duration_s", "real_time_factor"):
+        assert type(m[key]) is float, key
+    assert all(type(x) is float for x in m["rms_error_rad"] + m["peak_torque_Nm"])
+
+
+def test_error_metrics(run):
+    res, noise = run
+    m = metrics(res, TAU_LIMIT)
+    assert m["horizon"] is None
+    rms_noise = math.sqrt(math.fsum(float(n) ** 2 for n in noise) / T)  # independent of numpy
+    assert m["rms_error_rad"] == pytest.approx([OFFSET, rms_noise], rel=1e-12)
+    # the error of joint 2 is -noise
+    assert m["max_error_rad"] == pytest.approx(max(OFFSET, max(abs(float(n)) for n in noise)))
+    assert rms_noise == pytest.approx(NOISE, rel=0.1)  # sanity of the construction
+
+
+def test_torque_and_saturation_metrics(run):
+    res, _ = run
+    m = metrics(res, TAU_LIMIT)
+    assert m["peak_torque_Nm"] == pytest.approx([50.0, 20.0])
+    assert m["saturated_fraction"] == pytest.approx(N_SATURATED / T)
+    # a scalar limit broadcasts; raising it above every command clears saturation
+    assert metrics(res, 1e4)["saturated_fraction"] == 0.0
+    # with limit 20 on both joints, every sample with |tau_cmd[:, 0]| >= 20 also counts
+    expected = np.mean(np.any(np.abs(res.tau_cmd) >= 20.0 * (1 - 1e-9), axis=1))
+    assert metrics(res, 20.0)["saturated_fraction"] == pytest.approx(expected)
+
+
+def test_timing_metrics(run):
+    res, _ = run
+    m = metrics(res, TAU_LIMIT)
+    assert m["step_time_us_median"] == pytest.approx(np.percentile(res.step_time_s, 50) * 1e6)
+    assert m["step_time_us_p99"] == pytest.approx(np.percentile(res.step_time_s, 99) * 1e6)
+    assert 20.0 <= m["step_time_us_median"] <= 40.0
+    assert m["step_time_us_p99"] > 100.0
+    assert m["sim_wall_s"] == WALL_S
+    assert m["duration_s"] == pytest.approx((T - 1) * TS)
+    assert m["real_time_factor"] == pytest.approx((T - 1) * TS / WALL_S)
+
+
+def test_extra_keys_and_errors(run):
+    res, _ = run
+    m = metrics(res, TAU_LIMIT, extra={"scenario": "paper-two-link", "rho": np.float64(0.1),
+                                       "gains": np.array([1.0, 2.0])})
+    assert m["scenario"] == "paper-two-link" and m["rho"] == 0.1 and m["gains"] == [1.0, 2.0]
+    json.dumps(m, allow_nan=False)
+    with pytest.raises(ConfigError, match="extra"):
+        metrics(res, TAU_LIMIT, extra={"controller": "x"})
+    with pytest.raises(ConfigError, match="tau_limit"):
+        metrics(res, np.array([50.0, 0.0]))
+    with pytest.raises(ConfigError, match="tau_limit"):
+        metrics(res, np.array([50.0, 20.0, 10.0]))
+    bad = dataclasses.replace(res, q_ref=res.q_ref[:, :1])
+    with pytest.raises(ConfigError, match="q_ref"):
+        metrics(bad, TAU_LIMIT)
+    zero_wall = dataclasses.replace(res, wall_s=0.0)
+    assert metrics(zero_wall, TAU_LIMIT)["real_time_factor"] is None
+
+
+def assert_png_not_blank(path: Path) -> None:
+    assert path.exists()
+    assert path.stat().st_size > 20_000
+    img = mpimg.imread(path)
+    rgb = img[..., :3]
+    assert rgb.std() > 0.05
+    non_white = np.any(rgb < 0.95, axis=-1)
+    assert non_white.mean() > 0.02
+
+
+def test_plot_run(run, tmp_path):
+    res, _ = run
+    out = plot_run(res, tmp_path / "run.png", title="synthetic run")
+    assert out == tmp_path / "run.png"
+    assert_png_not_blank(out)
+
+
+def test_plot_compare(tmp_path):
+    # PD's error 20x NPGMV's on joint 1: the error row's symlog branch is drawn too
+    runs = [("PD", make_result(offset=0.2, noise_seed=2, name="pd", torque_gain=1.2)[0]),
+            ("N = 5", make_result(offset=0.02, noise_seed=3, name="npgmv")[0]),
+            ("N = 10", make_result(offset=0.01, noise_seed=4, name="npgmv")[0])]
+    out = plot_compare(runs, tmp_path / "compare.png", title="synthetic comparison")
+    assert_png_not_blank(out)
+    with pytest.raises(ConfigError):
+        plot_compare([], tmp_path / "empty.png")
