@@ -116,15 +116,19 @@ def simulate(robot, controller: Controller, reference: Reference, plant: PlantOp
 
 
 def stderr_progress(label: str) -> Callable[[int, int], None]:
-    """A progress callback printing a one-line bar to stderr every 5 %."""
+    """A progress callback for stderr: a bar redrawn every 5 % on a terminal, a line every 25 %
+    otherwise (so logs stay readable)."""
+    tty = sys.stderr.isatty()
+    every = 5 if tty else 25
     state = {"last": -1}
 
     def report(i: int, total: int) -> None:
         pct = (100 * i) // total
-        if pct // 5 != state["last"]:
-            state["last"] = pct // 5
-            bar = "#" * (pct // 5) + "." * (20 - pct // 5)
-            end = "\n" if i == total else "\r"
-            print(f"{label:>24s} [{bar}] {pct:3d}%", end=end, file=sys.stderr, flush=True)
+        if pct // every == state["last"]:
+            return
+        state["last"] = pct // every
+        bar = "#" * (pct // 5) + "." * (20 - pct // 5)
+        end = "\n" if (i == total or not tty) else "\r"
+        print(f"{label:>16s} [{bar}] {pct:3d}%", end=end, file=sys.stderr, flush=True)
 
     return report

@@ -1,0 +1,112 @@
+"""The npgmv-robotics command: run one scenario, or compare PD with NPGMV over horizons."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from .config import load_config, scenario_names
+from .errors import ConfigError
+from .scenario import Setup
+from .simulate import SimulationError, stderr_progress
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="npgmv-robotics",
+        description="Nonlinear Predictive GMV control (Grimble & Majecki) on Pinocchio arms.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("config", help="a scenario TOML file or a shipped scenario name "
+                       f"({', '.join(scenario_names())})")
+        p.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="KEY=VALUE", help="override a config key by its dotted path, "
+                       "e.g. controller.horizon=10 (repeatable)")
+        p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+        p.add_argument("--plot", metavar="FILE.png", help="save a plot")
+        p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+
+    run = sub.add_parser("run", help="simulate one controller on a scenario")
+    common(run)
+    compare = sub.add_parser("compare", help="PD and NPGMV at several horizons, same reference")
+    common(compare)
+    compare.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 5, 10, 20],
+                         metavar="N", help="prediction horizons N (default: 0 1 5 10 20)")
+    return parser
+
+
+def _progress(args, label: str):
+    return None if (args.quiet or args.json) else stderr_progress(label)
+
+
+def _print_table(records: list[dict]) -> None:
+    print(f"{'controller':>16s} {'N':>3s} {'rms error per joint [rad]':>34s} {'max err':>9s} "
+          f"{'peak tau [N·m]':>16s} {'step us (med/p99)':>18s}")
+    for r in records:
+        rms = " ".join(f"{x:.2e}" for x in r["rms_error_rad"])
+        peak = max(r["peak_torque_Nm"])
+        n = "-" if r["horizon"] is None else str(r["horizon"])
+        print(f"{r['controller']:>16s} {n:>3s} {rms:>34s} {r['max_error_rad']:9.2e} "
+              f"{peak:16.1f} {r['step_time_us_median']:8.1f}/{r['step_time_us_p99']:<8.1f}")
+
+
+def _run(args) -> int:
+    from .report import metrics, plot_run
+
+    config = load_config(args.config, args.overrides)
+    setup = Setup.from_config(config)
+    kind = config.get("controller.type")
+    horizon = config.get("controller.horizon") if kind == "npgmv" else None
+    result = setup.run(progress=_progress(args, kind))
+    record = metrics(result, setup.plant.tau_limit, horizon=horizon)
+    if args.plot:
+        plot_run(result, args.plot, title=f"{config.name}: {kind}"
+                 + ("" if horizon is None else f", N = {horizon}"))
+    if args.json:
+        print(json.dumps(record))
+    else:
+        _print_table([record])
+    return 0
+
+
+def _compare(args) -> int:
+    from .report import metrics, plot_compare
+
+    if any(n < 0 for n in args.horizons):
+        raise ConfigError("--horizons", f"must be >= 0, got {args.horizons}")
+    config = load_config(args.config, args.overrides)
+    setup = Setup.from_config(config)
+    runs = [("PD", None, setup.run("pd", progress=_progress(args, "PD")))]
+    for n in args.horizons:
+        runs.append((f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}"))))
+    records = [metrics(r, setup.plant.tau_limit, horizon=n) for _, n, r in runs]
+    if args.plot:
+        plot_compare([(label, r) for label, _, r in runs], args.plot,
+                     title=f"{config.name}: PD and NPGMV for varying N")
+    if args.json:
+        print(json.dumps(records))
+    else:
+        _print_table(records)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return {"run": _run, "compare": _compare}[args.command](args)
+    except ConfigError as exc:
+        print(f"npgmv-robotics: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. a --plot path that cannot be written
+        print(f"npgmv-robotics: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except SimulationError as exc:
+        print(f"npgmv-robotics: run stopped: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
