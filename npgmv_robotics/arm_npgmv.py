@@ -18,23 +18,25 @@ from .npgmv import NPGMV
 from .plant_input import ManipulatorInput
 
 
-def arm_linear_model(n_joints: int, ts: float, Kp: np.ndarray, Kd: np.ndarray, delay: int = 0,
-                     accel_noise_std: float = 1.0) -> tuple[LinearSubsystem, Weighting]:
-    """The arm's weighted linear subsystem, state [q, q_dot, q(t-1)], and its weighting P_c."""
-    Pc = pd_weighting(Kp, Kd, ts)
-    return augment_weighting(double_integrator(n_joints, ts, delay, accel_noise_std), Pc), Pc
+def arm_linear_model(n_joints: int, ts: float, Pc: Weighting, delay: int = 0,
+                     accel_noise_std: float = 1.0) -> LinearSubsystem:
+    """The arm's weighted linear subsystem (eq. 5): state [q, q_dot, w], w the state of P_c."""
+    return augment_weighting(double_integrator(n_joints, ts, delay, accel_noise_std), Pc)
 
 
 class ArmNPGMVController:
     """The NPGMV controller (Theorem 4.1) for a fixed-base arm with nq = nv revolute/prismatic
-    joints, with the controller interface `reset()` / `step(q_measured, preview) -> tau`."""
+    joints, with the controller interface `reset()` / `step(q_measured, preview) -> tau`.
+
+    Pc: the error weighting in state-space form; None builds the PD weighting from Kp, Kd.
+    """
 
     name = "npgmv"
 
     def __init__(self, robot, ts: float, Kp: np.ndarray, Kd: np.ndarray, horizon: int,
                  rho: float = 1.0, lam: float = 0.0, delay: int = 0,
                  meas_noise_std: float = 1e-5, accel_noise_std: float = 10.0,
-                 tau_limit: np.ndarray | None = None) -> None:
+                 tau_limit: np.ndarray | None = None, Pc: Weighting | None = None) -> None:
         n = robot.nv
         if robot.nq != n:
             raise ConfigError("robot", "NPGMV on arms with continuous joints (nq != nv) is not "
@@ -42,7 +44,11 @@ class ArmNPGMVController:
         if not np.isfinite(rho) or rho <= 0:
             raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
         self.robot, self.ts, self.n = robot, ts, n
-        self.linear, self.Pc = arm_linear_model(n, ts, Kp, Kd, delay, accel_noise_std)
+        self.Pc = pd_weighting(Kp, Kd, ts) if Pc is None else Pc
+        if self.Pc.Dw.shape != (n, n):
+            raise ConfigError("weighting.D", f"must be {n} x {n} (one weighted error per joint), "
+                              f"got {self.Pc.Dw.shape}")
+        self.linear = arm_linear_model(n, ts, self.Pc, delay, accel_noise_std)
         self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.eye(n),
                          plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n)))
         self.horizon, self.delay, self.rho = horizon, delay, rho

@@ -80,6 +80,15 @@ def per_joint(item: Callable[[str, Any], float]) -> Callable[[str, Any], float |
     return check
 
 
+def matrix(key: str, value: Any) -> list[list[float]]:
+    """A matrix as a list of rows of finite numbers (shapes are checked where it is used)."""
+    if not isinstance(value, list) or not value or not all(isinstance(r, list) for r in value):
+        raise ConfigError(key, f"must be a matrix: a list of rows, got {value!r}")
+    if len({len(r) for r in value}) != 1:
+        raise ConfigError(key, "rows have different lengths")
+    return [[_number(f"{key}[{i}][{j}]", v) for j, v in enumerate(r)] for i, r in enumerate(value)]
+
+
 def string_list(key: str, value: Any) -> list[str]:
     if isinstance(value, str):
         value = [value]
@@ -110,6 +119,10 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "meas_noise_std": (non_negative, 0.0),
         "seed": (count(0), 0),
     },
+    # P_c in state-space form (replaces the PD weighting built from kp, kd): w(t+1) = A w + B y,
+    # y_p = C w + D y; A, B, C may be omitted for a static weighting y_p = D y
+    "weighting": {"A": (matrix, None), "B": (matrix, None), "C": (matrix, None),
+                  "D": (matrix, None)},
     "estimator": {"meas_noise_std": (positive, 1e-5), "accel_noise_std": (positive, 10.0)},
 }
 
@@ -203,6 +216,11 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
     if (robot["urdf"] is None) == (robot["model"] is None):
         raise ConfigError("robot", "give exactly one of robot.urdf (a path) or robot.model "
                           "(an example-robot-data name)")
+    w = sections["weighting"]
+    if any(v is not None for v in w.values()) and w["D"] is None:
+        raise ConfigError("weighting.D", "required when a weighting is given in state-space form")
+    if sum(w[k] is None for k in "ABC") not in (0, 3):
+        raise ConfigError("weighting", "give all of A, B, C (a dynamic weighting) or none of them")
     if sections["controller"]["delay"] is None:
         sections["controller"]["delay"] = sections["plant"]["delay"]
     return Config(source=source, sections=sections)

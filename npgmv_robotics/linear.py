@@ -108,14 +108,14 @@ class Weighting:
 
     def __post_init__(self) -> None:
         nw = np.asarray(self.Aw).shape[0] if np.asarray(self.Aw).size else 0
-        Dw = as_matrix(self.Dw, None, None, "controller.Pc.D")
+        Dw = as_matrix(self.Dw, None, None, "weighting.D")
         p_out, p_in = Dw.shape
         object.__setattr__(self, "Dw", Dw)
-        object.__setattr__(self, "Aw", as_matrix(self.Aw, nw, nw, "controller.Pc.A") if nw
+        object.__setattr__(self, "Aw", as_matrix(self.Aw, nw, nw, "weighting.A") if nw
                            else np.zeros((0, 0)))
-        object.__setattr__(self, "Bw", as_matrix(self.Bw, nw, p_in, "controller.Pc.B") if nw
+        object.__setattr__(self, "Bw", as_matrix(self.Bw, nw, p_in, "weighting.B") if nw
                            else np.zeros((0, p_in)))
-        object.__setattr__(self, "Cw", as_matrix(self.Cw, p_out, nw, "controller.Pc.C") if nw
+        object.__setattr__(self, "Cw", as_matrix(self.Cw, p_out, nw, "weighting.C") if nw
                            else np.zeros((p_out, 0)))
 
     @property
@@ -134,10 +134,14 @@ class Weighting:
         return out
 
     def rest_state(self, y: np.ndarray) -> np.ndarray:
-        """The filter state after the input has been constant at y forever: w = (I - Aw)^-1 Bw y."""
+        """The filter state after the input has been constant at y forever: w = (I - Aw)^-1 Bw y
+        (zero where Aw has an eigenvalue at 1)."""
         if not self.n_states:
             return np.zeros(0)
-        return np.linalg.solve(np.eye(self.n_states) - self.Aw, self.Bw @ y)
+        try:
+            return np.linalg.solve(np.eye(self.n_states) - self.Aw, self.Bw @ y)
+        except np.linalg.LinAlgError:  # an integrating weighting has no rest state: start at 0
+            return np.zeros(self.n_states)
 
 
 def pd_weighting(Kp, Kd, ts: float) -> Weighting:
@@ -175,7 +179,7 @@ def augment_weighting(plant: LinearSubsystem, Pc: Weighting) -> LinearSubsystem:
     """
     n, nw = plant.n_states, Pc.n_states
     if Pc.Dw.shape[1] != plant.n_outputs:
-        raise ConfigError("controller.Pc", f"weights {Pc.Dw.shape[1]} outputs, the plant has "
+        raise ConfigError("weighting", f"weights {Pc.Dw.shape[1]} outputs, the plant has "
                           f"{plant.n_outputs}")
     A = np.block([[plant.A, np.zeros((n, nw))], [Pc.Bw @ plant.C, Pc.Aw]])
     B = np.vstack([plant.B, Pc.Bw @ plant.E])

@@ -10,6 +10,7 @@ from .arm_npgmv import ArmNPGMVController
 from .baselines import ComputedTorqueController, PDController
 from .config import Config
 from .errors import ConfigError
+from .linear import Weighting
 from .reference import Reference, check_position_limits, generate_reference, load_trajectory
 from .robot import Robot
 from .simulate import PlantOptions, SimulationResult, simulate
@@ -68,11 +69,13 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
         return PDController(Kp, Kd, ts, difference=robot.difference)
     if kind == "computed_torque":
         return ComputedTorqueController(robot, Kp, Kd, ts)
-    est = config.sections["estimator"]
+    est, w = config.sections["estimator"], config.sections["weighting"]
+    Pc = None if w["D"] is None else Weighting(
+        Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"], Dw=w["D"])
     return ArmNPGMVController(
         robot, ts, Kp, Kd, c["horizon"] if horizon is None else horizon, rho=c["rho"],
         lam=c["lam"], delay=c["delay"], meas_noise_std=est["meas_noise_std"],
-        accel_noise_std=est["accel_noise_std"], tau_limit=torque_limit(config, robot))
+        accel_noise_std=est["accel_noise_std"], tau_limit=torque_limit(config, robot), Pc=Pc)
 
 
 def plant_options(config: Config, robot: Robot) -> PlantOptions:

@@ -84,3 +84,25 @@ def test_user_scenario_resolves_paths_next_to_it(tmp_path):
     setup = Setup.from_config(load_config(str(tmp_path / "mine.toml")))
     assert setup.reference.q.shape[1] == 2
     np.testing.assert_allclose(setup.plant.tau_limit, 1e4)  # from the URDF's effort limits
+
+
+def test_weighting_in_state_space_form_equals_the_pd_weighting_from_gains():
+    ts, kp, kd = 0.002, 2000.0, 100.0
+    ss = ["weighting.A=[[0.0, 0.0], [0.0, 0.0]]", "weighting.B=[[1.0, 0.0], [0.0, 1.0]]",
+          f"weighting.C=[[{-kd / ts}, 0.0], [0.0, {-kd / ts}]]",
+          f"weighting.D=[[{kp + kd / ts}, 0.0], [0.0, {kp + kd / ts}]]"]
+    short = ["trajectory.settle_s=0.0", "controller.horizon=3"]
+    a = Setup.from_config(load_config("paper-two-link", short)).run()
+    b = Setup.from_config(load_config("paper-two-link", short + ss)).run()
+    np.testing.assert_allclose(b.tau, a.tau, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("weighting.D=[[1.0, 2.0, 3.0]]", "weighting.D"),
+    ("weighting.A=[[0.0]]", "weighting"),
+    ("weighting.D=[[1.0, 0.0], [0.0]]", "weighting.D"),
+])
+def test_bad_state_space_weighting_is_named(override, key):
+    with pytest.raises(ConfigError, match=key):
+        cfg = load_config("paper-two-link", [override])
+        build_controller(cfg, Setup.from_config(cfg).robot)
