@@ -25,10 +25,18 @@ def arm_linear_model(n_joints: int, ts: float, Pc: Weighting, delay: int = 0,
 
 
 class ArmNPGMVController:
-    """The NPGMV controller (Theorem 4.1) for a fixed-base arm with nq = nv revolute/prismatic
-    joints, with the controller interface `reset()` / `step(q_measured, preview) -> tau`.
+    """The NPGMV controller (Theorem 4.1) for a fixed-base serial arm, with the controller
+    interface `reset()` / `step(q_measured, preview) -> tau`.
+
+    Everything linear lives in the tangent space: measurements and references are joint
+    coordinates (`Robot.coordinates`, nv of them, continuous joints included) and W_1k maps them
+    back to Pinocchio configurations.
 
     Pc: the error weighting in state-space form; None builds the PD weighting from Kp, Kd.
+    torque_scale: S (diagonal, positive) in F_ck = -rho S^-1; None is I, the paper's choice.
+    gravity_offset: weight tau - g(q) rather than tau (F_ck(u) = -rho S^-1 (u - g(q)) at the
+        predicted state), so an arm in gravity holds its pose without a steady offset; it changes
+        nothing where g = 0 (the paper's horizontal arm).
     """
 
     name = "npgmv"
@@ -36,11 +44,9 @@ class ArmNPGMVController:
     def __init__(self, robot, ts: float, Kp: np.ndarray, Kd: np.ndarray, horizon: int,
                  rho: float = 1.0, lam: float = 0.0, delay: int = 0,
                  meas_noise_std: float = 1e-5, accel_noise_std: float = 10.0,
-                 tau_limit: np.ndarray | None = None, Pc: Weighting | None = None) -> None:
+                 tau_limit: np.ndarray | None = None, Pc: Weighting | None = None,
+                 torque_scale: np.ndarray | None = None, gravity_offset: bool = True) -> None:
         n = robot.nv
-        if robot.nq != n:
-            raise ConfigError("robot", "NPGMV on arms with continuous joints (nq != nv) is not "
-                              "supported yet")
         if not np.isfinite(rho) or rho <= 0:
             raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
         self.robot, self.ts, self.n = robot, ts, n
@@ -49,13 +55,18 @@ class ArmNPGMVController:
             raise ConfigError("weighting.D", f"must be {n} x {n} (one weighted error per joint), "
                               f"got {self.Pc.Dw.shape}")
         self.linear = arm_linear_model(n, ts, self.Pc, delay, accel_noise_std)
-        self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.eye(n),
-                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n)))
+        S = np.eye(n) if torque_scale is None else np.asarray(torque_scale, float)
+        self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.diag(1.0 / np.diag(S)),
+                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n)),
+                         control_offset=self._gravity if gravity_offset else None)
         self.horizon, self.delay, self.rho = horizon, delay, rho
         self.preview_samples = self.law.preview_offset + horizon
         self.filter = SteadyStateKalmanFilter(self.linear, meas_noise_std)
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
         self.reset()
+
+    def _gravity(self, x_pred: np.ndarray) -> np.ndarray:
+        return self.robot.gravity(self.robot.configuration(x_pred[: self.n]))
 
     def reset(self) -> None:
         N, n = self.horizon, self.n

@@ -18,16 +18,15 @@ class PDController:
     name = "pd"
     preview_samples = 0
 
-    def __init__(self, Kp: np.ndarray, Kd: np.ndarray, ts: float, difference=None) -> None:
+    def __init__(self, Kp: np.ndarray, Kd: np.ndarray, ts: float) -> None:
         self.Kp, self.Kd, self.ts = np.asarray(Kp, float), np.asarray(Kd, float), ts
-        self._difference = difference or (lambda q0, q1: q1 - q0)
         self._e_prev: np.ndarray | None = None
 
     def reset(self) -> None:
         self._e_prev = None
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
-        e = self._difference(q_measured, preview.q[0])
+        e = preview.q[0] - q_measured
         e_prev = e if self._e_prev is None else self._e_prev
         self._e_prev = e
         return self.Kp @ e + self.Kd @ (e - e_prev) / self.ts
@@ -36,8 +35,8 @@ class PDController:
 class ComputedTorqueController:
     """Computed torque: tau = H(q) (q_dd_d + K_D e_dot + K_P e) + C(q, q_dot) q_dot + g(q).
 
-    q_dot is the backward difference of the measured positions (the same information PD and
-    NPGMV get).
+    q_dot is the backward difference of the measured joint coordinates (the same information PD
+    and NPGMV get); errors are in joint coordinates (`Robot.coordinates`).
     """
 
     name = "computed_torque"
@@ -55,7 +54,8 @@ class ComputedTorqueController:
         robot = self.robot
         q_prev = q_measured if self._q_prev is None else self._q_prev
         self._q_prev = q_measured
-        v = robot.difference(q_prev, q_measured) / self.ts
-        e = robot.difference(q_measured, preview.q[0])
+        v = (q_measured - q_prev) / self.ts
+        e = preview.q[0] - q_measured
         a_ref = preview.a + self.Kd @ (preview.v - v) + self.Kp @ e
-        return robot.mass_matrix(q_measured) @ a_ref + robot.nle(q_measured, v)
+        q = robot.configuration(q_measured)
+        return robot.mass_matrix(q) @ a_ref + robot.nle(q, v)

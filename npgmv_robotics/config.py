@@ -20,6 +20,7 @@ from .errors import ConfigError
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 CONTROLLER_TYPES = ("npgmv", "pd", "computed_torque")
+FC_SCALINGS = ("none", "inertia")
 
 
 # --------------------------------------------------------------------------- value checkers
@@ -43,6 +44,19 @@ def non_negative(key: str, value: Any) -> float:
     if x < 0:
         raise ConfigError(key, f"must be >= 0, got {value!r}")
     return x
+
+
+def fraction(key: str, value: Any) -> float:
+    x = positive(key, value)
+    if x > 1:
+        raise ConfigError(key, f"must be in (0, 1], got {value!r}")
+    return x
+
+
+def flag(key: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(key, f"must be true or false, got {value!r}")
+    return value
 
 
 def count(minimum: int) -> Callable[[str, Any], int]:
@@ -89,6 +103,12 @@ def matrix(key: str, value: Any) -> list[list[float]]:
     return [[_number(f"{key}[{i}][{j}]", v) for j, v in enumerate(r)] for i, r in enumerate(value)]
 
 
+def vector3(key: str, value: Any) -> list[float]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise ConfigError(key, f"must be a list of 3 numbers (m/s^2), got {value!r}")
+    return [_number(f"{key}[{i}]", v) for i, v in enumerate(value)]
+
+
 def string_list(key: str, value: Any) -> list[str]:
     if isinstance(value, str):
         value = [value]
@@ -100,8 +120,12 @@ def string_list(key: str, value: Any) -> list[str]:
 # section -> key -> (checker, default); a default of None means "absent unless given"
 SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     "": {"name": (text, None), "description": (text, None)},
-    "robot": {"urdf": (text, None), "model": (text, None), "package_dirs": (string_list, None)},
-    "trajectory": {"file": (text, None), "settle_s": (non_negative, 0.5)},
+    "robot": {"urdf": (text, None), "model": (text, None), "package_dirs": (string_list, None),
+              "locked_joints": (string_list, None), "gravity": (vector3, None)},
+    # without a file: the default reference (default_reference.py) with these three settings
+    "trajectory": {"file": (text, None), "settle_s": (non_negative, 0.5),
+                   "amplitude": (positive, 0.3), "velocity_scale": (fraction, 0.5),
+                   "dwell_s": (non_negative, 0.5)},
     "controller": {
         "type": (one_of(CONTROLLER_TYPES), "npgmv"),
         "ts": (positive, 0.002),
@@ -110,6 +134,10 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "lam": (non_negative, 0.0),
         "kp": (per_joint(positive), 2000.0),
         "kd": (per_joint(positive), 100.0),
+        "bandwidth_rad_s": (positive, None),
+        "damping": (positive, 1.0),
+        "fc_scaling": (one_of(FC_SCALINGS), "none"),
+        "gravity_offset": (flag, True),
         "delay": (count(0), None),
     },
     "plant": {

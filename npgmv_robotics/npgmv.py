@@ -59,6 +59,9 @@ class NPGMV:
     Fc : the control weighting F_ck: an m x m matrix, a callable u -> F_ck(u) (nonlinear weighting,
         solved by Newton's method per block), or None for zero.
     plant_input : W_1k as a `PlantInput`; None is the identity (a linear plant, u0 = u).
+    control_offset : x -> u_bar: with a matrix Fc, the weighting becomes the affine, state-dependent
+        F_ck(u) = Fc (u - u_bar(x^(t+k|t))), a nonlinear weighting in the sense of eq. (25) that
+        leaves u_bar unpenalised (for an arm in gravity u_bar = g(q): no steady-state offset).
 
     A strictly proper model (E = 0) would give V_N an all-zero leading block row, so that u0(t)
     is not seen by the first predicted output. The controller then predicts from
@@ -73,7 +76,8 @@ class NPGMV:
 
     def __init__(self, linear: LinearSubsystem, horizon: int, lam: float | Sequence[float] = 0.0,
                  Fc: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
-                 plant_input: PlantInput | None = None) -> None:
+                 plant_input: PlantInput | None = None,
+                 control_offset: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ConfigError("controller.horizon", f"must be an integer >= 0, got {horizon!r}")
         self.linear = linear
@@ -125,7 +129,10 @@ class NPGMV:
         self.predictor = KStepPredictor(linear)
 
         self.plant_input = plant_input
+        self.control_offset = control_offset
         self._Fc_callable = callable(Fc)
+        if control_offset is not None and (Fc is None or self._Fc_callable):
+            raise ConfigError("controller.Fc", "a control offset needs Fc as a matrix")
         if Fc is None:
             self.Fc = np.zeros((m, m))
         elif self._Fc_callable:
@@ -159,6 +166,8 @@ class NPGMV:
         else:
             G, w = self.plant_input.affine_at(x_pred)
         self.last_affine = (G, w)
+        if self.control_offset is not None:  # F_ck(u) = Fc (u - u_bar): move Fc u_bar to the right
+            b = b - np.tile(self.Fc @ self.control_offset(x_pred), N + 1)
         U = np.empty((N + 1, m))
         U0 = np.empty((N + 1) * m)
         for i in range(N, -1, -1):
@@ -200,7 +209,7 @@ class NPGMV:
     # ------------------------------------------------------------------ checks
     def condition_residual(self, U: np.ndarray, x_hat: np.ndarray, references: np.ndarray,
                            past_u0: np.ndarray | None = None) -> np.ndarray:
-        """The left side of condition (33), P_CN (R - Y^) + F_CN^0 U^0 + F_Ck,N U, evaluated
+        """The left side of condition (33), P_CN (R - Y^) + F_CN^0 U^0 + (F_Ck,N U), evaluated
         literally with Y^ = C_N A_N x^(t+k|t) + V_N U^0 (eq. 11); zero at the optimum."""
         N, m = self.horizon, self.n_inputs
         past = np.zeros((self.delay, m)) if past_u0 is None else past_u0
@@ -212,5 +221,9 @@ class NPGMV:
             G, w = self.plant_input.affine_at(x_pred)
             U0 = (U @ G.T + w).ravel()
         Y_hat = self.CNAN @ x_pred + self.V_N @ U0
-        FU = (np.array([self.Fc(u) for u in U]) if self._Fc_callable else U @ self.Fc.T).ravel()
+        if self._Fc_callable:
+            FU = np.array([self.Fc(u) for u in U]).ravel()
+        else:
+            u_bar = 0.0 if self.control_offset is None else self.control_offset(x_pred)
+            FU = ((U - u_bar) @ self.Fc.T).ravel()
         return self.P_CN @ (np.asarray(references).ravel() - Y_hat) + self.F_CN0 @ U0 + FU

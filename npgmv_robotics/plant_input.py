@@ -13,7 +13,8 @@ import pinocchio as pin
 
 
 class ManipulatorInput:
-    """W_1k for a Pinocchio arm, read off the linear state x at slices `q_slice`, `v_slice`."""
+    """W_1k for a Pinocchio arm, read off the linear state x at slices `q_slice` (joint
+    coordinates, `Robot.coordinates`) and `v_slice` (joint velocities)."""
 
     def __init__(self, robot, q_slice: slice, v_slice: slice) -> None:
         self.robot = robot
@@ -23,7 +24,7 @@ class ManipulatorInput:
     def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G, w) with u0 = G tau + w at the state x_pred (H^-1 from Pinocchio's ABA-based
         computeMinverse, one factorisation per control step)."""
-        q, v = x_pred[self.q_slice], x_pred[self.v_slice]
+        q, v = self.robot.configuration(x_pred[self.q_slice]), x_pred[self.v_slice]
         Minv = pin.computeMinverse(self._model, self._data, q)
         G = np.triu(Minv) + np.triu(Minv, 1).T
         nle = pin.nonLinearEffects(self._model, self._data, q, v)

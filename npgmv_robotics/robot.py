@@ -18,6 +18,7 @@ returned is a fresh array owned by the caller (never a view into `data`, which t
 
 from __future__ import annotations
 
+import contextlib
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -27,7 +28,39 @@ import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError
 
-__all__ = ["Robot"]
+__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES"]
+
+# Joints that are not part of the arm, locked by default (at the reference pose).
+DEFAULT_LOCKED_JOINTS: dict[str, tuple[str, ...]] = {
+    "panda": ("panda_finger_joint1", "panda_finger_joint2"),
+    "z1": ("jointGripper",),
+    "talos_arm": ("gripper_left_joint",),
+    "so100": ("gripper",),
+    "so101": ("gripper",),
+}
+# example-robot-data's "ur3" loads the UR5 file; the UR3 model is "ur3_limited".
+MODEL_ALIASES: dict[str, str] = {"ur3": "ur3_limited"}
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Silence C++ and Python output on stdout (readParamsFromSrdf prints)."""
+    with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+        yield
+
+
+def inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
+    """q with each single-coordinate joint moved into its position limits (the midpoint when q is
+    outside); continuous joints and joints with empty limits are left as they are."""
+    q = np.array(q, dtype=float)
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    for joint in model.joints[1:]:
+        if joint.nq != 1 or joint.nv != 1:
+            continue
+        i = joint.idx_q
+        if hi[i] > lo[i] and not lo[i] <= q[i] <= hi[i]:
+            q[i] = 0.5 * (lo[i] + hi[i]) if np.isfinite(lo[i] + hi[i]) else np.clip(q[i], lo[i], hi[i])
+    return q
 
 
 def _owned(x: np.ndarray) -> np.ndarray:
@@ -65,17 +98,42 @@ class Robot:
         collision_model: pin.GeometryModel | None = None,
         urdf_path: str | None = None,
         package_dirs: Sequence[str] | str | None = None,
+        reference_pose: np.ndarray | None = None,
+        locked_joints: Sequence[str] = (),
+        geometry_loader=None,
     ) -> None:
         self.model: pin.Model = model
         self.data: pin.Data = model.createData()
         self.name: str = name or model.name
-        self.visual_model = visual_model
-        self.collision_model = collision_model
+        self._visual_model = visual_model
+        self._collision_model = collision_model
+        self._geometry_loader = geometry_loader if visual_model is None else None
         self.urdf_path = urdf_path
         self.package_dirs = package_dirs
+        self.locked_joints = list(locked_joints)
+        self._reference_pose = None if reference_pose is None else np.array(reference_pose, float)
         # Constant scratch for the hot path.
         nv = model.nv
         self._lower_mask = np.tril(np.ones((nv, nv), dtype=bool), -1)
+        self._neutral = pin.neutral(model)
+        self._euclidean = model.nq == model.nv and np.all(self._neutral == 0.0)
+
+    @property
+    def visual_model(self) -> pin.GeometryModel | None:
+        """The visual geometry, built on first use (meshes are slow to load and the dynamics do not
+        need them)."""
+        self._load_geometry()
+        return self._visual_model
+
+    @property
+    def collision_model(self) -> pin.GeometryModel | None:
+        self._load_geometry()
+        return self._collision_model
+
+    def _load_geometry(self) -> None:
+        if self._geometry_loader is not None:
+            loader, self._geometry_loader = self._geometry_loader, None
+            self._visual_model, self._collision_model = loader()
 
     # ------------------------------------------------------------------ loading
 
@@ -85,17 +143,21 @@ class Robot:
         path: str | os.PathLike[str],
         package_dirs: Sequence[str] | str | None = None,
         name: str | None = None,
+        locked_joints: Sequence[str] = (),
+        reference_pose: np.ndarray | None = None,
     ) -> Robot:
-        """Load a fixed-base arm from a URDF file.
+        """Load a fixed-base arm from a URDF file, locking `locked_joints` at `reference_pose`
+        (default: the neutral configuration, moved into the joint limits).
 
-        The visual and collision geometry are built too when they can be (meshes found); otherwise the
-        robot has ``visual_model = collision_model = None`` and the dynamics are still available.
-        ``package_dirs`` defaults to the URDF's folder and its parent (for ``package://`` meshes).
+        The visual and collision geometry are built on first use (``visual_model``); if the meshes
+        cannot be found they are ``None`` and the dynamics are still available. ``package_dirs``
+        defaults to the URDF's folder and its parent (for ``package://`` meshes).
 
         Raises
         ------
         ConfigError
-            ``robot.urdf``: the file does not exist, or is not a URDF that Pinocchio can parse.
+            ``robot.urdf``: the file does not exist, or is not a URDF that Pinocchio can parse;
+            ``robot.locked_joints``: a joint to lock is not in the model.
         """
         path = os.fspath(path)
         if not os.path.isfile(path):
@@ -124,40 +186,68 @@ class Robot:
             model = pin.buildModelFromUrdf(path)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with multi-line text
             raise ConfigError("robot.urdf", f"cannot parse {path!r}: {_one_line(exc)}") from None
-
-        visual_model = collision_model = None
-        try:
-            collision_model = pin.buildGeomFromUrdf(
-                model, path, pin.GeometryType.COLLISION, package_dirs=package_dirs
-            )
-            visual_model = pin.buildGeomFromUrdf(
-                model, path, pin.GeometryType.VISUAL, package_dirs=package_dirs
-            )
-        except Exception:  # missing meshes or no collision support: dynamics only
-            visual_model = collision_model = None
-
-        return cls(
-            model,
-            name=name or model.name,
-            visual_model=visual_model,
-            collision_model=collision_model,
-            urdf_path=os.path.abspath(path),
-            package_dirs=package_dirs,
-        )
+        return cls._assemble(model, path, package_dirs, name or model.name, locked_joints,
+                             reference_pose)
 
     @classmethod
-    def from_example_robot_data(cls, name: str) -> Robot:
-        """Load a model shipped by example-robot-data, by its name (e.g. ``"ur5"``, ``"panda"``).
+    def _assemble(cls, model: pin.Model, urdf_path: str, package_dirs: list[str], name: str,
+                  locked_joints: Sequence[str], reference_pose: np.ndarray | None) -> Robot:
+        """Lock joints (pinocchio.buildReducedModel) and attach lazily built geometry."""
 
-        The model is taken as the loader builds it (free flyers and gripper joints included; see
-        DESIGN.md for the models that need joints locked).
+        def geometry():
+            try:
+                return (pin.buildGeomFromUrdf(model, urdf_path, pin.GeometryType.VISUAL,
+                                              package_dirs=package_dirs),
+                        pin.buildGeomFromUrdf(model, urdf_path, pin.GeometryType.COLLISION,
+                                              package_dirs=package_dirs))
+            except Exception:  # missing meshes or no collision support: dynamics only
+                return None, None
+
+        q_full = inside_limits(model, pin.neutral(model) if reference_pose is None
+                               else np.asarray(reference_pose, float))
+        ids = []
+        for joint in locked_joints:
+            if not model.existJointName(joint):
+                raise ConfigError("robot.locked_joints", f"no joint named {joint!r} in "
+                                  f"{name}; its joints: {', '.join(list(model.names)[1:])}")
+            ids.append(model.getJointId(joint))
+        if not ids:
+            return cls(model, name=name, urdf_path=os.path.abspath(urdf_path),
+                       package_dirs=package_dirs, reference_pose=q_full, geometry_loader=geometry)
+        reduced = pin.buildReducedModel(model, ids, q_full)
+
+        def reduced_geometry():
+            visual, collision = geometry()
+            if visual is None:
+                return None, None
+            _, geoms = pin.buildReducedModel(model, [visual, collision], ids, q_full)
+            return geoms[0], geoms[1]
+
+        q_reduced = np.concatenate([
+            q_full[model.joints[model.getJointId(n)].idx_q:][:reduced.joints[j].nq]
+            for j, n in enumerate(reduced.names) if j > 0]) if reduced.nq else np.zeros(0)
+        return cls(reduced, name=name, urdf_path=os.path.abspath(urdf_path),
+                   package_dirs=package_dirs, reference_pose=q_reduced,
+                   locked_joints=locked_joints, geometry_loader=reduced_geometry)
+
+    @classmethod
+    def from_example_robot_data(cls, name: str, locked_joints: Sequence[str] | None = None
+                                ) -> Robot:
+        """Load a model shipped by example-robot-data, by its name (e.g. ``"ur5"``, ``"panda"``),
+        always fixed-base (the loader's free flyer, for so100/so101, is not added).
+
+        ``locked_joints=None`` applies the defaults of `DEFAULT_LOCKED_JOINTS` (Panda's fingers, the
+        grippers of z1, talos_arm, so100, so101); ``"ur3"`` loads the UR3 model ``ur3_limited``
+        (example-robot-data's ``ur3`` is the UR5 file). The reference pose is the SRDF's posture
+        where the model has one.
 
         Raises
         ------
         ConfigError
-            ``robot.model``: the name is unknown, or the loader fails.
+            ``robot.model``: the name is unknown, or its files cannot be found.
         """
         import example_robot_data
+        from example_robot_data.utils import getModelPath, readParamsFromSrdf
 
         known = example_robot_data.ROBOTS
         if name not in known:
@@ -165,28 +255,38 @@ class Robot:
                 "robot.model",
                 f"unknown example-robot-data model {name!r}; known: {', '.join(sorted(known))}",
             )
+        loader = known[MODEL_ALIASES.get(name, name)]
+        if not loader.urdf_filename:
+            raise ConfigError("robot.model", f"{name!r} has no URDF (an SDF model): unsupported")
+        sub = os.path.join(loader.path, loader.urdf_subpath, loader.urdf_filename)
         try:
-            wrapper = example_robot_data.load(name)
-        except Exception as exc:
-            raise ConfigError(
-                "robot.model", f"example-robot-data could not load {name!r}: {_one_line(exc)}"
-            ) from None
-        urdf = getattr(wrapper, "urdf", None)
-        return cls(
-            wrapper.model,
-            name=name,
-            visual_model=getattr(wrapper, "visual_model", None),
-            collision_model=getattr(wrapper, "collision_model", None),
-            urdf_path=os.path.normpath(urdf) if isinstance(urdf, str) else None,
-        )
+            root = loader.model_path or getModelPath(sub)
+        except OSError as exc:
+            raise ConfigError("robot.model", f"example-robot-data files for {name!r} not found: "
+                              f"{_one_line(exc)}") from None
+        urdf = os.path.normpath(os.path.join(root, sub))
+        model = pin.buildModelFromUrdf(urdf)
+        pose = None
+        if loader.srdf_filename:
+            srdf = os.path.join(root, loader.path, loader.srdf_subpath, loader.srdf_filename)
+            try:
+                with _quiet():
+                    pose = readParamsFromSrdf(model, srdf, False, loader.has_rotor_parameters,
+                                              loader.ref_posture)
+            except Exception:  # a posture naming joints this model lacks: use neutral
+                pose = None
+        locks = DEFAULT_LOCKED_JOINTS.get(name, ()) if locked_joints is None else locked_joints
+        return cls._assemble(model, urdf, [os.path.normpath(os.path.join(root, "../..")), root],
+                             name, locks, pose)
 
     @classmethod
-    def load(cls, spec: str | os.PathLike[str], package_dirs: Sequence[str] | str | None = None) -> Robot:
+    def load(cls, spec: str | os.PathLike[str], package_dirs: Sequence[str] | str | None = None,
+             locked_joints: Sequence[str] | None = None) -> Robot:
         """A path ending in ``.urdf`` → :meth:`from_urdf`; anything else → an example-robot-data name."""
         text = os.fspath(spec)
         if text.lower().endswith(".urdf"):
-            return cls.from_urdf(text, package_dirs=package_dirs)
-        return cls.from_example_robot_data(text)
+            return cls.from_urdf(text, package_dirs=package_dirs, locked_joints=locked_joints or ())
+        return cls.from_example_robot_data(text, locked_joints)
 
     # --------------------------------------------------------------- description
 
@@ -232,6 +332,79 @@ class Robot:
     def neutral(self) -> np.ndarray:
         """The neutral configuration (zeros for revolute joints), shape (nq,)."""
         return pin.neutral(self.model)
+
+    # ------------------------------------------------- joint coordinates (tangent space)
+
+    @property
+    def is_euclidean(self) -> bool:
+        """nq == nv: every joint is revolute or prismatic, and q is its own coordinate."""
+        return bool(self._euclidean)
+
+    def reference_pose(self) -> np.ndarray:
+        """The model's reference configuration (the SRDF posture, else neutral), inside the
+        joint limits, shape (nq,)."""
+        if self._reference_pose is None:
+            self._reference_pose = inside_limits(self.model, self._neutral)
+        return self._reference_pose.copy()
+
+    def coordinates(self, q: np.ndarray) -> np.ndarray:
+        """Joint coordinates theta = q ⊖ neutral, shape (nv,): the joint angles (rad) or
+        displacements (m), a continuous joint's angle in (-pi, pi]. The controllers, references
+        and measurements all live in these coordinates."""
+        if self._euclidean:
+            return np.array(q, dtype=float)
+        return pin.difference(self.model, self._neutral, q)
+
+    def configuration(self, theta: np.ndarray) -> np.ndarray:
+        """The configuration q = neutral ⊕ theta, shape (nq,) (inverse of `coordinates`; any
+        multiple of 2 pi in a continuous joint's angle maps to the same q)."""
+        if self._euclidean:
+            return theta
+        return pin.integrate(self.model, self._neutral, theta)
+
+    def coordinate_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) limits of the joint coordinates, shape (nv,) each: the URDF's position
+        limits for revolute and prismatic joints; -inf/inf for continuous joints and for joints
+        whose declared limits are empty (lower >= upper, as double_pendulum's zeros)."""
+        lo, hi = np.full(self.nv, -np.inf), np.full(self.nv, np.inf)
+        for joint in self.model.joints[1:]:
+            if joint.nq == 1 and joint.nv == 1:
+                a = self.model.lowerPositionLimit[joint.idx_q]
+                b = self.model.upperPositionLimit[joint.idx_q]
+                if b > a:
+                    lo[joint.idx_v], hi[joint.idx_v] = a, b
+        return lo, hi
+
+    @property
+    def joint_names_v(self) -> list[str]:
+        """The joint name of each velocity coordinate (nv,)."""
+        names = []
+        for j, joint in enumerate(self.model.joints[1:], start=1):
+            names.extend([self.model.names[j]] * joint.nv)
+        return names
+
+    def set_gravity(self, gravity: np.ndarray) -> None:
+        """Set the gravity vector (m/s^2, world frame) used by every dynamics call."""
+        self.model.gravity = pin.Motion(np.asarray(gravity, float), np.zeros(3))
+
+    def gravity_overload(self, q: np.ndarray | None = None) -> list[str]:
+        """Joints whose gravity torque at q (default: the reference pose) exceeds their finite
+        effort limit: the arm cannot hold that pose, whatever the controller."""
+        g = np.abs(self.gravity(self.reference_pose() if q is None else q))
+        limit = self.effort_limit
+        over = np.isfinite(limit) & (limit > 0) & (g > limit)
+        return [f"{self.joint_names_v[i]} needs {g[i]:.2f} N·m > {limit[i]:g}"
+                for i in np.flatnonzero(over)]
+
+    def joint_kinds(self) -> list[str]:
+        """Per velocity coordinate: 'revolute', 'prismatic' or 'continuous' (or the joint type)."""
+        kinds = []
+        for joint in self.model.joints[1:]:
+            short = joint.shortname()
+            kind = ("continuous" if "RUB" in short else "prismatic" if "JointModelP" in short
+                    else "revolute" if "JointModelR" in short else short)
+            kinds.extend([kind] * joint.nv)
+        return kinds
 
     # ------------------------------------------------------------------ dynamics
 

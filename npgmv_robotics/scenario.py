@@ -9,6 +9,7 @@ import numpy as np
 from .arm_npgmv import ArmNPGMVController
 from .baselines import ComputedTorqueController, PDController
 from .config import Config
+from .default_reference import default_trajectory
 from .errors import ConfigError
 from .linear import Weighting
 from .reference import Reference, check_position_limits, generate_reference, load_trajectory
@@ -27,34 +28,62 @@ def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:
 
 
 def load_robot(config: Config) -> Robot:
-    robot = config.sections["robot"]
-    if robot["urdf"] is not None:
-        return Robot.from_urdf(config.resolve_path("robot.urdf"), robot["package_dirs"])
-    return Robot.from_example_robot_data(robot["model"])
+    """The arm, with its locked joints and, where robot.gravity is given, that gravity (m/s^2),
+    which the controller's model and the simulated plant then share."""
+    section = config.sections["robot"]
+    if section["urdf"] is not None:
+        robot = Robot.from_urdf(config.resolve_path("robot.urdf"), section["package_dirs"],
+                                locked_joints=section["locked_joints"] or ())
+    else:
+        robot = Robot.from_example_robot_data(section["model"], section["locked_joints"])
+    if section["gravity"] is not None:
+        robot.set_gravity(np.array(section["gravity"]))
+    return robot
 
 
 def load_reference(config: Config, robot: Robot) -> Reference:
-    if config.get("trajectory.file") is None:
-        raise ConfigError("trajectory.file", "required: a TOML file of waypoints and limits")
-    spec = load_trajectory(config.resolve_path("trajectory.file"))
-    if spec.n_joints != robot.nq:
-        raise ConfigError("trajectory.waypoints", f"have {spec.n_joints} joints, the robot has "
-                          f"{robot.nq}")
-    reference = generate_reference(spec, config.get("controller.ts"),
-                                   settle_s=config.get("trajectory.settle_s"))
-    check_position_limits(reference, robot.lower_position_limit, robot.upper_position_limit,
-                          robot.joint_names)
+    """The trajectory file's reference, or the default one; in joint coordinates (nv), checked
+    against the position limits by sampling (ruckig does not enforce them)."""
+    tr = config.sections["trajectory"]
+    if tr["file"] is None:
+        spec = default_trajectory(robot, tr["amplitude"], tr["velocity_scale"], tr["dwell_s"])
+    else:
+        spec = load_trajectory(config.resolve_path("trajectory.file"))
+        if spec.n_joints != robot.nv:
+            raise ConfigError("trajectory.waypoints", f"have {spec.n_joints} joints, the robot "
+                              f"has {robot.nv} joint coordinates ({', '.join(robot.joint_names_v)})")
+    reference = generate_reference(spec, config.get("controller.ts"), settle_s=tr["settle_s"])
+    check_position_limits(reference, *robot.coordinate_limits(), robot.joint_names_v)
     return reference
 
 
 def torque_limit(config: Config, robot: Robot) -> np.ndarray:
+    """plant.tau_limit, else the URDF's effortLimit; a joint whose URDF limit is zero or infinite
+    (double_pendulum, bravo7's continuous joints) is left unsaturated (inf)."""
     if config.get("plant.tau_limit") is None:
         limit = robot.effort_limit
-        if not np.all(np.isfinite(limit)) or np.any(limit <= 0):
-            raise ConfigError("plant.tau_limit", "the robot's effortLimit is zero or missing; "
-                              "give plant.tau_limit (N·m)")
-        return limit
+        return np.where(np.isfinite(limit) & (limit > 0) & (limit < 1e300), limit, np.inf)
     return per_joint_vector(config, "plant.tau_limit", robot.nv)
+
+
+def pd_gains(config: Config, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """K_P, K_D of the weighting P_c: from controller.bandwidth_rad_s (K_P = w^2, K_D = 2 zeta w,
+    the same for every joint) when given, else controller.kp, controller.kd."""
+    c = config.sections["controller"]
+    if c["bandwidth_rad_s"] is not None:
+        w, zeta = c["bandwidth_rad_s"], c["damping"]
+        return w**2 * np.eye(n), 2 * zeta * w * np.eye(n)
+    return (np.diag(per_joint_vector(config, "controller.kp", n)),
+            np.diag(per_joint_vector(config, "controller.kd", n)))
+
+
+def torque_scale(config: Config, robot: Robot) -> np.ndarray:
+    """S with F_ck = -rho S^-1 and the PD baseline tau = S C_PD e: I ("none", the paper's
+    F_ck = -rho I), or diag H(q) at the reference pose ("inertia": P_c's gains then act as
+    accelerations, so one set of gains suits arms of any size)."""
+    if config.get("controller.fc_scaling") == "inertia":
+        return np.diag(np.diag(robot.mass_matrix(robot.reference_pose())))
+    return np.eye(robot.nv)
 
 
 def build_controller(config: Config, robot: Robot, kind: str | None = None,
@@ -62,11 +91,11 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
     """The controller named by controller.type (or `kind`), horizon overridable for compare."""
     c = config.sections["controller"]
     n, ts = robot.nv, c["ts"]
-    Kp = np.diag(per_joint_vector(config, "controller.kp", n))
-    Kd = np.diag(per_joint_vector(config, "controller.kd", n))
+    Kp, Kd = pd_gains(config, n)
+    S = torque_scale(config, robot)
     kind = kind or c["type"]
     if kind == "pd":
-        return PDController(Kp, Kd, ts, difference=robot.difference)
+        return PDController(S @ Kp, S @ Kd, ts)
     if kind == "computed_torque":
         return ComputedTorqueController(robot, Kp, Kd, ts)
     est, w = config.sections["estimator"], config.sections["weighting"]
@@ -74,6 +103,7 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
         Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"], Dw=w["D"])
     return ArmNPGMVController(
         robot, ts, Kp, Kd, c["horizon"] if horizon is None else horizon, rho=c["rho"],
+        torque_scale=S, gravity_offset=c["gravity_offset"],
         lam=c["lam"], delay=c["delay"], meas_noise_std=est["meas_noise_std"],
         accel_noise_std=est["accel_noise_std"], tau_limit=torque_limit(config, robot), Pc=Pc)
 

@@ -41,7 +41,8 @@ class PlantOptions:
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """Sampled closed-loop signals, row i at t = i Ts: q, v (true), q_ref, tau (applied after
+    """Sampled closed-loop signals, row i at t = i Ts: q (joint coordinates, `Robot.coordinates`:
+    the joint angles, also for continuous joints), v (true), q_ref, tau (applied after
     saturation and delay), tau_cmd (what the controller asked), step_time_s per control step."""
 
     controller: str
@@ -73,30 +74,36 @@ def rk4_step(robot, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float):
 def simulate(robot, controller: Controller, reference: Reference, plant: PlantOptions,
              q0: np.ndarray | None = None, progress: Callable[[int, int], None] | None = None
              ) -> SimulationResult:
-    """Run the closed loop over the whole reference (one control step per reference sample)."""
+    """Run the closed loop over the whole reference (one control step per reference sample).
+
+    The reference and the measurements are in joint coordinates (nv, see `Robot.coordinates`);
+    q0 (joint coordinates) defaults to the reference's first sample, at rest.
+    """
     ts, T, nv = reference.ts, reference.n_samples, robot.nv
     if plant.substeps < 1:
         raise ConfigError("plant.substeps", f"must be >= 1, got {plant.substeps}")
     rng = np.random.default_rng(plant.seed)
-    q = np.array(reference.q[0] if q0 is None else q0, dtype=float)
+    # theta: the joint coordinates a multi-turn encoder would read; q: Pinocchio's configuration
+    theta = np.array(reference.q[0] if q0 is None else q0, dtype=float)
+    q = robot.configuration(theta)
     v = np.zeros(nv)
     limit = np.asarray(plant.tau_limit, float)
     pending = [np.zeros(nv)] * plant.actuation_delay  # commands still in the actuator
     h = ts / plant.substeps
     L = controller.preview_samples
-    out_q, out_v = np.empty((T, robot.nq)), np.empty((T, nv))
+    out_q, out_v = np.empty((T, nv)), np.empty((T, nv))
     out_tau, out_cmd, times = np.empty((T, nv)), np.empty((T, nv)), np.empty(T)
     controller.reset()
     wall0 = time.perf_counter()
     for i in range(T):
-        q_meas = q + rng.normal(0.0, plant.meas_noise_std, q.shape) if plant.meas_noise_std else q
-        if not np.all(np.isfinite(q_meas)):
+        meas = theta + rng.normal(0.0, plant.meas_noise_std, nv) if plant.meas_noise_std else theta
+        if not np.all(np.isfinite(meas)):
             raise SimulationError(f"non-finite measurement at t = {i * ts:.4f} s; the run was "
                                   "stopped")
         q_d, v_d, a_d = reference.sample(i)
         preview = Preview(i, i * ts, reference.window(i, L), v_d, a_d)
         t0 = time.perf_counter()
-        tau_cmd = controller.step(q_meas, preview)
+        tau_cmd = controller.step(meas, preview)
         times[i] = time.perf_counter() - t0
         if not np.all(np.isfinite(tau_cmd)):
             raise SimulationError(f"{controller.name}: non-finite torque at t = {i * ts:.4f} s; "
@@ -105,9 +112,11 @@ def simulate(robot, controller: Controller, reference: Reference, plant: PlantOp
         if pending:
             pending.append(tau)
             tau = pending.pop(0)
-        out_q[i], out_v[i], out_tau[i], out_cmd[i] = q, v, tau, tau_cmd
+        out_q[i], out_v[i], out_tau[i], out_cmd[i] = theta, v, tau, tau_cmd
+        q_start = q
         for _ in range(plant.substeps):
             q, v = rk4_step(robot, q, v, tau, h)
+        theta = q if robot.is_euclidean else theta + robot.difference(q_start, q)
         if progress is not None:
             progress(i + 1, T)
     wall = time.perf_counter() - wall0

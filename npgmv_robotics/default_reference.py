@@ -1,0 +1,50 @@
+"""A reference for any arm when the scenario names no trajectory file, and the reference limits
+derived from the URDF.
+
+From the model's reference pose (its SRDF posture, else neutral, inside the limits) every joint
+moves by `amplitude` (rad, or m for a prismatic joint) towards the inside of its range, dwells,
+and comes back, all through ruckig. Limits: velocity a fraction of the URDF's velocityLimit,
+acceleration reaching that speed in ACCEL_TIME_S, jerk reaching that acceleration in JERK_TIME_S.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ConfigError
+from .reference import TrajectorySpec
+
+DEFAULT_VELOCITY = 1.0  # rad/s (m/s): where the URDF gives no usable velocity limit
+ACCEL_TIME_S = 0.2      # s from rest to the velocity limit at the acceleration limit
+JERK_TIME_S = 0.1       # s from zero to the acceleration limit at the jerk limit
+LIMIT_MARGIN = 0.05     # rad (m) kept from each position limit
+
+
+def reference_velocity_limit(robot, scale: float) -> np.ndarray:
+    """scale x the URDF velocityLimit, DEFAULT_VELOCITY where it is zero or infinite (nv,)."""
+    vel = robot.velocity_limit
+    usable = np.isfinite(vel) & (vel > 0) & (vel < 1e6)
+    return np.where(usable, scale * np.where(usable, vel, 1.0), DEFAULT_VELOCITY)
+
+
+def default_trajectory(robot, amplitude: float = 0.3, velocity_scale: float = 0.5,
+                       dwell_s: float = 0.5) -> TrajectorySpec:
+    """Reference pose -> pose moved by `amplitude` inside the limits -> reference pose."""
+    start = robot.coordinates(robot.reference_pose())
+    lo, hi = robot.coordinate_limits()
+    lo_m, hi_m = lo + LIMIT_MARGIN, hi - LIMIT_MARGIN
+    if np.any(start < lo_m - 1e-12) or np.any(start > hi_m + 1e-12):
+        start = np.clip(start, lo_m, hi_m)
+    room_up, room_down = hi_m - start, start - lo_m
+    step = np.where(room_up >= room_down, np.minimum(amplitude, room_up),
+                    -np.minimum(amplitude, room_down))
+    if np.any(np.abs(step) < 1e-3):
+        bad = [robot.joint_names_v[i] for i in np.flatnonzero(np.abs(step) < 1e-3)]
+        raise ConfigError("trajectory", f"joint range too small for a default reference: "
+                          f"{', '.join(bad)}; give trajectory.file")
+    v = reference_velocity_limit(robot, velocity_scale)
+    a = v / ACCEL_TIME_S
+    return TrajectorySpec(np.vstack([start, start + step, start]),
+                          dwell_s=np.array([0.2, dwell_s, dwell_s]), max_velocity=v,
+                          max_acceleration=a, max_jerk=a / JERK_TIME_S,
+                          name=f"default reference of {robot.name}")
