@@ -35,7 +35,45 @@ def _parser() -> argparse.ArgumentParser:
     common(compare)
     compare.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 5, 10, 20],
                          metavar="N", help="prediction horizons N (default: 0 1 5 10 20)")
+    robots = sub.add_parser("robots", help="the arm models it knows, with sizes and limits")
+    robots.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
+
+
+def _robots(args) -> int:
+    from .robot import KNOWN_MODELS, MODEL_ALIASES, Robot
+
+    rows = []
+    for name in KNOWN_MODELS:
+        try:
+            info = Robot.from_example_robot_data(name).describe()
+        except ConfigError as exc:
+            info = {"name": name, "error": str(exc)}
+        if name in MODEL_ALIASES:
+            info["note"] = f"loads {MODEL_ALIASES[name]} (example-robot-data's {name} is the UR5 file)"
+        rows.append(info)
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print(f"{'model':28s} {'nq':>3s} {'nv':>3s} {'joints':>6s}  {'limits':9s} notes")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['name']:28s} {r['error']}")
+            continue
+        notes = []
+        if r["locked"]:
+            notes.append("locked: " + ", ".join(r["locked"]))
+        if r["continuous"]:
+            notes.append(f"{r['continuous']} continuous")
+        if r["missing_limits"]:
+            notes.append("no effort/velocity limit: " + ", ".join(r["missing_limits"]))
+        if r["gravity_overload"]:
+            notes.append("cannot hold its reference pose: " + "; ".join(r["gravity_overload"]))
+        if "note" in r:
+            notes.append(r["note"])
+        print(f"{r['name']:28s} {r['nq']:3d} {r['nv']:3d} {r['joints']:6d}  "
+              f"{'complete' if r['limits_complete'] else 'partial':9s} {'; '.join(notes)}")
+    return 0
 
 
 def _progress(args, label: str):
@@ -96,7 +134,7 @@ def _compare(args) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": _run, "compare": _compare}[args.command](args)
+        return {"run": _run, "compare": _compare, "robots": _robots}[args.command](args)
     except ConfigError as exc:
         print(f"npgmv-robotics: error: {exc}", file=sys.stderr)
         return 2

@@ -28,7 +28,7 @@ import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError
 
-__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES"]
+__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES", "KNOWN_MODELS"]
 
 # Joints that are not part of the arm, locked by default (at the reference pose).
 DEFAULT_LOCKED_JOINTS: dict[str, tuple[str, ...]] = {
@@ -38,6 +38,12 @@ DEFAULT_LOCKED_JOINTS: dict[str, tuple[str, ...]] = {
     "so100": ("gripper",),
     "so101": ("gripper",),
 }
+# The example-robot-data arms the project is tested on, and a few more fixed-base ones it knows.
+KNOWN_MODELS: tuple[str, ...] = (
+    "double_pendulum", "double_pendulum_continuous", "ur3", "ur3_limited", "ur5", "ur5_limited",
+    "ur10", "ur10_limited", "panda", "kinova", "z1", "xarm7", "so100", "so101", "talos_arm",
+    "bravo7_no_ee",
+)
 # example-robot-data's "ur3" loads the UR5 file; the UR3 model is "ur3_limited".
 MODEL_ALIASES: dict[str, str] = {"ur3": "ur3_limited"}
 
@@ -214,7 +220,17 @@ class Robot:
         if not ids:
             return cls(model, name=name, urdf_path=os.path.abspath(urdf_path),
                        package_dirs=package_dirs, reference_pose=q_full, geometry_loader=geometry)
-        reduced = pin.buildReducedModel(model, ids, q_full)
+        # buildReducedModel looks frames up by the joint's name and refuses a link of the same
+        # name (so100's "gripper"): rename such body frames first
+        for i, frame in enumerate(model.frames):
+            if frame.name in locked_joints and frame.type != pin.FrameType.JOINT:
+                frame.name = f"{frame.name}_body"
+                model.frames[i] = frame
+        try:
+            reduced = pin.buildReducedModel(model, ids, q_full)
+        except Exception as exc:
+            raise ConfigError("robot.locked_joints", f"cannot lock {list(locked_joints)}: "
+                              f"{_one_line(exc)}") from None
 
         def reduced_geometry():
             visual, collision = geometry()
@@ -395,6 +411,20 @@ class Robot:
         over = np.isfinite(limit) & (limit > 0) & (g > limit)
         return [f"{self.joint_names_v[i]} needs {g[i]:.2f} N·m > {limit[i]:g}"
                 for i in np.flatnonzero(over)]
+
+    def describe(self) -> dict:
+        """A summary for `npgmv-robotics robots`: sizes, locked joints, missing limits."""
+        eff, vel = self.effort_limit, self.velocity_limit
+        usable = lambda x: np.isfinite(x) & (x > 0) & (x < 1e300)
+        lo, hi = self.coordinate_limits()
+        missing = [n for n, e, v in zip(self.joint_names_v, usable(eff), usable(vel))
+                   if not (e and v)]
+        return {"name": self.name, "nq": self.nq, "nv": self.nv,
+                "joints": self.model.njoints - 1, "locked": list(self.locked_joints),
+                "continuous": sum(k == "continuous" for k in self.joint_kinds()),
+                "limits_complete": not missing, "missing_limits": missing,
+                "unbounded_positions": int(np.sum(~np.isfinite(lo) | ~np.isfinite(hi))),
+                "gravity_overload": self.gravity_overload()}
 
     def joint_kinds(self) -> list[str]:
         """Per velocity coordinate: 'revolute', 'prismatic' or 'continuous' (or the joint type)."""

@@ -160,3 +160,47 @@ def test_garbage_urdf(tmp_path: Path, text: str) -> None:
         Robot.from_urdf(path)
     assert info.value.field == "robot.urdf"
     assert "\n" not in str(info.value)
+
+
+# ----------------------------------------------------------------- reduced models, coordinates
+
+def test_default_locks_and_fixed_base():
+    panda = Robot.load("panda")
+    assert panda.nq == panda.nv == 7 and "panda_finger_joint1" not in panda.joint_names
+    so100 = Robot.load("so100")  # the loader's free flyer is not added; the gripper is locked
+    assert so100.nq == 5 and "root_joint" not in so100.joint_names
+    assert Robot.load("panda", locked_joints=[]).nq == 9
+
+
+def test_locking_an_unknown_joint_names_it():
+    with pytest.raises(ConfigError, match="robot.locked_joints.*no_such_joint"):
+        Robot.from_example_robot_data("ur5", locked_joints=["no_such_joint"])
+
+
+def test_reduced_model_keeps_the_dynamics_at_the_lock_pose():
+    """The reduced Panda's H(q) is the full model's H restricted to the arm joints, fingers at
+    the lock pose (an independent check of buildReducedModel through crba on the full model)."""
+    full, arm = Robot.load("panda", locked_joints=[]), Robot.load("panda")
+    rng = np.random.default_rng(0)
+    q_arm = arm.reference_pose() + 0.1 * rng.normal(size=7)
+    q_full = np.concatenate([q_arm, full.reference_pose()[7:]])
+    np.testing.assert_allclose(arm.mass_matrix(q_arm), full.mass_matrix(q_full)[:7, :7],
+                               atol=1e-10)
+
+
+def test_coordinates_and_configuration_are_inverse_for_continuous_joints():
+    kinova = Robot.load("kinova")
+    rng = np.random.default_rng(1)
+    theta = rng.uniform(-3, 3, kinova.nv)
+    np.testing.assert_allclose(kinova.coordinates(kinova.configuration(theta)), theta, atol=1e-12)
+    lo, hi = kinova.coordinate_limits()
+    kinds = kinova.joint_kinds()
+    assert [np.isinf(hi[i]) for i in range(6)] == [k == "continuous" for k in kinds]
+
+
+def test_reference_pose_is_inside_the_limits():
+    for name in ("panda", "z1", "xarm7", "talos_arm"):
+        robot = Robot.load(name)
+        theta = robot.coordinates(robot.reference_pose())
+        lo, hi = robot.coordinate_limits()
+        assert np.all(theta >= lo) and np.all(theta <= hi), name
