@@ -9,6 +9,7 @@ import pytest
 
 from npgmv_robotics.cli import main
 from npgmv_robotics.config import load_config
+from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.robot import Robot
 from npgmv_robotics.scenario import Setup
 
@@ -98,3 +99,11 @@ def test_robots_lists_sizes_after_locking(capsys):
     assert not rows["double_pendulum"]["limits_complete"]
     assert rows["ur5"]["limits_complete"]
     assert "UR5" in rows["ur3"]["note"] and rows["ur3"]["nv"] == 6
+
+
+def test_a_reference_leaving_the_position_limits_is_refused_naming_the_joint(tmp_path):
+    traj = tmp_path / "far.toml"
+    traj.write_text("waypoints = [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 3.5, 0.0, 0.0, 0.0]]\n"
+                    "max_velocity = 1.0\nmax_acceleration = 5.0\nmax_jerk = 50.0\n")
+    with pytest.raises(ConfigError, match="elbow_joint"):
+        Setup.from_config(load_config("arm", ["robot.model=ur5", f"trajectory.file={traj}"]))
