@@ -9,6 +9,7 @@ the control weighting is F_ck = -rho I (the paper's example uses rho = 1).
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from .errors import ConfigError
 from .estimation import SteadyStateKalmanFilter
@@ -71,6 +72,7 @@ class ArmNPGMVController:
     def reset(self) -> None:
         N, n = self.horizon, self.n
         self._past_u0 = np.zeros((self.delay, n))
+        self._zeros = np.zeros(n)
         self._started = False
         # weighted references r_p over the window, kept in a doubled ring so that the N+1 current
         # values are always one contiguous slice
@@ -104,19 +106,15 @@ class ArmNPGMVController:
         return self._rp_ring[head:head + N1]
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
-        delayed = self._past_u0[0] if self.delay else None
+        delayed = self._past_u0[0] if self.delay else self._zeros
         if not self._started:
             self._start(q_measured, preview)
             references = self._rp_ring[: self.horizon + 1]
         else:
             references = self._advance_references(preview.q[-1])
-        x_hat = self.filter.update(q_measured, np.zeros(self.n) if delayed is None else delayed)
-        U = self.law.future_controls(x_hat, references, self._past_u0)
-        tau = U[0]
-        # u0(t) the model believes was applied: through the torque limit the controller knows
-        G, w = self.law.last_affine
-        applied = tau if self.tau_limit is None else np.clip(tau, -self.tau_limit, self.tau_limit)
-        u0 = G @ applied + w
+        x_hat = self.filter.update(q_measured, delayed)
+        tau = self.law.control(x_hat, references, self._past_u0)
+        u0 = self._applied_u0(tau)
         if self.delay:
             self.filter.predict(delayed)
             self._past_u0[:-1] = self._past_u0[1:]
@@ -124,3 +122,16 @@ class ArmNPGMVController:
         else:
             self.filter.predict(u0)
         return tau
+
+    def _applied_u0(self, tau: np.ndarray) -> np.ndarray:
+        """u0(t) the model believes was applied: through the torque limit the controller knows."""
+        law = self.law
+        clipped = self.tau_limit is not None and np.any(np.abs(tau) > self.tau_limit)
+        if not clipped:
+            return law.last_U0[0]
+        applied = np.clip(tau, -self.tau_limit, self.tau_limit)
+        if law.last_inverse is not None and law.is_structured:
+            H, n = law.last_inverse
+            return scipy.linalg.solve(H, applied - n, assume_a="pos")
+        G, w = law.last_affine
+        return G @ applied + w

@@ -17,10 +17,12 @@ size m. The first block is applied (eq. 44). See docs/theory.md.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg import lapack
 
 from .errors import ConfigError
 from .estimation import KStepPredictor
@@ -28,11 +30,33 @@ from .linear import LinearSubsystem, as_matrix
 
 
 class PlantInput(Protocol):
-    """The nonlinear input subsystem W_1k: u -> u0, as an affine map at a given linear state."""
+    """The nonlinear input subsystem W_1k: u -> u0, as an affine map at a given linear state.
+
+    An input may also offer `inverse_affine_at(x_pred) -> (H, n)` with u = H u0 + n and H
+    symmetric positive definite (an arm: u0 = H^-1 (tau - n)); `NPGMV.control` then uses the
+    structured solve.
+    """
 
     def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G, w) such that u0 = G u + w at the linear state x_pred."""
         ...
+
+
+@dataclass(frozen=True)
+class _KroneckerStructure:
+    """Offline data of the structured solve: Y = Y_s (x) I_m, F_ck = -diag(d), d > 0.
+
+    T is I_m (x) Y_s, block-diagonal upper triangular, whose diagonal the online step shifts by
+    the eigenvalues mu_i: T + diag(mu) (x) I = the m triangular systems (Y_s + mu_i I) z_i = c_i.
+    """
+
+    T: np.ndarray            # (m(N+1), m(N+1)), written online on its diagonal only
+    T_diag: np.ndarray       # the diagonal of I (x) Y_s
+    diag_index: tuple        # np.diag_indices of T
+    sqrt_d: np.ndarray       # (m,)
+    inv_sqrt_d: np.ndarray   # (m,)
+    outer_sqrt_d: np.ndarray  # (m, m)
+    d: np.ndarray            # (m,)
 
 
 def relative_degree(linear: LinearSubsystem) -> int:
@@ -144,6 +168,69 @@ class NPGMV:
         self._Y_right = [self.Y[i * m:(i + 1) * m, (i + 1) * m:] for i in range(N + 1)]
         self.last_U0: np.ndarray | None = None
         self.last_affine: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_inverse: tuple[np.ndarray, np.ndarray] | None = None
+        self._kron = self._kronecker_structure()
+
+    def _kronecker_structure(self) -> _KroneckerStructure | None:
+        """Detect, once, the structure `control` exploits: identical decoupled channels
+        (Y = Y_s (x) I_m, true for one double integrator per joint with the same weighting),
+        a negative diagonal F_ck and an input with `inverse_affine_at`."""
+        m, N1 = self.n_inputs, self.horizon + 1
+        if self._Fc_callable or not hasattr(self.plant_input, "inverse_affine_at"):
+            return None
+        d = -np.diag(self.Fc)
+        if np.any(self.Fc - np.diag(np.diag(self.Fc))) or np.any(d <= 0):
+            return None
+        Ys = self.Y[::m, ::m]
+        if not np.allclose(self.Y, np.kron(Ys, np.eye(m)), rtol=0, atol=1e-12 * np.abs(Ys).max()):
+            return None
+        T = np.kron(np.eye(m), Ys)
+        index = np.diag_indices_from(T)
+        sqrt_d = np.sqrt(d)
+        return _KroneckerStructure(T=T, T_diag=T[index].copy(), diag_index=index, sqrt_d=sqrt_d,
+                                   inv_sqrt_d=1.0 / sqrt_d, outer_sqrt_d=np.outer(sqrt_d, sqrt_d),
+                                   d=d)
+
+    @property
+    def is_structured(self) -> bool:
+        """True when `control` uses the structured solve (see `_kronecker_structure`)."""
+        return self._kron is not None
+
+    def control(self, x_hat: np.ndarray, references: np.ndarray,
+                past_u0: np.ndarray | None = None) -> np.ndarray:
+        """u(t), the first block of the solution of condition (40) (eq. 44); equal to
+        `future_controls(...)[0]`, and cheaper when the design is structured.
+
+        Structured solve: with U = H U0 + n, F_ck = -diag(d) and Y = Y_s (x) I, condition (40) is
+        the Sylvester equation  D H X + X Y_s^T = C  for X = [u0(t), ..., u0(t+N)] (m x (N+1)),
+        D = diag(d). With D^1/2 H D^1/2 = Q diag(mu) Q^T (one symmetric eigendecomposition of
+        size m) and P = D^1/2 Q, row i of Z = P^-1 X solves the upper-triangular system
+        (Y_s + mu_i I) z_i = (P^-1 C)_i: together one triangular solve of size m(N+1). Then
+        u0(t) = P Z[:, 0] and u(t) = H u0(t) + n.
+        """
+        S = self._kron
+        if S is None:
+            return self.future_controls(x_hat, references, past_u0)[0]
+        N1 = self.horizon + 1
+        x_pred = self.predictor.predict(x_hat, past_u0) if self.delay else x_hat
+        b = self.P_CN @ references.ravel() - self.C_phi @ x_pred
+        H, n = self.plant_input.inverse_affine_at(x_pred)
+        self.last_inverse = (H, n)
+        # C_j = b_j - F_ck (n - u_bar) for every block j, since F_ck u = F_ck (H u0 + n - u_bar)
+        shift = S.d * (self.control_offset(x_pred) - n) if self.control_offset is not None \
+            else -S.d * n
+        mu, Q, info = lapack.dsyev(H * S.outer_sqrt_d)
+        if info:
+            raise np.linalg.LinAlgError("eigendecomposition of the weighted inertia failed")
+        Pinv = Q.T * S.inv_sqrt_d
+        rhs = Pinv @ (b.reshape(N1, -1).T + shift[:, None])
+        S.T[S.diag_index] = S.T_diag + np.repeat(mu, N1)
+        Z, info = lapack.dtrtrs(S.T, rhs.ravel())
+        if info:
+            raise np.linalg.LinAlgError("singular triangular system in the structured solve")
+        u0 = S.sqrt_d * (Q @ Z[::N1])
+        self.last_U0 = u0[None, :]
+        return H @ u0 + n
 
     # ------------------------------------------------------------------ online
     def weighted_error_term(self, x_pred: np.ndarray, references: np.ndarray) -> np.ndarray:

@@ -29,3 +29,9 @@ class ManipulatorInput:
         G = np.triu(Minv) + np.triu(Minv, 1).T
         nle = pin.nonLinearEffects(self._model, self._data, q, v)
         return G, -G @ nle
+
+    def inverse_affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(H, n) with tau = H u0 + n: eq. (47) itself, H = H(q) (CRBA, symmetrised) and
+        n = C(q, q_dot) q_dot + g(q)."""
+        q, v = self.robot.configuration(x_pred[self.q_slice]), x_pred[self.v_slice]
+        return self.robot.mass_matrix(q), self.robot.nle(q, v)

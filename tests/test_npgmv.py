@@ -164,3 +164,50 @@ def test_singular_weights_are_refused():
     sys2 = LinearSubsystem(np.eye(2), np.eye(2), np.ones((1, 2)), E=np.ones((1, 2)))
     with pytest.raises(ConfigError, match="singular"):
         NPGMV(sys2, horizon=2, lam=0.0)
+
+
+class RandomInertiaInput:
+    """A stand-in arm input: tau = H(x) u0 + n(x), H symmetric positive definite."""
+
+    def __init__(self, rng, m):
+        A = rng.normal(size=(m, m))
+        self.H0 = A @ A.T + m * np.eye(m)
+        self.n0 = rng.normal(size=m)
+
+    def inverse_affine_at(self, x):
+        return self.H0 * (1 + 0.2 * np.tanh(x[0])), self.n0 * np.cos(x[1])
+
+    def affine_at(self, x):
+        H, n = self.inverse_affine_at(x)
+        G = np.linalg.inv(H)
+        return G, -G @ n
+
+
+@pytest.mark.parametrize("N, delay", [(0, 0), (3, 2), (10, 0), (20, 5)])
+def test_structured_control_equals_the_block_back_substitution(N, delay):
+    """The Sylvester/eigen solve of `control` against the general block back-substitution."""
+    rng = np.random.default_rng(N + 10 * delay)
+    m, ts = 4, 0.002
+    arm = augment_weighting(double_integrator(m, ts, delay=delay),
+                            pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts))
+    offset = rng.normal(size=m)
+    ctrl = NPGMV(arm, horizon=N, lam=0.05, Fc=-np.diag(rng.uniform(0.2, 2.0, m)),
+                 plant_input=RandomInertiaInput(rng, m), control_offset=lambda x: offset * x[2])
+    assert ctrl.is_structured
+    x = rng.normal(size=arm.n_states)
+    R, past = 50 * rng.normal(size=(N + 1, m)), rng.normal(size=(delay, m))
+    U = ctrl.future_controls(x, R, past)
+    assert np.abs(ctrl.condition_residual(U, x, R, past)).max() < 1e-9 * np.abs(R).max() * 50
+    np.testing.assert_allclose(ctrl.control(x, R, past), U[0], rtol=1e-10,
+                               atol=1e-10 * np.abs(U[0]).max())
+
+
+def test_unstructured_designs_fall_back_to_the_general_solve():
+    rng = np.random.default_rng(5)
+    m, ts = 2, 0.002
+    arm = augment_weighting(double_integrator(m, ts), pd_weighting(np.diag([2000.0, 500.0]),
+                                                                   100 * np.eye(m), ts))
+    ctrl = NPGMV(arm, horizon=4, Fc=-np.eye(m), plant_input=RandomInertiaInput(rng, m))
+    assert not ctrl.is_structured  # different gains per joint: Y is not Y_s (x) I
+    x, R = rng.normal(size=arm.n_states), rng.normal(size=(5, m))
+    np.testing.assert_allclose(ctrl.control(x, R), ctrl.future_controls(x, R)[0])
