@@ -1,0 +1,355 @@
+"""The benchmark: NPGMV against PD, computed torque and a crocoddyl NMPC, side by side in one run.
+
+For each arm (panda with its fingers locked, ur5, the paper's two-link arm) and each horizon, every
+controller runs the same closed loop (`simulate.simulate`, same reference, same plant) and we
+record
+
+* the controller's step time (median and 99th percentile over the run's steps, Python call
+  included), in µs and as a ratio to one `pinocchio.aba` call on the same arm measured in the
+  same run (median of many timed calls at a random state), so the figures compare across
+  machines;
+* the tracking RMS error per joint (rad);
+* the closed-loop simulation's real-time factor (simulated time / wall time of the whole loop:
+  controller, saturation and the RK4 plant).
+
+The scenarios are the shipped ones: `paper-two-link` for the two-link arm, `arm` with
+`robot.model=panda` / `ur5` for the others (a ruckig reference from the reference pose, every
+joint moved 0.3 rad and back, in gravity), with the hold at the end extended so a full run has at
+least `MIN_STEPS` steps. The NMPC rows (1 FDDP iteration per step, and up to convergence) are
+there when crocoddyl is installed and passes the start-up check against pinocchio.aba on that
+arm (see nmpc.py); otherwise the report says why they were skipped.
+
+`run_bench()` returns a JSON-ready dict; `format_table()` renders it.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .config import load_config
+from .errors import ConfigError
+from .reference import Reference
+from .scenario import Setup, build_controller
+from .simulate import SimulationError, simulate
+
+__all__ = ["run_bench", "format_table", "time_aba", "lock_joints_if_present", "BENCH_ROBOTS",
+           "HORIZONS", "QUICK_HORIZONS", "MIN_STEPS", "QUICK_STEPS", "NMPC_CONVERGED_ITERATIONS"]
+
+HORIZONS = (1, 5, 10, 20)
+QUICK_HORIZONS = (1, 10)
+MIN_STEPS = 2000           # steps of a full run, at least (the reference's hold is extended)
+QUICK_STEPS = 400          # steps of a quick run (the reference is cut there)
+NMPC_CONVERGED_ITERATIONS = 50
+ABA_CALLS = 20000          # timed pinocchio.aba calls per arm (5000 quick)
+
+# bench name -> (shipped scenario, overrides, joints to lock if the loader left them free)
+BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {
+    "panda": ("arm", ("robot.model=panda",), ("panda_finger_joint1", "panda_finger_joint2")),
+    "ur5": ("arm", ("robot.model=ur5",), ()),
+    "two_link": ("paper-two-link", (), ()),
+}
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def lock_joints_if_present(robot, joints: Sequence[str]):
+    """`robot` with `joints` locked at their neutral value (pinocchio.buildReducedModel), for
+    those of them still in its model; `robot` itself when there are none (the loader already
+    locked them)."""
+    model = robot.model
+    ids = [model.getJointId(j) for j in joints if model.existJointName(j)]
+    if not ids:
+        return robot
+    reduced = pin.buildReducedModel(model, ids, pin.neutral(model))
+    pose = getattr(robot, "reference_pose", None)
+    if not callable(pose):
+        return type(robot)(reduced, name=robot.name)
+    dropped = set()
+    for j in ids:
+        joint = model.joints[j]
+        dropped.update(range(joint.idx_q, joint.idx_q + joint.nq))
+    keep = [i for i in range(model.nq) if i not in dropped]
+    return type(robot)(reduced, name=robot.name, reference_pose=np.asarray(pose())[keep])
+
+
+def time_aba(robot, calls: int = ABA_CALLS, seed: int = 0) -> float:
+    """Median wall time (s) of one pinocchio.aba call (Python call included) on `robot.model` at
+    a random state, over `calls` individually timed calls."""
+    model = robot.model
+    data = model.createData()
+    rng = np.random.default_rng(seed)
+    lo = np.clip(np.nan_to_num(model.lowerPositionLimit, nan=-np.pi), -np.pi, np.pi)
+    hi = np.clip(np.nan_to_num(model.upperPositionLimit, nan=np.pi), -np.pi, np.pi)
+    q = rng.uniform(lo, hi) if model.nq == model.nv else pin.randomConfiguration(model, lo, hi)
+    v, tau = rng.normal(size=model.nv), rng.normal(size=model.nv)
+    aba, clock = pin.aba, time.perf_counter
+    for _ in range(200):  # warm-up
+        aba(model, data, q, v, tau)
+    times = np.empty(calls)
+    for i in range(calls):
+        t0 = clock()
+        aba(model, data, q, v, tau)
+        times[i] = clock() - t0
+    return float(np.median(times))
+
+
+def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str]:
+    """The Setup of bench arm `name`, its reference at least `min_steps` long (the final hold
+    extended) and at most `max_steps` (cut), and a description of the scenario."""
+    scenario, overrides, locks = BENCH_ROBOTS[name]
+    config = load_config(scenario, list(overrides))
+    setup = Setup.from_config(config)
+    robot = lock_joints_if_present(setup.robot, locks)
+    if robot is not setup.robot:
+        setup = _rebuild(config, robot)
+    n = setup.reference.n_samples
+    if n < min_steps:
+        settle = config.get("trajectory.settle_s") + (min_steps - n) * setup.reference.ts
+        config = load_config(scenario, [*overrides, f"trajectory.settle_s={settle!r}"])
+        setup = _rebuild(config, setup.robot)
+    if max_steps is not None and setup.reference.n_samples > max_steps:
+        ref = setup.reference
+        setup = Setup(setup.config, setup.robot, Reference(ts=ref.ts, q=ref.q[:max_steps],
+                      v=ref.v[:max_steps], a=ref.a[:max_steps]), setup.plant)
+    text = scenario + "".join(f" --set {o}" for o in overrides)
+    return setup, text
+
+
+def _rebuild(config, robot) -> Setup:
+    from .scenario import load_reference, plant_options
+
+    return Setup(config, robot, load_reference(config, robot), plant_options(config, robot))
+
+
+def _nmpc_weights(name: str, robot) -> dict:
+    """The NMPC's weights: nmpc.py's defaults (tuned on paper-two-link) for the two-link arm; for
+    the others the control regularisation is scaled by diag H(q_ref)^-2, so it weights
+    accelerations as it does on the two-link arm (diag H there is about 1 to 6 kg m^2)."""
+    if name == "two_link":
+        return {}
+    from .nmpc import DEFAULT_WEIGHTS
+
+    q_ref = robot.reference_pose() if hasattr(robot, "reference_pose") else pin.neutral(robot.model)
+    h = np.diag(robot.mass_matrix(q_ref))
+    return {"u_weight": DEFAULT_WEIGHTS["u_weight"] / np.maximum(h, 1e-6) ** 2}
+
+
+def _machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count()
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):
+        load = None
+    return {"cpu": cpu, "cores": cores, "platform": platform.platform(),
+            "python": platform.python_version(), "load_average": load}
+
+
+def _versions() -> dict:
+    from .nmpc import crocoddyl_version
+
+    return {"numpy": np.__version__, "pinocchio": pin.__version__,
+            "crocoddyl": crocoddyl_version()}
+
+
+def _row(robot_name: str, label: str, controller: str, horizon, iterations, result,
+         aba_s: float, extra: dict | None = None) -> dict:
+    steps = np.asarray(result.step_time_s, float)
+    med, p99 = float(np.median(steps)), float(np.percentile(steps, 99))
+    err = np.asarray(result.q_ref, float) - np.asarray(result.q, float)
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    duration = len(steps) * result.ts
+    row = {
+        "robot": robot_name, "label": label, "controller": controller, "horizon": horizon,
+        "iterations": iterations, "n_steps": int(len(steps)),
+        "step_us_median": med * 1e6, "step_us_p99": p99 * 1e6,
+        "step_median_aba": med / aba_s, "step_p99_aba": p99 / aba_s,
+        "rms_error_rad": [float(x) for x in rms], "rms_error_max_rad": float(rms.max()),
+        "sim_wall_s": float(result.wall_s),
+        "real_time_factor": duration / result.wall_s if result.wall_s > 0 else None,
+        "error": None,
+    }
+    row.update(extra or {})
+    return row
+
+
+def _failed_row(robot_name, label, controller, horizon, iterations, message) -> dict:
+    return {"robot": robot_name, "label": label, "controller": controller, "horizon": horizon,
+            "iterations": iterations, "n_steps": 0, "step_us_median": None, "step_us_p99": None,
+            "step_median_aba": None, "step_p99_aba": None, "rms_error_rad": None,
+            "rms_error_max_rad": None, "sim_wall_s": None, "real_time_factor": None,
+            "error": message}
+
+
+def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None, *,
+              robots: Sequence[str] | None = None, horizons: Sequence[int] | None = None,
+              steps: int | None = None, nmpc: bool = True,
+              nmpc_converged_iterations: int = NMPC_CONVERGED_ITERATIONS,
+              aba_calls: int | None = None) -> dict:
+    """Run the benchmark and return its report (a dict of plain Python values, JSON-ready).
+
+    quick: horizons QUICK_HORIZONS, runs cut to QUICK_STEPS steps, fewer aba calls timed (a
+    smoke run); otherwise HORIZONS and runs of at least MIN_STEPS steps. `robots` (names of
+    BENCH_ROBOTS), `horizons` and `steps` (runs cut to that many steps) override those choices;
+    nmpc=False leaves the NMPC rows out. `progress` receives one line per stage.
+
+    Keys: quick, ts, horizons, machine, versions, robots (name -> nq, nv, aba_us, n_steps,
+    duration_s, scenario), nmpc (included, skipped: robot -> reason, converged_max_iterations),
+    rows (one per run: robot, label, controller, horizon, iterations, n_steps, step_us_median,
+    step_us_p99, step_median_aba, step_p99_aba, rms_error_rad, rms_error_max_rad, sim_wall_s,
+    real_time_factor, error, and for NMPC mean_iterations), wall_s.
+    """
+    say = progress or (lambda _msg: None)
+    wall0 = time.perf_counter()
+    names = list(BENCH_ROBOTS) if robots is None else list(robots)
+    for name in names:
+        if name not in BENCH_ROBOTS:
+            raise ConfigError("bench.robots", f"unknown robot {name!r}; known: "
+                              f"{', '.join(BENCH_ROBOTS)}")
+    horizons = list(QUICK_HORIZONS if quick else HORIZONS) if horizons is None else list(horizons)
+    if not horizons or any((not isinstance(h, (int, np.integer))) or h < 1 for h in horizons):
+        raise ConfigError("bench.horizons", f"must be integers >= 1, got {horizons!r}")
+    max_steps = steps if steps is not None else (QUICK_STEPS if quick else None)
+    min_steps = 0 if max_steps is not None else MIN_STEPS
+    aba_calls = aba_calls or (5000 if quick else ABA_CALLS)
+    report: dict = {"quick": bool(quick), "ts": None, "horizons": horizons,
+                    "machine": _machine(), "versions": _versions(), "robots": {},
+                    "nmpc": {"included": False, "skipped": {},
+                             "converged_max_iterations": int(nmpc_converged_iterations)},
+                    "rows": [], "wall_s": None}
+    nmpc_module = None
+    if nmpc:
+        from . import nmpc as nmpc_module
+    else:
+        report["nmpc"]["skipped"] = {n: "not requested" for n in names}
+
+    for name in names:
+        setup, scenario_text = _setup(name, min_steps, max_steps)
+        robot, ref, plant, config = setup.robot, setup.reference, setup.plant, setup.config
+        ts = ref.ts
+        report["ts"] = ts
+        say(f"{name}: timing pinocchio.aba ({aba_calls} calls)")
+        aba_s = time_aba(robot, aba_calls)
+        report["robots"][name] = {"nq": robot.nq, "nv": robot.nv, "aba_us": aba_s * 1e6,
+                                  "n_steps": ref.n_samples, "duration_s": ref.n_samples * ts,
+                                  "scenario": scenario_text}
+        say(f"{name}: nv = {robot.nv}, {ref.n_samples} steps, aba {aba_s * 1e6:.2f} us")
+
+        runs: list[tuple[str, str, int | None, int | None, Callable[[], object]]] = [
+            ("PD", "pd", None, None, lambda: build_controller(config, robot, "pd")),
+            ("computed torque", "computed_torque", None, None,
+             lambda: build_controller(config, robot, "computed_torque")),
+        ]
+        for N in horizons:
+            runs.append((f"NPGMV N={N}", "npgmv", N, None,
+                         lambda N=N: build_controller(config, robot, "npgmv", N)))
+        nmpc_ok = False
+        if nmpc_module is not None:
+            try:
+                nmpc_module.check_crocoddyl(robot)
+                nmpc_ok = True
+            except ConfigError as exc:
+                report["nmpc"]["skipped"][name] = exc.message
+                say(f"{name}: NMPC rows skipped: {exc.message}")
+        if nmpc_ok:
+            report["nmpc"]["included"] = True
+            weights = _nmpc_weights(name, robot)
+            for N in horizons:
+                for iters in (1, int(nmpc_converged_iterations)):
+                    label = f"NMPC N={N} " + ("1 it" if iters == 1 else f"<={iters} it")
+                    runs.append((label, "nmpc", N, iters, lambda N=N, iters=iters:
+                                 nmpc_module.CrocoddylNMPC(robot, ts, N, iters, check=False,
+                                                           **weights)))
+        for i, (label, kind, N, iters, make) in enumerate(runs):
+            say(f"{name}: [{i + 1}/{len(runs)}] {label}")
+            try:
+                controller = make()
+                result = simulate(robot, controller, ref, plant)
+            except Exception as exc:  # one failed run is a row of the report, not the end
+                message = _one_line(exc)
+                if not isinstance(exc, (ConfigError, SimulationError)):
+                    message = f"{type(exc).__name__}: {message}"
+                report["rows"].append(_failed_row(name, label, kind, N, iters, message))
+                say(f"{name}: {label} failed: {message}")
+                continue
+            extra = None
+            if kind == "nmpc":
+                extra = {"mean_iterations": float(np.mean(controller.iterations))}
+            row = _row(name, label, kind, N, iters, result, aba_s, extra)
+            report["rows"].append(row)
+            say(f"{name}: {label}: step {row['step_us_median']:.1f} us median "
+                f"({row['step_median_aba']:.1f} aba), RMS max {row['rms_error_max_rad']:.2e} rad, "
+                f"RTF {row['real_time_factor']:.1f}")
+    report["wall_s"] = time.perf_counter() - wall0
+    report["machine"]["load_average_end"] = _machine()["load_average"]
+    return report
+
+
+def _fmt(value, spec: str, missing: str = "-") -> str:
+    return missing if value is None else format(value, spec)
+
+
+def format_table(report: dict) -> str:
+    """The report as a text table (one line per run), with the machine, the aba times and the
+    skipped NMPC rows."""
+    m, v = report["machine"], report["versions"]
+    lines = [
+        f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; numpy {v['numpy']}, "
+        f"pinocchio {v['pinocchio']}, crocoddyl {v['crocoddyl'] or 'not installed'}",
+        f"load average (1, 5, 15 min) at start {m.get('load_average')}, at end "
+        f"{m.get('load_average_end')}: other work on the machine inflates the times",
+        f"Ts = {_fmt(report['ts'], 'g')} s; " + ("quick run; " if report["quick"] else "")
+        + "times: controller step (Python call included), also as multiples of one "
+          "pinocchio.aba call on the same arm; RTF: simulated time / wall time of the loop",
+    ]
+    for name, r in report["robots"].items():
+        lines.append(f"{name}: nv = {r['nv']}, {r['n_steps']} steps ({r['duration_s']:.2f} s), "
+                     f"aba {r['aba_us']:.2f} us; scenario {r['scenario']}")
+    header = (f"{'robot':<9} {'controller':<24} {'step med us':>11} {'p99 us':>9} "
+              f"{'med/aba':>8} {'p99/aba':>8} {'RMS max rad':>11} {'RTF':>7}  RMS per joint [rad]")
+    lines += ["", header, "-" * len(header)]
+    for row in report["rows"]:
+        if row["error"]:
+            lines.append(f"{row['robot']:<9} {row['label']:<24} failed: {row['error']}")
+            continue
+        label = row["label"]
+        if row.get("mean_iterations") is not None and row["iterations"] != 1:
+            label = f"{label} ({row['mean_iterations']:.1f})"
+        rms = " ".join(f"{x:.1e}" for x in row["rms_error_rad"])
+        lines.append(
+            f"{row['robot']:<9} {label:<24} {row['step_us_median']:11.1f} "
+            f"{row['step_us_p99']:9.1f} {row['step_median_aba']:8.1f} {row['step_p99_aba']:8.1f} "
+            f"{row['rms_error_max_rad']:11.2e} {_fmt(row['real_time_factor'], '7.1f')}  {rms}")
+    skipped = report["nmpc"]["skipped"]
+    if skipped:
+        lines.append("")
+        reasons = set(skipped.values())
+        if len(reasons) == 1 and len(skipped) == len(report["robots"]):
+            lines.append(f"NMPC rows skipped: {reasons.pop()}")
+        else:
+            for name, reason in skipped.items():
+                lines.append(f"NMPC rows skipped for {name}: {reason}")
+    if report["nmpc"]["included"]:
+        lines.append(f"NMPC '<=K it': FDDP up to K iterations per step (to convergence); the mean "
+                     "iterations taken in parentheses")
+    lines.append(f"bench wall time {report['wall_s']:.1f} s")
+    return "\n".join(lines)

@@ -1,0 +1,113 @@
+"""The benchmark: a tiny run's report (structure, ratios to pinocchio.aba), its table, and the
+helpers (finger locking, aba timing)."""
+
+import json
+import math
+
+import example_robot_data
+import numpy as np
+import pytest
+
+from npgmv_robotics import bench
+from npgmv_robotics.nmpc import crocoddyl_version
+from npgmv_robotics.robot import Robot
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    messages = []
+    report = bench.run_bench(robots=["two_link"], horizons=[2], steps=60, aba_calls=500,
+                             progress=messages.append)
+    return report, messages
+
+
+def test_report_structure(tiny):
+    report, messages = tiny
+    assert set(report) >= {"quick", "ts", "horizons", "machine", "versions", "robots", "nmpc",
+                           "rows", "wall_s"}
+    assert report["horizons"] == [2] and report["ts"] == 0.002
+    robot = report["robots"]["two_link"]
+    assert robot["nv"] == 2 and robot["n_steps"] == 60 and robot["aba_us"] > 0
+    kinds = [(r["controller"], r["horizon"], r["iterations"]) for r in report["rows"]]
+    assert kinds[:3] == [("pd", None, None), ("computed_torque", None, None), ("npgmv", 2, None)]
+    if report["nmpc"]["included"]:
+        assert kinds[3:] == [("nmpc", 2, 1), ("nmpc", 2, bench.NMPC_CONVERGED_ITERATIONS)]
+        assert all(r["mean_iterations"] >= 1 for r in report["rows"][3:])
+    else:
+        assert len(kinds) == 3
+        reason = report["nmpc"]["skipped"]["two_link"]
+        if crocoddyl_version() is None:
+            assert "crocoddyl is not importable" in reason
+    assert messages and any("NPGMV N=2" in m for m in messages)
+    json.dumps(report, allow_nan=False)  # plain, strict JSON
+
+
+def test_times_are_positive_and_ratios_to_aba(tiny):
+    report, _ = tiny
+    aba_us = report["robots"]["two_link"]["aba_us"]
+    for row in report["rows"]:
+        assert row["error"] is None, row
+        assert row["n_steps"] == 60
+        for key in ("step_us_median", "step_us_p99", "step_median_aba", "step_p99_aba",
+                    "real_time_factor"):
+            assert math.isfinite(row[key]) and row[key] > 0, (row["label"], key)
+        assert row["step_us_p99"] >= row["step_us_median"]
+        assert row["step_median_aba"] == pytest.approx(row["step_us_median"] / aba_us, rel=1e-12)
+        assert row["step_p99_aba"] == pytest.approx(row["step_us_p99"] / aba_us, rel=1e-12)
+        assert len(row["rms_error_rad"]) == 2
+        assert all(math.isfinite(x) and x >= 0 for x in row["rms_error_rad"])
+        assert row["rms_error_max_rad"] == max(row["rms_error_rad"])
+
+
+def test_table(tiny):
+    report, _ = tiny
+    table = bench.format_table(report)
+    assert "pinocchio" in table and "two_link: nv = 2" in table
+    assert "computed torque" in table and "NPGMV N=2" in table
+    if not report["nmpc"]["included"]:
+        assert "NMPC rows skipped" in table
+
+
+def test_table_says_why_nmpc_rows_were_skipped(tiny):
+    report, _ = tiny
+    report = json.loads(json.dumps(report))
+    report["nmpc"] = {"included": False, "skipped": {"two_link": "crocoddyl is not importable"},
+                      "converged_max_iterations": 50}
+    report["rows"] = [r for r in report["rows"] if r["controller"] != "nmpc"]
+    assert "NMPC rows skipped: crocoddyl is not importable" in bench.format_table(report)
+
+
+def test_quick_settings():
+    report = bench.run_bench(quick=True, robots=["two_link"], nmpc=False, aba_calls=200)
+    assert report["quick"] and report["horizons"] == list(bench.QUICK_HORIZONS)
+    assert report["robots"]["two_link"]["n_steps"] == bench.QUICK_STEPS
+    assert [r["horizon"] for r in report["rows"]] == [None, None, *bench.QUICK_HORIZONS]
+    assert report["nmpc"]["skipped"] == {"two_link": "not requested"}
+
+
+def test_bad_arguments():
+    from npgmv_robotics.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown robot"):
+        bench.run_bench(robots=["r2d2"])
+    with pytest.raises(ConfigError, match="horizons"):
+        bench.run_bench(robots=["two_link"], horizons=[0])
+
+
+def test_lock_joints_if_present():
+    model = example_robot_data.load("panda").model
+    free = Robot(model, name="panda")
+    assert free.nq == 9
+    locked = bench.lock_joints_if_present(free, bench.BENCH_ROBOTS["panda"][2])
+    assert locked.nq == locked.nv == 7
+    assert locked.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
+    # nothing to lock: the same robot back
+    assert bench.lock_joints_if_present(locked, bench.BENCH_ROBOTS["panda"][2]) is locked
+
+
+def test_time_aba():
+    robot = Robot.from_urdf(bench.__file__.rsplit("/npgmv_robotics/", 1)[0]
+                            + "/urdf/two_link_planar.urdf")
+    t = bench.time_aba(robot, calls=300)
+    assert 0 < t < 1e-3
+    assert np.isfinite(t)
