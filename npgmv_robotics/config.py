@@ -143,7 +143,7 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     "plant": {
         "tau_limit": (per_joint(positive), None),
         "delay": (count(0), 0),
-        "substeps": (count(1), 4),
+        "substeps": (count(1), 2),
         "meas_noise_std": (non_negative, 0.0),
         "seed": (count(0), 0),
     },

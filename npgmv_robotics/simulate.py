@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from .errors import ConfigError
 from .interfaces import Controller, Preview
@@ -58,17 +59,20 @@ class SimulationResult:
 
 
 def rk4_step(robot, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float):
-    """One RK4 step of q_dot = v, v_dot = aba(q, v, tau), positions through pinocchio.integrate."""
-    fd, integ = robot.forward_dynamics, robot.integrate
-    a1 = fd(q, v, tau)
-    q2, v2 = integ(q, 0.5 * h * v), v + 0.5 * h * a1
-    a2 = fd(q2, v2, tau)
-    q3, v3 = integ(q, 0.5 * h * v2), v + 0.5 * h * a2
-    a3 = fd(q3, v3, tau)
-    q4, v4 = integ(q, h * v3), v + h * a3
-    a4 = fd(q4, v4, tau)
-    q_next = integ(q, (h / 6.0) * (v + 2 * v2 + 2 * v3 + v4))
-    return q_next, v + (h / 6.0) * (a1 + 2 * a2 + 2 * a3 + a4)
+    """One RK4 step of q_dot = v, v_dot = aba(q, v, tau), positions through pinocchio.integrate
+    (plain addition for an arm of revolute and prismatic joints)."""
+    model, data, aba = robot.model, robot.data, pin.aba
+    integ = (lambda q0, dq: q0 + dq) if robot.is_euclidean else robot.integrate
+    half = 0.5 * h
+    a1 = aba(model, data, q, v, tau)
+    v2 = v + half * a1
+    a2 = aba(model, data, integ(q, half * v), v2, tau)
+    v3 = v + half * a2
+    a3 = aba(model, data, integ(q, half * v2), v3, tau)
+    v4 = v + h * a3
+    a4 = aba(model, data, integ(q, h * v3), v4, tau)
+    sixth = h / 6.0
+    return integ(q, sixth * (v + 2.0 * (v2 + v3) + v4)), v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
 
 
 def simulate(robot, controller: Controller, reference: Reference, plant: PlantOptions,
