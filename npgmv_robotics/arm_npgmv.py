@@ -20,9 +20,12 @@ from .plant_input import ManipulatorInput
 
 
 def arm_linear_model(n_joints: int, ts: float, Pc: Weighting, delay: int = 0,
-                     accel_noise_std: float = 1.0) -> LinearSubsystem:
-    """The arm's weighted linear subsystem (eq. 5): state [q, q_dot, w], w the state of P_c."""
-    return augment_weighting(double_integrator(n_joints, ts, delay, accel_noise_std), Pc)
+                     accel_noise_std: float = 1.0, disturbance_std: float = 0.0
+                     ) -> LinearSubsystem:
+    """The arm's weighted linear subsystem (eq. 5): state [q, q_dot, (d), w], w the state of P_c
+    and d the input disturbance when disturbance_std > 0."""
+    return augment_weighting(double_integrator(n_joints, ts, delay, accel_noise_std,
+                                               disturbance_std), Pc)
 
 
 class ArmNPGMVController:
@@ -38,6 +41,10 @@ class ArmNPGMVController:
     gravity_offset: weight tau - g(q) rather than tau (F_ck(u) = -rho S^-1 (u - g(q)) at the
         predicted state), so an arm in gravity holds its pose without a steady offset; it changes
         nothing where g = 0 (the paper's horizontal arm).
+    disturbance_std: > 0 adds the input-disturbance model (integrated white noise on u0, rad/s^2
+        per sample) that the Kalman filter estimates: offset-free tracking under model error. The
+        weighting then leaves the torque that holds the arm against gravity and the estimated
+        disturbance unpenalised.
     """
 
     name = "npgmv"
@@ -46,7 +53,8 @@ class ArmNPGMVController:
                  rho: float = 1.0, lam: float = 0.0, delay: int = 0,
                  meas_noise_std: float = 1e-5, accel_noise_std: float = 10.0,
                  tau_limit: np.ndarray | None = None, Pc: Weighting | None = None,
-                 torque_scale: np.ndarray | None = None, gravity_offset: bool = True) -> None:
+                 torque_scale: np.ndarray | None = None, gravity_offset: bool = True,
+                 disturbance_std: float = 0.0) -> None:
         n = robot.nv
         if not np.isfinite(rho) or rho <= 0:
             raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
@@ -55,7 +63,8 @@ class ArmNPGMVController:
         if self.Pc.Dw.shape != (n, n):
             raise ConfigError("weighting.D", f"must be {n} x {n} (one weighted error per joint), "
                               f"got {self.Pc.Dw.shape}")
-        self.linear = arm_linear_model(n, ts, self.Pc, delay, accel_noise_std)
+        self.linear = arm_linear_model(n, ts, self.Pc, delay, accel_noise_std, disturbance_std)
+        self._d_slice = slice(2 * n, 3 * n) if disturbance_std else None
         S = np.eye(n) if torque_scale is None else np.asarray(torque_scale, float)
         self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.diag(1.0 / np.diag(S)),
                          plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n)),
@@ -67,7 +76,12 @@ class ArmNPGMVController:
         self.reset()
 
     def _gravity(self, x_pred: np.ndarray) -> np.ndarray:
-        return self.robot.gravity(self.robot.configuration(x_pred[: self.n]))
+        """The torque that holds the arm still at the predicted state: g(q), less H(q) d where the
+        model estimates an input disturbance d."""
+        q = self.robot.configuration(x_pred[: self.n])
+        if self._d_slice is None:
+            return self.robot.gravity(q)
+        return self.robot.gravity(q) - self.robot.mass_matrix(q) @ x_pred[self._d_slice]
 
     def reset(self) -> None:
         N, n = self.horizon, self.n
@@ -82,7 +96,9 @@ class ArmNPGMVController:
 
     def _start(self, q0: np.ndarray, preview: Preview) -> None:
         n = self.n
-        self.filter.reset(np.concatenate([q0, np.zeros(n), self.Pc.rest_state(q0)]))
+        rest = np.zeros(self.linear.n_states - self.Pc.n_states)
+        rest[:n] = q0
+        self.filter.reset(np.concatenate([rest, self.Pc.rest_state(q0)]))
         window = preview.q
         self._w_ref = self.Pc.rest_state(window[0])
         rp = self.Pc.filter(window, self._w_ref)

@@ -146,12 +146,19 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "substeps": (count(1), 2),
         "meas_noise_std": (non_negative, 0.0),
         "seed": (count(0), 0),
+        # model error, in the simulated plant only
+        "payload_kg": (non_negative, 0.0),
+        "payload_offset_m": (vector3, [0.0, 0.0, 0.0]),
+        "mass_scale": (positive, 1.0),
+        "viscous_friction": (per_joint(non_negative), 0.0),
+        "coulomb_friction": (per_joint(non_negative), 0.0),
     },
     # P_c in state-space form (replaces the PD weighting built from kp, kd): w(t+1) = A w + B y,
     # y_p = C w + D y; A, B, C may be omitted for a static weighting y_p = D y
     "weighting": {"A": (matrix, None), "B": (matrix, None), "C": (matrix, None),
                   "D": (matrix, None)},
-    "estimator": {"meas_noise_std": (positive, 1e-5), "accel_noise_std": (positive, 10.0)},
+    "estimator": {"meas_noise_std": (positive, 1e-5), "accel_noise_std": (positive, 10.0),
+                  "disturbance_std": (non_negative, 0.0)},
 }
 
 

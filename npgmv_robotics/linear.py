@@ -155,13 +155,18 @@ def pd_weighting(Kp, Kd, ts: float) -> Weighting:
     return Weighting(Aw=np.zeros((n, n)), Bw=np.eye(n), Cw=-Kd / ts, Dw=Kp + Kd / ts)
 
 
-def double_integrator(n_joints: int, ts: float, delay: int = 0,
-                      accel_noise_std: float = 1.0) -> LinearSubsystem:
+def double_integrator(n_joints: int, ts: float, delay: int = 0, accel_noise_std: float = 1.0,
+                      disturbance_std: float = 0.0) -> LinearSubsystem:
     """One zero-order-hold double integrator per joint: the arm's linear part with u0 = q_ddot.
 
     State x = [q (n), v (n)]; x(t+1) = [[I, Ts I], [0, I]] x(t) + [Ts^2/2 I; Ts I] u0(t-k);
     y = q. D models white acceleration noise of the given standard deviation (rad/s^2), which
     the Kalman filter uses as process noise.
+
+    With disturbance_std > 0 the state gains an input disturbance d (n), integrated white noise
+    on u0 through D: x = [q, v, d], the joints accelerate by u0(t-k) + d(t), and
+    d(t+1) = d(t) + disturbance_std xi_d(t). The Kalman filter then estimates d, and the
+    predictions carry it: tracking becomes offset-free against model error.
     """
     if not ts > 0 or not np.isfinite(ts):
         raise ConfigError("controller.ts", f"sample time must be > 0 s, got {ts!r}")
@@ -169,7 +174,12 @@ def double_integrator(n_joints: int, ts: float, delay: int = 0,
     A = np.block([[eye, ts * eye], [zero, eye]])
     B = np.vstack([0.5 * ts**2 * eye, ts * eye])
     C = np.hstack([eye, zero])
-    return LinearSubsystem(A, B, C, D=accel_noise_std * B, delay=delay)
+    if not disturbance_std:
+        return LinearSubsystem(A, B, C, D=accel_noise_std * B, delay=delay)
+    A = np.block([[A, B], [np.zeros((n, 2 * n)), eye]])
+    D = np.block([[accel_noise_std * B, np.zeros((2 * n, n))],
+                  [zero, disturbance_std * eye]])
+    return LinearSubsystem(A, np.vstack([B, zero]), np.hstack([C, zero]), D=D, delay=delay)
 
 
 def augment_weighting(plant: LinearSubsystem, Pc: Weighting) -> LinearSubsystem:

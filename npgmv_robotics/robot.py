@@ -399,6 +399,27 @@ class Robot:
             names.extend([self.model.names[j]] * joint.nv)
         return names
 
+    def with_model_error(self, payload_kg: float = 0.0, payload_offset: np.ndarray | None = None,
+                         mass_scale: float = 1.0) -> Robot:
+        """A copy whose dynamics differ: every link's mass and inertia scaled by `mass_scale`,
+        and a point mass `payload_kg` at `payload_offset` (m) in the frame of the last joint."""
+        model = pin.Model(self.model)
+        for j in range(1, model.njoints):
+            inertia = model.inertias[j]
+            model.inertias[j] = pin.Inertia(mass_scale * inertia.mass, inertia.lever,
+                                            mass_scale * inertia.inertia)
+        if payload_kg:
+            offset = np.zeros(3) if payload_offset is None else np.asarray(payload_offset, float)
+            last = model.njoints - 1
+            model.inertias[last] = model.inertias[last] + pin.Inertia(
+                payload_kg, offset, 1e-6 * payload_kg * np.eye(3))
+        return Robot(model, name=f"{self.name} (model error)", urdf_path=self.urdf_path,
+                     package_dirs=self.package_dirs, reference_pose=self._reference_pose,
+                     locked_joints=self.locked_joints, geometry_loader=self._load_geometry_pair)
+
+    def _load_geometry_pair(self):
+        return self.visual_model, self.collision_model
+
     def set_gravity(self, gravity: np.ndarray) -> None:
         """Set the gravity vector (m/s^2, world frame) used by every dynamics call."""
         self.model.gravity = pin.Motion(np.asarray(gravity, float), np.zeros(3))

@@ -105,14 +105,30 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
         robot, ts, Kp, Kd, c["horizon"] if horizon is None else horizon, rho=c["rho"],
         torque_scale=S, gravity_offset=c["gravity_offset"],
         lam=c["lam"], delay=c["delay"], meas_noise_std=est["meas_noise_std"],
-        accel_noise_std=est["accel_noise_std"], tau_limit=torque_limit(config, robot), Pc=Pc)
+        accel_noise_std=est["accel_noise_std"], tau_limit=torque_limit(config, robot), Pc=Pc,
+        disturbance_std=est["disturbance_std"])
 
 
 def plant_options(config: Config, robot: Robot) -> PlantOptions:
     p = config.sections["plant"]
     return PlantOptions(tau_limit=torque_limit(config, robot), actuation_delay=p["delay"],
                         substeps=p["substeps"], meas_noise_std=p["meas_noise_std"],
-                        seed=p["seed"])
+                        seed=p["seed"],
+                        viscous_friction=per_joint_vector(config, "plant.viscous_friction",
+                                                          robot.nv),
+                        coulomb_friction=per_joint_vector(config, "plant.coulomb_friction",
+                                                          robot.nv))
+
+
+def plant_robot(config: Config, robot: Robot) -> Robot:
+    """The simulated arm: the controller's model, or a copy with the plant.* model errors (a
+    payload on the last link, masses and inertias scaled); the controllers never see it."""
+    p = config.sections["plant"]
+    if not p["payload_kg"] and p["mass_scale"] == 1.0:
+        return robot
+    return robot.with_model_error(payload_kg=p["payload_kg"],
+                                  payload_offset=np.array(p["payload_offset_m"]),
+                                  mass_scale=p["mass_scale"])
 
 
 @dataclass
@@ -120,16 +136,23 @@ class Setup:
     """Everything a run needs, built once (a compare reuses it for every controller)."""
 
     config: Config
-    robot: Robot
+    robot: Robot        # the model the controllers use
     reference: Reference
     plant: PlantOptions
+    plant_robot: Robot | None = None  # the simulated arm (None: `robot`; differs under plant.*)
+
+    def __post_init__(self) -> None:
+        if self.plant_robot is None:
+            self.plant_robot = self.robot
 
     @classmethod
     def from_config(cls, config: Config) -> Setup:
         robot = load_robot(config)
-        return cls(config, robot, load_reference(config, robot), plant_options(config, robot))
+        return cls(config, robot, load_reference(config, robot), plant_options(config, robot),
+                   plant_robot(config, robot))
 
     def run(self, kind: str | None = None, horizon: int | None = None,
             progress=None) -> SimulationResult:
         controller = build_controller(self.config, self.robot, kind, horizon)
-        return simulate(self.robot, controller, self.reference, self.plant, progress=progress)
+        return simulate(self.plant_robot, controller, self.reference, self.plant,
+                        progress=progress)

@@ -30,7 +30,8 @@ class PlantOptions:
 
     tau_limit: (nv,) symmetric torque saturation (N·m or N); actuation_delay: samples between a
     command and its effect; substeps: RK4 steps per Ts; meas_noise_std: white noise on the
-    measured q (rad); seed: of that noise.
+    measured q (rad); seed: of that noise; viscous_friction (N·m·s/rad) and coulomb_friction
+    (N·m) per joint: the joint torque is tau - b v - c tanh(v / 1e-3).
     """
 
     tau_limit: np.ndarray
@@ -38,6 +39,8 @@ class PlantOptions:
     substeps: int = 4
     meas_noise_std: float = 0.0
     seed: int = 0
+    viscous_friction: np.ndarray | float = 0.0
+    coulomb_friction: np.ndarray | float = 0.0
 
 
 @dataclass(frozen=True)
@@ -58,10 +61,20 @@ class SimulationResult:
     wall_s: float
 
 
-def rk4_step(robot, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float):
-    """One RK4 step of q_dot = v, v_dot = aba(q, v, tau), positions through pinocchio.integrate
-    (plain addition for an arm of revolute and prismatic joints)."""
-    model, data, aba = robot.model, robot.data, pin.aba
+COULOMB_SMOOTHING = 1e-3  # rad/s: Coulomb friction as c tanh(v / this), smooth for RK4
+
+
+def rk4_step(robot, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
+             viscous: np.ndarray | float = 0.0, coulomb: np.ndarray | float = 0.0):
+    """One RK4 step of q_dot = v, v_dot = aba(q, v, tau - friction(v)), positions through
+    pinocchio.integrate (plain addition for an arm of revolute and prismatic joints)."""
+    model, data = robot.model, robot.data
+    if np.any(viscous) or np.any(coulomb):
+        def aba(model, data, q, v, tau):
+            return pin.aba(model, data, q, v,
+                           tau - viscous * v - coulomb * np.tanh(v / COULOMB_SMOOTHING))
+    else:
+        aba = pin.aba
     integ = (lambda q0, dq: q0 + dq) if robot.is_euclidean else robot.integrate
     half = 0.5 * h
     a1 = aba(model, data, q, v, tau)
@@ -119,7 +132,7 @@ def simulate(robot, controller: Controller, reference: Reference, plant: PlantOp
         out_q[i], out_v[i], out_tau[i], out_cmd[i] = theta, v, tau, tau_cmd
         q_start = q
         for _ in range(plant.substeps):
-            q, v = rk4_step(robot, q, v, tau, h)
+            q, v = rk4_step(robot, q, v, tau, h, plant.viscous_friction, plant.coulomb_friction)
         theta = q if robot.is_euclidean else theta + robot.difference(q_start, q)
         if progress is not None:
             progress(i + 1, T)
