@@ -39,6 +39,7 @@ from .scenario import Setup, build_controller
 from .simulate import SimulationError, simulate
 
 __all__ = ["run_bench", "format_table", "time_aba", "lock_joints_if_present", "BENCH_ROBOTS",
+           "TUNED_OVERRIDES",
            "HORIZONS", "QUICK_HORIZONS", "MIN_STEPS", "QUICK_STEPS", "NMPC_CONVERGED_ITERATIONS"]
 
 HORIZONS = (1, 5, 10, 20)
@@ -54,6 +55,14 @@ BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {
     "ur5": ("arm", ("robot.model=ur5",), ()),
     "two_link": ("paper-two-link", (), ()),
 }
+
+
+# NPGMV tuned for tracking by the paper's procedure: from the PD-based weighting, lower rho,
+# choose N; the weighting's proportional gain is raised too (its zero K_D/(K_P Ts + K_D) sets how
+# fast residual errors die out once rho is small), and the input-disturbance model is on. The
+# same settings ship as the scenarios paper-two-link-tuned and panda-tuned.
+TUNED_OVERRIDES: tuple[str, ...] = ("controller.kp=50000.0", "controller.rho=0.001",
+                                    "estimator.disturbance_std=10.0")
 
 
 def _one_line(exc: BaseException) -> str:
@@ -121,6 +130,13 @@ def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str
                       v=ref.v[:max_steps], a=ref.a[:max_steps]), setup.plant)
     text = scenario + "".join(f" --set {o}" for o in overrides)
     return setup, text
+
+
+def _tuned_config(name: str, config):
+    """The bench config of arm `name` with TUNED_OVERRIDES on top (same reference and plant)."""
+    scenario, overrides, _ = BENCH_ROBOTS[name]
+    settle = f"trajectory.settle_s={config.get('trajectory.settle_s')!r}"
+    return load_config(scenario, [*overrides, settle, *TUNED_OVERRIDES])
 
 
 def _rebuild(config, robot) -> Setup:
@@ -262,6 +278,10 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
         for N in horizons:
             runs.append((f"NPGMV N={N}", "npgmv", N, None,
                          lambda N=N: build_controller(config, robot, "npgmv", N)))
+        tuned = _tuned_config(name, config)
+        for N in horizons:
+            runs.append((f"NPGMV tuned N={N}", "npgmv_tuned", N, None,
+                         lambda N=N: build_controller(tuned, robot, "npgmv", N)))
         nmpc_ok = False
         if nmpc_module is not None:
             try:

@@ -35,6 +35,11 @@ def _parser() -> argparse.ArgumentParser:
     common(compare)
     compare.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 5, 10, 20],
                          metavar="N", help="prediction horizons N (default: 0 1 5 10 20)")
+    bench = sub.add_parser("bench", help="step time and tracking against PD, computed torque "
+                           "and crocoddyl NMPC, side by side in one run")
+    bench.add_argument("--quick", action="store_true", help="a short smoke run")
+    bench.add_argument("--json", action="store_true", help="print the report as JSON")
+    bench.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     robots = sub.add_parser("robots", help="the arm models it knows, with sizes and limits")
     robots.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
@@ -73,6 +78,16 @@ def _robots(args) -> int:
             notes.append(r["note"])
         print(f"{r['name']:28s} {r['nq']:3d} {r['nv']:3d} {r['joints']:6d}  "
               f"{'complete' if r['limits_complete'] else 'partial':9s} {'; '.join(notes)}")
+    return 0
+
+
+def _bench(args) -> int:
+    from .bench import format_table, run_bench
+
+    say = None if (args.quiet or args.json) else (lambda msg: print(msg, file=sys.stderr,
+                                                                    flush=True))
+    report = run_bench(quick=args.quick, progress=say)
+    print(json.dumps(report) if args.json else format_table(report))
     return 0
 
 
@@ -134,7 +149,8 @@ def _compare(args) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"run": _run, "compare": _compare, "robots": _robots}[args.command](args)
+        return {"run": _run, "compare": _compare, "robots": _robots,
+                "bench": _bench}[args.command](args)
     except ConfigError as exc:
         print(f"npgmv-robotics: error: {exc}", file=sys.stderr)
         return 2

@@ -29,12 +29,13 @@ def test_report_structure(tiny):
     robot = report["robots"]["two_link"]
     assert robot["nv"] == 2 and robot["n_steps"] == 60 and robot["aba_us"] > 0
     kinds = [(r["controller"], r["horizon"], r["iterations"]) for r in report["rows"]]
-    assert kinds[:3] == [("pd", None, None), ("computed_torque", None, None), ("npgmv", 2, None)]
+    assert kinds[:4] == [("pd", None, None), ("computed_torque", None, None), ("npgmv", 2, None),
+                         ("npgmv_tuned", 2, None)]
     if report["nmpc"]["included"]:
-        assert kinds[3:] == [("nmpc", 2, 1), ("nmpc", 2, bench.NMPC_CONVERGED_ITERATIONS)]
-        assert all(r["mean_iterations"] >= 1 for r in report["rows"][3:])
+        assert kinds[4:] == [("nmpc", 2, 1), ("nmpc", 2, bench.NMPC_CONVERGED_ITERATIONS)]
+        assert all(r["mean_iterations"] >= 1 for r in report["rows"][4:])
     else:
-        assert len(kinds) == 3
+        assert len(kinds) == 4
         reason = report["nmpc"]["skipped"]["two_link"]
         if crocoddyl_version() is None:
             assert "crocoddyl is not importable" in reason
@@ -81,7 +82,8 @@ def test_quick_settings():
     report = bench.run_bench(quick=True, robots=["two_link"], nmpc=False, aba_calls=200)
     assert report["quick"] and report["horizons"] == list(bench.QUICK_HORIZONS)
     assert report["robots"]["two_link"]["n_steps"] == bench.QUICK_STEPS
-    assert [r["horizon"] for r in report["rows"]] == [None, None, *bench.QUICK_HORIZONS]
+    assert [r["horizon"] for r in report["rows"]] == [None, None, *bench.QUICK_HORIZONS,
+                                                      *bench.QUICK_HORIZONS]
     assert report["nmpc"]["skipped"] == {"two_link": "not requested"}
 
 
@@ -111,3 +113,19 @@ def test_time_aba():
     t = bench.time_aba(robot, calls=300)
     assert 0 < t < 1e-3
     assert np.isfinite(t)
+
+
+def test_tuned_rows_track_better_than_the_default_design(tiny):
+    report, _ = tiny
+    rows = {r["controller"]: r for r in report["rows"]}
+    assert rows["npgmv_tuned"]["rms_error_max_rad"] < 0.1 * rows["npgmv"]["rms_error_max_rad"]
+
+
+def test_tuned_scenarios_ship_the_bench_settings():
+    from npgmv_robotics.config import load_config
+
+    for name in ("paper-two-link-tuned", "panda-tuned"):
+        cfg = load_config(name)
+        for item in bench.TUNED_OVERRIDES:
+            key, value = item.split("=")
+            assert cfg.get(key) == float(value), (name, key)
