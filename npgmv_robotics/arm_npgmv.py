@@ -8,10 +8,12 @@ the control weighting is F_ck = -rho I (the paper's example uses rho = 1).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.linalg
 
-from .errors import ConfigError
+from .errors import ConfigError, RunStopped
 from .estimation import SteadyStateKalmanFilter
 from .interfaces import Preview
 from .linear import LinearSubsystem, Weighting, augment_weighting, double_integrator, pd_weighting
@@ -45,6 +47,10 @@ class ArmNPGMVController:
         per sample) that the Kalman filter estimates: offset-free tracking under model error. The
         weighting then leaves the torque that holds the arm against gravity and the estimated
         disturbance unpenalised.
+    antiwindup_gain: kappa > 0 makes the weighting know the torque limit (needs tau_limit):
+        F_ck(u) = -rho S^-1 ((u - g) + kappa (u - sat(u))), see `NPGMV(saturation=...)`.
+    stability_check: "error" (default) refuses, "warn" warns about, "off" skips a design that
+        fails Theorem 4.1's condition at the reference pose (see `check_stability`).
     """
 
     name = "npgmv"
@@ -54,7 +60,8 @@ class ArmNPGMVController:
                  meas_noise_std: float = 1e-5, accel_noise_std: float = 10.0,
                  tau_limit: np.ndarray | None = None, Pc: Weighting | None = None,
                  torque_scale: np.ndarray | None = None, gravity_offset: bool = True,
-                 disturbance_std: float = 0.0) -> None:
+                 disturbance_std: float = 0.0, stability_check: str = "error",
+                 antiwindup_gain: float = 0.0) -> None:
         n = robot.nv
         if not np.isfinite(rho) or rho <= 0:
             raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
@@ -68,12 +75,37 @@ class ArmNPGMVController:
         S = np.eye(n) if torque_scale is None else np.asarray(torque_scale, float)
         self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.diag(1.0 / np.diag(S)),
                          plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n)),
-                         control_offset=self._gravity if gravity_offset else None)
+                         control_offset=self._gravity if gravity_offset else None,
+                         saturation=None if not antiwindup_gain or tau_limit is None
+                         else (np.where(np.isfinite(tau_limit), tau_limit, 1e300),
+                               antiwindup_gain))
         self.horizon, self.delay, self.rho = horizon, delay, rho
         self.preview_samples = self.law.preview_offset + horizon
         self.filter = SteadyStateKalmanFilter(self.linear, meas_noise_std)
+        if stability_check not in ("error", "warn", "off"):
+            raise ConfigError("controller.stability_check", "must be error, warn or off, got "
+                              f"{stability_check!r}")
+        self.stability_radius = None if stability_check == "off" else self.check_stability(
+            warn_only=stability_check == "warn")
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
         self.reset()
+
+    def check_stability(self, warn_only: bool = False) -> float:
+        """Theorem 4.1: (C_I0 (Y_1 + C_phi Phi B) W_1k - F_ck) must have a stable inverse. W_1k
+        linearised at the reference pose is H(q_ref)^-1; returns the spectral radius of the
+        inverse's poles and refuses (or warns about) a design where it is >= 1."""
+        H = self.robot.mass_matrix(self.robot.reference_pose())
+        W0 = scipy.linalg.solve(H, np.eye(self.n), assume_a="pos")
+        radius = float(np.abs(self.law.inverse_operator_poles(W0)).max())
+        if radius >= 1.0:
+            message = (f"the design fails the stability condition of Theorem 4.1 at the reference "
+                       f"pose: (C_I0 (Y_1 + C_phi Phi B) W_1k - F_ck) has no stable inverse "
+                       f"(pole radius {radius:.4f} >= 1); change the weighting P_c, raise rho "
+                       "or the horizon")
+            if not warn_only:
+                raise ConfigError("controller", message)
+            warnings.warn(message, stacklevel=3)
+        return radius
 
     def _gravity(self, x_pred: np.ndarray) -> np.ndarray:
         """The torque that holds the arm still at the predicted state: g(q), less H(q) d where the
@@ -129,6 +161,9 @@ class ArmNPGMVController:
         else:
             references = self._advance_references(preview.q[-1])
         x_hat = self.filter.update(q_measured, delayed)
+        if not np.isfinite(x_hat).all():
+            raise RunStopped(f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the "
+                             "run was stopped")
         tau = self.law.control(x_hat, references, self._past_u0)
         u0 = self._applied_u0(tau)
         if self.delay:

@@ -8,9 +8,9 @@ import sys
 from collections.abc import Sequence
 
 from .config import load_config, scenario_names
-from .errors import ConfigError
+from .errors import ConfigError, RunStopped
 from .scenario import Setup
-from .simulate import SimulationError, stderr_progress
+from .simulate import stderr_progress
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -157,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # e.g. a --plot path that cannot be written
         print(f"npgmv-robotics: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    except SimulationError as exc:
+    except RunStopped as exc:
         print(f"npgmv-robotics: run stopped: {exc}", file=sys.stderr)
         return 1
 

@@ -138,6 +138,9 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "damping": (positive, 1.0),
         "fc_scaling": (one_of(FC_SCALINGS), "none"),
         "gravity_offset": (flag, True),
+        "stability_check": (one_of(("error", "warn", "off")), "error"),
+        "antiwindup_gain": (non_negative, 0.0),
+        "knows_tau_limit": (flag, True),
         "delay": (count(0), None),
     },
     "plant": {

@@ -10,3 +10,8 @@ class ConfigError(ValueError):
         self.field = field
         self.message = message
         super().__init__(f"{field}: {message}")
+
+
+class RunStopped(RuntimeError):
+    """A closed-loop run stopped on something unusable at run time (a non-finite measurement,
+    estimate or torque); the message says at which time."""

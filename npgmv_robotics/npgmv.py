@@ -59,6 +59,24 @@ class _KroneckerStructure:
     d: np.ndarray            # (m,)
 
 
+def controllable_subspace(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """An orthonormal basis (n, r) of the states reachable from B (block Arnoldi with
+    re-orthogonalisation: better conditioned than the controllability matrix)."""
+    n = A.shape[0]
+    basis = np.zeros((n, 0))
+    block = B
+    for _ in range(n):
+        block = block - basis @ (basis.T @ block)
+        block = block - basis @ (basis.T @ block)
+        U, sv, _ = np.linalg.svd(block, full_matrices=False)
+        new = U[:, sv > tol * max(1.0, np.abs(B).max())]
+        if not new.shape[1]:
+            break
+        basis = np.hstack([basis, new])
+        block = A @ new
+    return basis
+
+
 def relative_degree(linear: LinearSubsystem) -> int:
     """The smallest d >= 0 whose Markov parameter (E for d = 0, C A^(d-1) B) is non-zero."""
     if np.any(linear.E):
@@ -68,8 +86,8 @@ def relative_degree(linear: LinearSubsystem) -> int:
         if np.any(np.abs(linear.C @ AiB) > 1e-14 * max(1.0, np.abs(linear.C).max())):
             return d
         AiB = linear.A @ AiB
-    raise ConfigError("linear", "the input u0 never reaches the output (all Markov parameters "
-                      "are zero)")
+    raise ConfigError("weighting", "the input u0 never reaches the weighted output (all Markov "
+                      "parameters are zero): V_N = 0 in eq. (7)")
 
 
 class NPGMV:
@@ -86,6 +104,9 @@ class NPGMV:
     control_offset : x -> u_bar: with a matrix Fc, the weighting becomes the affine, state-dependent
         F_ck(u) = Fc (u - u_bar(x^(t+k|t))), a nonlinear weighting in the sense of eq. (25) that
         leaves u_bar unpenalised (for an arm in gravity u_bar = g(q): no steady-state offset).
+    saturation : (u_max, kappa): the weighting knows the actuator limit |u| <= u_max (anti-windup,
+        the paper's ref. [15]): F_ck(u) = Fc (u - u_bar) + kappa Fc (u - sat(u)), steep beyond the
+        limit, so the law plans controls that respect it. Solved per block by Newton's method.
 
     A strictly proper model (E = 0) would give V_N an all-zero leading block row, so that u0(t)
     is not seen by the first predicted output. The controller then predicts from
@@ -101,7 +122,8 @@ class NPGMV:
     def __init__(self, linear: LinearSubsystem, horizon: int, lam: float | Sequence[float] = 0.0,
                  Fc: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
                  plant_input: PlantInput | None = None,
-                 control_offset: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 control_offset: Callable[[np.ndarray], np.ndarray] | None = None,
+                 saturation: tuple[np.ndarray, float] | None = None) -> None:
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ConfigError("controller.horizon", f"must be an integer >= 0, got {horizon!r}")
         self.linear = linear
@@ -155,8 +177,16 @@ class NPGMV:
         self.plant_input = plant_input
         self.control_offset = control_offset
         self._Fc_callable = callable(Fc)
-        if control_offset is not None and (Fc is None or self._Fc_callable):
-            raise ConfigError("controller.Fc", "a control offset needs Fc as a matrix")
+        if (control_offset is not None or saturation is not None) and (
+                Fc is None or self._Fc_callable):
+            raise ConfigError("controller.Fc", "a control offset or saturation needs Fc as a matrix")
+        self.saturation = None
+        if saturation is not None:
+            u_max, kappa = saturation
+            u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (m,)).copy()
+            if np.any(~(u_max > 0)) or not (np.isfinite(kappa) and kappa >= 0):
+                raise ConfigError("controller.antiwindup_gain", "needs limits > 0 and a gain >= 0")
+            self.saturation = (u_max, float(kappa))
         if Fc is None:
             self.Fc = np.zeros((m, m))
         elif self._Fc_callable:
@@ -176,7 +206,8 @@ class NPGMV:
         (Y = Y_s (x) I_m, true for one double integrator per joint with the same weighting),
         a negative diagonal F_ck and an input with `inverse_affine_at`."""
         m, N1 = self.n_inputs, self.horizon + 1
-        if self._Fc_callable or not hasattr(self.plant_input, "inverse_affine_at"):
+        if (self._Fc_callable or self.saturation is not None
+                or not hasattr(self.plant_input, "inverse_affine_at")):
             return None
         d = -np.diag(self.Fc)
         if np.any(self.Fc - np.diag(np.diag(self.Fc))) or np.any(d <= 0):
@@ -271,13 +302,29 @@ class NPGMV:
         YG = Yii if G is None else Yii @ G
         rhs = c if w is None else c - Yii @ w
         if not self._Fc_callable:
-            return np.linalg.solve(YG - self.Fc, rhs)
+            u = np.linalg.solve(YG - self.Fc, rhs)
+            return u if self.saturation is None else self._solve_saturated_block(YG, rhs, u)
         u = np.linalg.solve(YG - self._fc_jacobian(np.zeros(self.n_inputs)), rhs)
         for _ in range(50):
             r = YG @ u - self.Fc(u) - rhs
             if np.linalg.norm(r) <= 1e-12 * max(1.0, np.linalg.norm(rhs)):
                 break
             u = u - np.linalg.solve(YG - self._fc_jacobian(u), r)
+        return u
+
+    def _solve_saturated_block(self, YG: np.ndarray, rhs: np.ndarray, u: np.ndarray
+                               ) -> np.ndarray:
+        """Y_ii G u - Fc u - kappa Fc (u - sat(u)) = rhs: semi-smooth Newton from the linear
+        solution (piecewise linear: it ends once the set of saturated channels settles)."""
+        u_max, kappa = self.saturation
+        for _ in range(50):
+            excess = u - np.clip(u, -u_max, u_max)
+            r = YG @ u - self.Fc @ (u + kappa * excess) - rhs
+            if np.linalg.norm(r) <= 1e-12 * max(1.0, np.linalg.norm(rhs)):
+                break
+            active = (np.abs(u) > u_max).astype(float)
+            J = YG - self.Fc @ np.diag(1.0 + kappa * active)
+            u = u - np.linalg.solve(J, r)
         return u
 
     def _fc_jacobian(self, u: np.ndarray) -> np.ndarray:
@@ -294,6 +341,24 @@ class NPGMV:
         return J
 
     # ------------------------------------------------------------------ checks
+    def inverse_operator_poles(self, W0: np.ndarray) -> np.ndarray:
+        """Poles of the inverse of Theorem 4.1's operator (C_I0 (Y_1 + C_phi Phi B) W_1k - F_ck)
+        with W_1k linearised to the gain W0 (m x m; an arm's H(q)^-1): the eigenvalues of
+        A - B W0 D^-1 C_I0 C_phi on the reachable states, D = C_I0 Y_1 W0 - F_ck. The design
+        satisfies the paper's stability condition when they all lie inside the unit circle."""
+        if self._Fc_callable:
+            raise ConfigError("controller.Fc", "the stability check needs Fc as a matrix")
+        m = self.n_inputs
+        W0 = as_matrix(W0, m, m, "W0")
+        D = self.Y[:m, :m] @ W0 - self.Fc
+        if np.linalg.cond(D) > 1e12:
+            return np.array([np.inf])  # no causal inverse at all
+        A, B = self.linear.A, self.linear.B @ W0
+        Tc = controllable_subspace(A, B)
+        A_c, B_c, C_c = Tc.T @ A @ Tc, Tc.T @ B, self.C_phi[:m] @ Tc
+        return np.linalg.eigvals(A_c - B_c @ np.linalg.solve(D, C_c))
+
+
     def condition_residual(self, U: np.ndarray, x_hat: np.ndarray, references: np.ndarray,
                            past_u0: np.ndarray | None = None) -> np.ndarray:
         """The left side of condition (33), P_CN (R - Y^) + F_CN^0 U^0 + (F_Ck,N U), evaluated
@@ -312,5 +377,9 @@ class NPGMV:
             FU = np.array([self.Fc(u) for u in U]).ravel()
         else:
             u_bar = 0.0 if self.control_offset is None else self.control_offset(x_pred)
-            FU = ((U - u_bar) @ self.Fc.T).ravel()
+            V = U - u_bar
+            if self.saturation is not None:
+                u_max, kappa = self.saturation
+                V = V + kappa * (U - np.clip(U, -u_max, u_max))
+            FU = (V @ self.Fc.T).ravel()
         return self.P_CN @ (np.asarray(references).ravel() - Y_hat) + self.F_CN0 @ U0 + FU

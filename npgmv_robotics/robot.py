@@ -55,6 +55,26 @@ def _quiet():
         yield
 
 
+def _missing_meshes(root: ET.Element, urdf_path: str, package_dirs: Sequence[str]) -> list[str]:
+    """The <mesh filename=...> of a URDF that cannot be found: package://pkg/... in a package
+    directory (as pkg/... or ...), file:// or absolute paths as given, others beside the URDF."""
+    here = os.path.dirname(os.path.abspath(urdf_path))
+    missing = []
+    for mesh in root.iter("mesh"):
+        name = mesh.get("filename", "")
+        if name.startswith("package://"):
+            rest = name[len("package://"):]
+            candidates = [os.path.join(d, rest) for d in package_dirs]
+            candidates += [os.path.join(d, rest.split("/", 1)[-1]) for d in package_dirs]
+        elif name.startswith("file://"):
+            candidates = [name[len("file://"):]]
+        else:
+            candidates = [name if os.path.isabs(name) else os.path.join(here, name)]
+        if name and not any(os.path.isfile(c) for c in candidates):
+            missing.append(name)
+    return missing
+
+
 def inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
     """q with each single-coordinate joint moved into its position limits (the midpoint when q is
     outside); continuous joints and joints with empty limits are left as they are."""
@@ -188,6 +208,10 @@ class Robot:
         else:
             package_dirs = [os.fspath(p) for p in package_dirs]
 
+        missing = _missing_meshes(root, path, package_dirs)
+        if missing:
+            raise ConfigError("robot.urdf", f"mesh not found: {missing[0]!r} (looked beside the "
+                              f"URDF and in {package_dirs}; set robot.package_dirs)")
         try:
             model = pin.buildModelFromUrdf(path)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with multi-line text
@@ -221,13 +245,15 @@ class Robot:
             return cls(model, name=name, urdf_path=os.path.abspath(urdf_path),
                        package_dirs=package_dirs, reference_pose=q_full, geometry_loader=geometry)
         # buildReducedModel looks frames up by the joint's name and refuses a link of the same
-        # name (so100's "gripper"): rename such body frames first
-        for i, frame in enumerate(model.frames):
+        # name (so100's "gripper"): rename such body frames, in a copy (the geometry is built on
+        # the original, whose link names the URDF uses)
+        renamed = pin.Model(model)
+        for i, frame in enumerate(renamed.frames):
             if frame.name in locked_joints and frame.type != pin.FrameType.JOINT:
                 frame.name = f"{frame.name}_body"
-                model.frames[i] = frame
+                renamed.frames[i] = frame
         try:
-            reduced = pin.buildReducedModel(model, ids, q_full)
+            reduced = pin.buildReducedModel(renamed, ids, q_full)
         except Exception as exc:
             raise ConfigError("robot.locked_joints", f"cannot lock {list(locked_joints)}: "
                               f"{_one_line(exc)}") from None
@@ -236,7 +262,7 @@ class Robot:
             visual, collision = geometry()
             if visual is None:
                 return None, None
-            _, geoms = pin.buildReducedModel(model, [visual, collision], ids, q_full)
+            _, geoms = pin.buildReducedModel(renamed, [visual, collision], ids, q_full)
             return geoms[0], geoms[1]
 
         q_reduced = np.concatenate([

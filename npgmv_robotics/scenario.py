@@ -105,8 +105,10 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
         robot, ts, Kp, Kd, c["horizon"] if horizon is None else horizon, rho=c["rho"],
         torque_scale=S, gravity_offset=c["gravity_offset"],
         lam=c["lam"], delay=c["delay"], meas_noise_std=est["meas_noise_std"],
-        accel_noise_std=est["accel_noise_std"], tau_limit=torque_limit(config, robot), Pc=Pc,
-        disturbance_std=est["disturbance_std"])
+        accel_noise_std=est["accel_noise_std"],
+        tau_limit=torque_limit(config, robot) if c["knows_tau_limit"] else None, Pc=Pc,
+        disturbance_std=est["disturbance_std"], stability_check=c["stability_check"],
+        antiwindup_gain=c["antiwindup_gain"])
 
 
 def plant_options(config: Config, robot: Robot) -> PlantOptions:

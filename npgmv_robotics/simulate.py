@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .errors import ConfigError
+from .errors import ConfigError, RunStopped
 from .interfaces import Controller, Preview
 from .reference import Reference
 
 
-class SimulationError(RuntimeError):
+class SimulationError(RunStopped):
     """The closed loop produced something unusable (a non-finite measurement or torque)."""
 
 

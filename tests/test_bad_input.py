@@ -1,0 +1,82 @@
+"""Every bad input a user can give: one line naming the field on stderr, exit code 2, no
+traceback, nothing half-written (the --plot file is not created)."""
+
+import pytest
+
+from npgmv_robotics.cli import main
+
+
+@pytest.fixture
+def files(tmp_path):
+    def write(name, text):
+        path = tmp_path / name
+        path.write_text(text)
+        return str(path)
+
+    return write
+
+
+REF = "max_velocity = 1.0\nmax_acceleration = 5.0\nmax_jerk = 50.0\n"
+BAD = {  # case -> (scenario, overrides, text the error line must contain); {f:...} = a tmp file
+    "unknown robot name": ("arm", ["robot.model=r2d2"], "robot.model: unknown"),
+    "unparsable URDF": ("arm", ["robot.urdf={f:arm.urdf:<robot name='x'><link></robot>}"],
+                        "robot.urdf"),
+    "missing mesh": ("arm", ["robot.urdf={f:mesh.urdf:<robot name='m'><link name='a'><visual>"
+                             "<geometry><mesh filename='package://nowhere/a.stl'/></geometry>"
+                             "</visual></link></robot>}"], "robot.urdf: mesh not found"),
+    "locked joint not in the model": ("arm", ["robot.locked_joints=['elbow']"],
+                                      "robot.locked_joints"),
+    "unknown config key": ("paper-two-link", ["controller.gain=3"], "controller.gain"),
+    "unknown section": ("paper-two-link", ["tuning.rho=3"], "tuning.rho"),
+    "wrong type": ("paper-two-link", ["controller.horizon='ten'"], "controller.horizon"),
+    "wrong matrix shape": ("paper-two-link", ["weighting.D=[[1.0, 2.0, 3.0]]"], "weighting.D"),
+    "wrong vector length": ("paper-two-link", ["controller.kp=[1.0, 2.0, 3.0]"], "controller.kp"),
+    "NaN": ("paper-two-link", ["controller.rho=nan"], "controller.rho"),
+    "infinite number": ("paper-two-link", ["plant.tau_limit=inf"], "plant.tau_limit"),
+    "zero limit": ("paper-two-link", ["plant.tau_limit=0.0"], "plant.tau_limit"),
+    "negative limit in a trajectory": ("paper-two-link", [
+        "trajectory.file={f:neg.toml:waypoints = [[0.0, 0.0], [0.1, 0.1]]\nmax_velocity = -1.0\n"
+        "max_acceleration = 5.0\nmax_jerk = 50.0\n}"], "trajectory.max_velocity"),
+    "horizon < 0": ("paper-two-link", ["controller.horizon=-1"], "controller.horizon"),
+    "delay < 0": ("paper-two-link", ["plant.delay=-1"], "plant.delay"),
+    "Ts <= 0": ("paper-two-link", ["controller.ts=0.0"], "controller.ts"),
+    "weights that make Y^T Y singular": ("paper-two-link", [
+        "weighting.D=[[0.0, 0.0], [0.0, 0.0]]"], "weighting"),
+    "reference leaving the joint limits": ("paper-two-link", [
+        "trajectory.file={f:far.toml:waypoints = [[0.0, 0.0], [4.0, 0.0]]\n" + REF + "}"],
+        "trajectory: reference leaves the position limits of joint joint1"),
+    "ruckig error": ("paper-two-link", [
+        "trajectory.file={f:rk.toml:waypoints = [[0.0, 0.0], [1.0, 0.5]]\nmax_velocity = 1e300\n"
+        "max_acceleration = 1e300\nmax_jerk = 1e300\n}"], "trajectory: ruckig"),
+    "missing trajectory file": ("paper-two-link", ["trajectory.file=nowhere.toml"],
+                                "trajectory.file: file not found"),
+    "missing scenario file": ("no/such/scenario.toml", [], "config: file not found"),
+    "bad --set syntax": ("paper-two-link", ["controller.horizon"], "--set"),
+    "unstable design": ("paper-two-link", [
+        "weighting.A=[[0.0, 0.0], [0.0, 0.0]]", "weighting.B=[[1.0, 0.0], [0.0, 1.0]]",
+        "weighting.C=[[50000.0, 0.0], [0.0, 50000.0]]",
+        "weighting.D=[[-48000.0, 0.0], [0.0, -48000.0]]"], "Theorem 4.1"),
+}
+
+
+def expand(item, files):
+    if "{f:" not in item:
+        return item
+    head, rest = item.split("{f:", 1)
+    name, text = rest[:-1].split(":", 1)
+    return head + files(name, text)
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_gets_one_line_naming_the_field_and_exit_code_2(case, files, capsys, tmp_path):
+    scenario, overrides, expected = BAD[case]
+    png = tmp_path / "never.png"
+    args = ["run", scenario, "--plot", str(png)]
+    for item in overrides:
+        args += ["--set", expand(item, files)]
+    assert main(args) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert expected in lines[0] and "Traceback" not in captured.err
+    assert captured.out == "" and not png.exists()
