@@ -28,9 +28,13 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--json", action="store_true", help="print the metrics as JSON")
         p.add_argument("--plot", metavar="FILE.png", help="save a plot")
         p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+        p.add_argument("--html", metavar="FILE.html", help="write a self-contained meshcat "
+                       "animation (the arm, the reference as a ghost, the end-effector path)")
 
     run = sub.add_parser("run", help="simulate one controller on a scenario")
     common(run)
+    run.add_argument("--meshcat", action="store_true", help="play the motion in a live meshcat "
+                     "viewer (prints its URL)")
     compare = sub.add_parser("compare", help="PD and NPGMV at several horizons, same reference")
     common(compare)
     compare.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 5, 10, 20],
@@ -118,11 +122,36 @@ def _run(args) -> int:
     if args.plot:
         plot_run(result, args.plot, title=f"{config.name}: {kind}"
                  + ("" if horizon is None else f", N = {horizon}"))
+    if args.html:
+        from .viz import write_html
+        write_html(setup.plant_robot, result, args.html)
+    url = None
+    if args.meshcat:
+        from .viz import play_meshcat
+        url = play_meshcat(setup.plant_robot, result)
+        print(f"meshcat viewer: {url}", file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(record))
     else:
         _print_table([record])
+    if url is not None:
+        _keep_viewer_open()
     return 0
+
+
+def _keep_viewer_open() -> None:
+    """The viewer's server lives as long as this process: on a terminal wait for Enter, else let
+    the playback finish."""
+    from .viz import close_meshcat, wait_meshcat
+
+    sys.stdout.flush()
+    wait_meshcat()
+    if sys.stdin is not None and sys.stdin.isatty():
+        try:
+            input("meshcat: press Enter to close the viewer ")
+        except EOFError:
+            pass
+    close_meshcat()
 
 
 def _compare(args) -> int:
@@ -139,6 +168,9 @@ def _compare(args) -> int:
     if args.plot:
         plot_compare([(label, r) for label, _, r in runs], args.plot,
                      title=f"{config.name}: PD and NPGMV for varying N")
+    if args.html:  # the NPGMV run with the longest horizon
+        from .viz import write_html
+        write_html(setup.plant_robot, runs[-1][2], args.html)
     if args.json:
         print(json.dumps(records))
     else:

@@ -45,3 +45,23 @@ def test_bad_input_gets_one_line_and_exit_code_2(args, key):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_compare_writes_the_papers_figures_and_an_animation(tmp_path, capsys):
+    import matplotlib.image
+
+    png, html = tmp_path / "fig.png", tmp_path / "anim.html"
+    assert main(["compare", "paper-two-link", "--horizons", "0", "1", "5", "10", "20",
+                 "--plot", str(png), "--html", str(html)]) == 0
+    err = capsys.readouterr().err
+    assert "NPGMV N=20" in err and "100%" in err  # progress on stderr
+    assert png.stat().st_size > 50_000
+    pixels = matplotlib.image.imread(str(png))[..., :3]
+    assert pixels.std() > 0.05 and (pixels.min(axis=2) < 0.9).mean() > 0.02  # not blank
+    text = html.read_text()
+    assert html.stat().st_size > 100_000 and "<html" in text.lower()
+
+
+def test_quiet_and_json_silence_progress(capsys):
+    assert main(["run", "paper-two-link", "--set", "controller.horizon=1", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
