@@ -8,9 +8,11 @@ the control weighting is F_ck = -rho I (the paper's example uses rho = 1).
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
+import pinocchio as pin
 import scipy.linalg
 
 from .errors import ConfigError, RunStopped
@@ -67,6 +69,7 @@ class ArmNPGMVController:
             raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
         self.robot, self.ts, self.n = robot, ts, n
         self.Pc = pd_weighting(Kp, Kd, ts) if Pc is None else Pc
+        self._memoryless_weighting = not np.any(self.Pc.Aw)  # w(t+1) = Bw y(t), as the PD
         if self.Pc.Dw.shape != (n, n):
             raise ConfigError("weighting.D", f"must be {n} x {n} (one weighted error per joint), "
                               f"got {self.Pc.Dw.shape}")
@@ -109,11 +112,13 @@ class ArmNPGMVController:
 
     def _gravity(self, x_pred: np.ndarray) -> np.ndarray:
         """The torque that holds the arm still at the predicted state: g(q), less H(q) d where the
-        model estimates an input disturbance d."""
+        model estimates an input disturbance d (H from the W_1k evaluation of this step)."""
         q = self.robot.configuration(x_pred[: self.n])
+        g = pin.computeGeneralizedGravity(self.robot.model, self.robot.data, q)
         if self._d_slice is None:
-            return self.robot.gravity(q)
-        return self.robot.gravity(q) - self.robot.mass_matrix(q) @ x_pred[self._d_slice]
+            return g
+        H = self.law.last_inverse[0] if self.law.is_structured else self.robot.mass_matrix(q)
+        return g - H @ x_pred[self._d_slice]
 
     def reset(self) -> None:
         N, n = self.horizon, self.n
@@ -146,7 +151,8 @@ class ArmNPGMVController:
         """Push r_p(t + L) for the newest preview sample and return the N+1 current values."""
         Pc, N1 = self.Pc, self.horizon + 1
         rp = Pc.Cw @ self._w_ref + Pc.Dw @ newest
-        self._w_ref = Pc.Aw @ self._w_ref + Pc.Bw @ newest
+        self._w_ref = Pc.Bw @ newest if self._memoryless_weighting else (
+            Pc.Aw @ self._w_ref + Pc.Bw @ newest)
         head = self._rp_head
         self._rp_ring[head] = rp
         self._rp_ring[head + N1] = rp
@@ -161,7 +167,7 @@ class ArmNPGMVController:
         else:
             references = self._advance_references(preview.q[-1])
         x_hat = self.filter.update(q_measured, delayed)
-        if not np.isfinite(x_hat).all():
+        if not math.isfinite(x_hat.sum()):
             raise RunStopped(f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the "
                              "run was stopped")
         tau = self.law.control(x_hat, references, self._past_u0)
@@ -177,7 +183,7 @@ class ArmNPGMVController:
     def _applied_u0(self, tau: np.ndarray) -> np.ndarray:
         """u0(t) the model believes was applied: through the torque limit the controller knows."""
         law = self.law
-        clipped = self.tau_limit is not None and np.any(np.abs(tau) > self.tau_limit)
+        clipped = self.tau_limit is not None and (np.abs(tau) > self.tau_limit).any()
         if not clipped:
             return law.last_U0[0]
         applied = np.clip(tau, -self.tau_limit, self.tau_limit)

@@ -64,6 +64,7 @@ class SteadyStateKalmanFilter:
         self.gain = scipy.linalg.solve(S, C @ P, assume_a="pos").T  # K = P C^T S^-1
         self.covariance = P
         self.A, self.B, self.C, self.E = A, linear.B, C, linear.E_meas
+        self._has_E = bool(np.any(self.E))
         self.x = np.zeros(A.shape[0])
 
     def reset(self, x0: np.ndarray) -> None:
@@ -71,7 +72,9 @@ class SteadyStateKalmanFilter:
 
     def update(self, y_meas: np.ndarray, u0_delayed: np.ndarray) -> np.ndarray:
         """Measurement update: x^(t|t) = x^(t|t-1) + K (y_m - C x^(t|t-1) - E u0(t-k))."""
-        innovation = y_meas - self.C @ self.x - self.E @ u0_delayed
+        innovation = y_meas - self.C @ self.x
+        if self._has_E:
+            innovation -= self.E @ u0_delayed
         self.x = self.x + self.gain @ innovation
         return self.x
 

@@ -50,9 +50,9 @@ class _KroneckerStructure:
     the eigenvalues mu_i: T + diag(mu) (x) I = the m triangular systems (Y_s + mu_i I) z_i = c_i.
     """
 
-    T: np.ndarray            # (m(N+1), m(N+1)), written online on its diagonal only
+    T: np.ndarray            # (m(N+1), m(N+1)) Fortran-ordered, written online on its diagonal
     T_diag: np.ndarray       # the diagonal of I (x) Y_s
-    diag_index: tuple        # np.diag_indices of T
+    T_diag_view: np.ndarray  # a strided view of T's diagonal
     sqrt_d: np.ndarray       # (m,)
     inv_sqrt_d: np.ndarray   # (m,)
     outer_sqrt_d: np.ndarray  # (m, m)
@@ -215,10 +215,12 @@ class NPGMV:
         Ys = self.Y[::m, ::m]
         if not np.allclose(self.Y, np.kron(Ys, np.eye(m)), rtol=0, atol=1e-12 * np.abs(Ys).max()):
             return None
-        T = np.kron(np.eye(m), Ys)
-        index = np.diag_indices_from(T)
+        T = np.asfortranarray(np.kron(np.eye(m), Ys))  # LAPACK takes it without a copy
+        diag_view = T.reshape(-1, order="F")[:: T.shape[0] + 1]
+        assert np.shares_memory(diag_view, T)
         sqrt_d = np.sqrt(d)
-        return _KroneckerStructure(T=T, T_diag=T[index].copy(), diag_index=index, sqrt_d=sqrt_d,
+        return _KroneckerStructure(T=T, T_diag=np.diag(T).copy(), T_diag_view=diag_view,
+                                   sqrt_d=sqrt_d,
                                    inv_sqrt_d=1.0 / sqrt_d, outer_sqrt_d=np.outer(sqrt_d, sqrt_d),
                                    d=d)
 
@@ -255,7 +257,7 @@ class NPGMV:
             raise np.linalg.LinAlgError("eigendecomposition of the weighted inertia failed")
         Pinv = Q.T * S.inv_sqrt_d
         rhs = Pinv @ (b.reshape(N1, -1).T + shift[:, None])
-        S.T[S.diag_index] = S.T_diag + np.repeat(mu, N1)
+        np.add(S.T_diag, np.repeat(mu, N1), out=S.T_diag_view)
         Z, info = lapack.dtrtrs(S.T, rhs.ravel())
         if info:
             raise np.linalg.LinAlgError("singular triangular system in the structured solve")

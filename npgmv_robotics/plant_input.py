@@ -20,6 +20,7 @@ class ManipulatorInput:
         self.robot = robot
         self.q_slice, self.v_slice = q_slice, v_slice
         self._model, self._data = robot.model, robot.model.createData()
+        self._lower = np.tril(np.ones((robot.nv, robot.nv), dtype=bool), -1)
 
     def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G, w) with u0 = G tau + w at the state x_pred (H^-1 from Pinocchio's ABA-based
@@ -34,4 +35,6 @@ class ManipulatorInput:
         """(H, n) with tau = H u0 + n: eq. (47) itself, H = H(q) (CRBA, symmetrised) and
         n = C(q, q_dot) q_dot + g(q)."""
         q, v = self.robot.configuration(x_pred[self.q_slice]), x_pred[self.v_slice]
-        return self.robot.mass_matrix(q), self.robot.nle(q, v)
+        H = pin.crba(self._model, self._data, q)
+        np.copyto(H, H.T, where=self._lower)  # CRBA fills the upper triangle
+        return H, pin.nonLinearEffects(self._model, self._data, q, v)
