@@ -115,6 +115,7 @@ def _run(args) -> int:
 
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
+    _warn_overload(setup)
     kind = config.get("controller.type")
     horizon = config.get("controller.horizon") if kind == "npgmv" else None
     result = setup.run(progress=_progress(args, kind))
@@ -139,6 +140,14 @@ def _run(args) -> int:
     return 0
 
 
+def _warn_overload(setup) -> None:
+    overload = setup.robot.gravity_overload()
+    if overload:
+        print(f"npgmv-robotics: warning: {setup.robot.name} cannot hold its reference pose "
+              f"against gravity within its effort limits ({'; '.join(overload)}); set "
+              "robot.gravity or plant.tau_limit", file=sys.stderr)
+
+
 def _keep_viewer_open() -> None:
     """The viewer's server lives as long as this process: on a terminal wait for Enter, else let
     the playback finish."""
@@ -161,6 +170,7 @@ def _compare(args) -> int:
         raise ConfigError("--horizons", f"must be >= 0, got {args.horizons}")
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
+    _warn_overload(setup)
     runs = [("PD", None, setup.run("pd", progress=_progress(args, "PD")))]
     for n in args.horizons:
         runs.append((f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}"))))

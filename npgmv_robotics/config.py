@@ -265,7 +265,13 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
 
 
 def load_config(spec: str, overrides: Sequence[str] = ()) -> Config:
-    """Read, override and validate a scenario (a TOML path or a shipped scenario's name)."""
+    """Read, override and validate a scenario (a TOML path or a shipped scenario's name). A URDF
+    path stands for the shipped `arm` scenario with that robot."""
+    if spec.lower().endswith(".urdf"):
+        urdf = Path(spec).expanduser()
+        if not urdf.is_file():
+            raise ConfigError("robot.urdf", f"file not found: {spec!r}")
+        return load_config("arm", [f"robot.urdf={str(urdf.resolve())!r}", *overrides])
     path = find_scenario(spec)
     try:
         data = tomllib.loads(path.read_text())

@@ -107,3 +107,16 @@ def test_a_reference_leaving_the_position_limits_is_refused_naming_the_joint(tmp
                     "max_velocity = 1.0\nmax_acceleration = 5.0\nmax_jerk = 50.0\n")
     with pytest.raises(ConfigError, match="elbow_joint"):
         Setup.from_config(load_config("arm", ["robot.model=ur5", f"trajectory.file={traj}"]))
+
+
+def test_a_urdf_path_runs_with_the_arm_defaults(capsys):
+    assert main(["run", str(ROBOT_ROOT / "rrp_arm.urdf"), "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert len(record["rms_error_rad"]) == 3 and max(record["rms_error_rad"]) < 0.01
+
+
+def test_an_arm_that_cannot_hold_itself_is_warned_about(capsys):
+    assert main(["run", "arm", "--set", "robot.model=bravo7_no_ee", "--set",
+                 "trajectory.settle_s=0.0", "--json"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: bravo7_no_ee cannot hold its reference pose" in err and "joint2" in err
