@@ -38,7 +38,7 @@ from .reference import Reference
 from .scenario import Setup, build_controller
 from .simulate import SimulationError, simulate
 
-__all__ = ["run_bench", "format_table", "time_aba", "lock_joints_if_present", "BENCH_ROBOTS",
+__all__ = ["run_bench", "format_table", "time_aba", "BENCH_ROBOTS",
            "TUNED_OVERRIDES",
            "HORIZONS", "QUICK_HORIZONS", "MIN_STEPS", "QUICK_STEPS", "NMPC_CONVERGED_ITERATIONS"]
 
@@ -49,11 +49,11 @@ QUICK_STEPS = 400          # steps of a quick run (the reference is cut there)
 NMPC_CONVERGED_ITERATIONS = 50
 ABA_CALLS = 20000          # timed pinocchio.aba calls per arm (5000 quick)
 
-# bench name -> (shipped scenario, overrides, joints to lock if the loader left them free)
-BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {
-    "panda": ("arm", ("robot.model=panda",), ("panda_finger_joint1", "panda_finger_joint2")),
-    "ur5": ("arm", ("robot.model=ur5",), ()),
-    "two_link": ("paper-two-link", (), ()),
+# bench name -> (shipped scenario, overrides)
+BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "panda": ("arm", ("robot.model=panda",)),
+    "ur5": ("arm", ("robot.model=ur5",)),
+    "two_link": ("paper-two-link", ()),
 }
 
 
@@ -67,26 +67,6 @@ TUNED_OVERRIDES: tuple[str, ...] = ("controller.kp=50000.0", "controller.rho=0.0
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
-
-
-def lock_joints_if_present(robot, joints: Sequence[str]):
-    """`robot` with `joints` locked at their neutral value (pinocchio.buildReducedModel), for
-    those of them still in its model; `robot` itself when there are none (the loader already
-    locked them)."""
-    model = robot.model
-    ids = [model.getJointId(j) for j in joints if model.existJointName(j)]
-    if not ids:
-        return robot
-    reduced = pin.buildReducedModel(model, ids, pin.neutral(model))
-    pose = getattr(robot, "reference_pose", None)
-    if not callable(pose):
-        return type(robot)(reduced, name=robot.name)
-    dropped = set()
-    for j in ids:
-        joint = model.joints[j]
-        dropped.update(range(joint.idx_q, joint.idx_q + joint.nq))
-    keep = [i for i in range(model.nq) if i not in dropped]
-    return type(robot)(reduced, name=robot.name, reference_pose=np.asarray(pose())[keep])
 
 
 def time_aba(robot, calls: int = ABA_CALLS, seed: int = 0) -> float:
@@ -113,12 +93,9 @@ def time_aba(robot, calls: int = ABA_CALLS, seed: int = 0) -> float:
 def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str]:
     """The Setup of bench arm `name`, its reference at least `min_steps` long (the final hold
     extended) and at most `max_steps` (cut), and a description of the scenario."""
-    scenario, overrides, locks = BENCH_ROBOTS[name]
+    scenario, overrides = BENCH_ROBOTS[name]
     config = load_config(scenario, list(overrides))
-    setup = Setup.from_config(config)
-    robot = lock_joints_if_present(setup.robot, locks)
-    if robot is not setup.robot:
-        setup = _rebuild(config, robot)
+    setup = Setup.from_config(config)  # panda's fingers are locked by Robot's defaults
     n = setup.reference.n_samples
     if n < min_steps:
         settle = config.get("trajectory.settle_s") + (min_steps - n) * setup.reference.ts
@@ -134,7 +111,7 @@ def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str
 
 def _tuned_config(name: str, config):
     """The bench config of arm `name` with TUNED_OVERRIDES on top (same reference and plant)."""
-    scenario, overrides, _ = BENCH_ROBOTS[name]
+    scenario, overrides = BENCH_ROBOTS[name]
     settle = f"trajectory.settle_s={config.get('trajectory.settle_s')!r}"
     return load_config(scenario, [*overrides, settle, *TUNED_OVERRIDES])
 
@@ -369,7 +346,7 @@ def format_table(report: dict) -> str:
             for name, reason in skipped.items():
                 lines.append(f"NMPC rows skipped for {name}: {reason}")
     if report["nmpc"]["included"]:
-        lines.append(f"NMPC '<=K it': FDDP up to K iterations per step (to convergence); the mean "
+        lines.append("NMPC '<=K it': FDDP up to K iterations per step (to convergence); the mean "
                      "iterations taken in parentheses")
     lines.append(f"bench wall time {report['wall_s']:.1f} s")
     return "\n".join(lines)

@@ -205,7 +205,7 @@ class NPGMV:
         """Detect, once, the structure `control` exploits: identical decoupled channels
         (Y = Y_s (x) I_m, true for one double integrator per joint with the same weighting),
         a negative diagonal F_ck and an input with `inverse_affine_at`."""
-        m, N1 = self.n_inputs, self.horizon + 1
+        m = self.n_inputs
         if (self._Fc_callable or self.saturation is not None
                 or not hasattr(self.plant_input, "inverse_affine_at")):
             return None

@@ -4,7 +4,6 @@ helpers (finger locking, aba timing)."""
 import json
 import math
 
-import example_robot_data
 import numpy as np
 import pytest
 
@@ -96,15 +95,9 @@ def test_bad_arguments():
         bench.run_bench(robots=["two_link"], horizons=[0])
 
 
-def test_lock_joints_if_present():
-    model = example_robot_data.load("panda").model
-    free = Robot(model, name="panda")
-    assert free.nq == 9
-    locked = bench.lock_joints_if_present(free, bench.BENCH_ROBOTS["panda"][2])
-    assert locked.nq == locked.nv == 7
-    assert locked.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
-    # nothing to lock: the same robot back
-    assert bench.lock_joints_if_present(locked, bench.BENCH_ROBOTS["panda"][2]) is locked
+def test_panda_is_benched_with_its_fingers_locked():
+    setup, _ = bench._setup("panda", 0, 10)
+    assert setup.robot.nq == setup.robot.nv == 7
 
 
 def test_time_aba():
