@@ -2,8 +2,9 @@
 
 The linear subsystem is one ZOH double integrator per joint (u0 = q_ddot) with k samples of
 transport delay, the PD weighting P_c = K_P + K_D (1 - z^-1)/Ts augmented into the state
-(eq. 5); the nonlinear subsystem W_1k is the arm's inverse dynamics map tau -> q_ddot (eq. 47);
-the control weighting is F_ck = -rho I (the paper's example uses rho = 1).
+(eq. 5); the nonlinear subsystem W_1k is the arm's forward dynamics seen as a map tau -> q_ddot
+(eq. 47); the control weighting is F_ck(u) = -rho S^-1 (u - g(q)), with S = I and rho = 1 in the
+paper's example (where g = 0).
 """
 
 from __future__ import annotations
@@ -112,13 +113,12 @@ class ArmNPGMVController:
 
     def _gravity(self, x_pred: np.ndarray) -> np.ndarray:
         """The torque that holds the arm still at the predicted state: g(q), less H(q) d where the
-        model estimates an input disturbance d (H from the W_1k evaluation of this step)."""
+        model estimates an input disturbance d."""
         q = self.robot.configuration(x_pred[: self.n])
         g = pin.computeGeneralizedGravity(self.robot.model, self.robot.data, q)
         if self._d_slice is None:
             return g
-        H = self.law.last_inverse[0] if self.law.is_structured else self.robot.mass_matrix(q)
-        return g - H @ x_pred[self._d_slice]
+        return g - self.robot.mass_matrix(q) @ x_pred[self._d_slice]
 
     def reset(self) -> None:
         N, n = self.horizon, self.n
