@@ -121,7 +121,7 @@ def _run(args) -> int:
     result = setup.run(progress=_progress(args, kind))
     record = metrics(result, setup.plant.tau_limit, horizon=horizon)
     if args.plot:
-        plot_run(result, args.plot, title=f"{config.name}: {kind}"
+        plot_run(result, args.plot, title=f"{config.name} ({setup.robot.name}): {kind}"
                  + ("" if horizon is None else f", N = {horizon}"))
     if args.html:
         from .viz import write_html
@@ -177,7 +177,7 @@ def _compare(args) -> int:
     records = [metrics(r, setup.plant.tau_limit, horizon=n) for _, n, r in runs]
     if args.plot:
         plot_compare([(label, r) for label, _, r in runs], args.plot,
-                     title=f"{config.name}: PD and NPGMV for varying N")
+                     title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N")
     if args.html:  # the NPGMV run with the longest horizon
         from .viz import write_html
         write_html(setup.plant_robot, runs[-1][2], args.html)
