@@ -246,7 +246,7 @@ class NPGMV:
             return self.future_controls(x_hat, references, past_u0)[0]
         N1 = self.horizon + 1
         x_pred = self.predictor.predict(x_hat, past_u0) if self.delay else x_hat
-        b = self.P_CN @ references.ravel() - self.C_phi @ x_pred
+        b = self.weighted_error_term(x_pred, references)
         H, n = self.plant_input.inverse_affine_at(x_pred)
         self.last_inverse = (H, n)
         # C_j = b_j - F_ck (n - u_bar) for every block j, since F_ck u = F_ck (H u0 + n - u_bar)
