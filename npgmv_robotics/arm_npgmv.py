@@ -136,11 +136,7 @@ class ArmNPGMVController:
         rest = np.zeros(self.linear.n_states - self.Pc.n_states)
         rest[:n] = q0
         self.filter.reset(np.concatenate([rest, self.Pc.rest_state(q0)]))
-        window = preview.q
-        self._w_ref = self.Pc.rest_state(window[0])
-        rp = self.Pc.filter(window, self._w_ref)
-        for sample in window:
-            self._w_ref = self.Pc.Aw @ self._w_ref + self.Pc.Bw @ sample
+        rp, self._w_ref = self.Pc.run(preview.q)
         current = rp[self.law.preview_offset:]
         self._rp_ring[: self.horizon + 1] = current
         self._rp_ring[self.horizon + 1:] = current

@@ -13,6 +13,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .reference import TrajectorySpec
+from .robot import usable_limit
 
 DEFAULT_VELOCITY = 1.0  # rad/s (m/s): where the URDF gives no usable velocity limit
 ACCEL_TIME_S = 0.2      # s from rest to the velocity limit at the acceleration limit
@@ -23,7 +24,7 @@ LIMIT_MARGIN = 0.05     # rad (m) kept from each position limit
 def reference_velocity_limit(robot, scale: float) -> np.ndarray:
     """scale x the URDF velocityLimit, DEFAULT_VELOCITY where it is zero or infinite (nv,)."""
     vel = robot.velocity_limit
-    usable = np.isfinite(vel) & (vel > 0) & (vel < 1e6)
+    usable = usable_limit(vel)
     return np.where(usable, scale * np.where(usable, vel, 1.0), DEFAULT_VELOCITY)
 
 

@@ -125,13 +125,18 @@ class Weighting:
     def filter(self, signal: np.ndarray, w0: np.ndarray | None = None) -> np.ndarray:
         """Apply P_c to a sequence (T, p_in) -> (T, p_out), from filter state w0 (default: at rest on
         signal[0], i.e. the signal held at its first value for all earlier times)."""
+        return self.run(signal, w0)[0]
+
+    def run(self, signal: np.ndarray, w0: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """`filter`, also returning the filter state after the last sample."""
         signal = np.asarray(signal, dtype=float)
         w = self.rest_state(signal[0]) if w0 is None else np.array(w0, dtype=float)
         out = np.empty((signal.shape[0], self.Dw.shape[0]))
         for i, s in enumerate(signal):
             out[i] = self.Cw @ w + self.Dw @ s
             w = self.Aw @ w + self.Bw @ s
-        return out
+        return out, w
 
     def rest_state(self, y: np.ndarray) -> np.ndarray:
         """The filter state after the input has been constant at y forever: w = (I - Aw)^-1 Bw y

@@ -26,8 +26,8 @@ class ManipulatorInput:
         """(G, w) with u0 = G tau + w at the state x_pred (H^-1 from Pinocchio's ABA-based
         computeMinverse, one factorisation per control step)."""
         q, v = self.robot.configuration(x_pred[self.q_slice]), x_pred[self.v_slice]
-        Minv = pin.computeMinverse(self._model, self._data, q)
-        G = np.triu(Minv) + np.triu(Minv, 1).T
+        G = np.array(pin.computeMinverse(self._model, self._data, q))
+        np.copyto(G, G.T, where=self._lower)  # computeMinverse fills the upper triangle
         nle = pin.nonLinearEffects(self._model, self._data, q, v)
         return G, -G @ nle
 

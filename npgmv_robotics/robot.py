@@ -28,7 +28,7 @@ import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError
 
-__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES", "KNOWN_MODELS"]
+__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES", "KNOWN_MODELS", "usable_limit"]
 
 # Joints that are not part of the arm, locked by default (at the reference pose).
 DEFAULT_LOCKED_JOINTS: dict[str, tuple[str, ...]] = {
@@ -73,6 +73,13 @@ def _missing_meshes(root: ET.Element, urdf_path: str, package_dirs: Sequence[str
         if name and not any(os.path.isfile(c) for c in candidates):
             missing.append(name)
     return missing
+
+
+def usable_limit(limit: np.ndarray) -> np.ndarray:
+    """Mask of the limits a URDF really declares: finite, > 0 and below the 1.8e308 that
+    Pinocchio gives a free flyer (0 and inf mean "not given", as in double_pendulum, bravo7)."""
+    limit = np.asarray(limit, dtype=float)
+    return np.isfinite(limit) & (limit > 0) & (limit < 1e300)
 
 
 def inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
@@ -455,16 +462,15 @@ class Robot:
         effort limit: the arm cannot hold that pose, whatever the controller."""
         g = np.abs(self.gravity(self.reference_pose() if q is None else q))
         limit = self.effort_limit
-        over = np.isfinite(limit) & (limit > 0) & (g > limit)
+        over = usable_limit(limit) & (g > limit)
         return [f"{self.joint_names_v[i]} needs {g[i]:.2f} N·m > {limit[i]:g}"
                 for i in np.flatnonzero(over)]
 
     def describe(self) -> dict:
         """A summary for `npgmv-robotics robots`: sizes, locked joints, missing limits."""
         eff, vel = self.effort_limit, self.velocity_limit
-        usable = lambda x: np.isfinite(x) & (x > 0) & (x < 1e300)
         lo, hi = self.coordinate_limits()
-        missing = [n for n, e, v in zip(self.joint_names_v, usable(eff), usable(vel))
+        missing = [n for n, e, v in zip(self.joint_names_v, usable_limit(eff), usable_limit(vel))
                    if not (e and v)]
         return {"name": self.name, "nq": self.nq, "nv": self.nv,
                 "joints": self.model.njoints - 1, "locked": list(self.locked_joints),

@@ -13,7 +13,7 @@ from .default_reference import default_trajectory
 from .errors import ConfigError
 from .linear import Weighting
 from .reference import Reference, check_position_limits, generate_reference, load_trajectory
-from .robot import Robot
+from .robot import Robot, usable_limit
 from .simulate import PlantOptions, SimulationResult, simulate
 
 
@@ -62,7 +62,7 @@ def torque_limit(config: Config, robot: Robot) -> np.ndarray:
     (double_pendulum, bravo7's continuous joints) is left unsaturated (inf)."""
     if config.get("plant.tau_limit") is None:
         limit = robot.effort_limit
-        return np.where(np.isfinite(limit) & (limit > 0) & (limit < 1e300), limit, np.inf)
+        return np.where(usable_limit(limit), limit, np.inf)
     return per_joint_vector(config, "plant.tau_limit", robot.nv)
 
 
