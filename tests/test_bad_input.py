@@ -3,7 +3,7 @@ traceback, nothing half-written (the --plot file is not created)."""
 
 import pytest
 
-from npgmv_robotics.cli import main
+from npgmv_robotics.app.cli import main
 
 
 @pytest.fixture

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from npgmv_robotics import bench
-from npgmv_robotics.nmpc import crocoddyl_version
-from npgmv_robotics.robot import Robot
+from npgmv_robotics.app import bench
+from npgmv_robotics.arm.nmpc import crocoddyl_version
+from npgmv_robotics.arm.robot import Robot
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +115,7 @@ def test_tuned_rows_track_better_than_the_default_design(tiny):
 
 
 def test_tuned_scenarios_ship_the_bench_settings():
-    from npgmv_robotics.config import load_config
+    from npgmv_robotics.app.config import load_config
 
     for name in ("paper-two-link-tuned", "panda-tuned"):
         cfg = load_config(name)

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from npgmv_robotics.cli import main
+from npgmv_robotics.app.cli import main
 
 KEYS = {"controller", "horizon", "rms_error_rad", "max_error_rad", "peak_torque_Nm",
         "saturated_fraction", "step_time_us_median", "step_time_us_p99", "sim_wall_s"}
@@ -40,7 +40,7 @@ def test_compare_json_and_plot(capsys, tmp_path):
     (["compare", "paper-two-link", "--horizons", "-1"], "--horizons"),
 ])
 def test_bad_input_gets_one_line_and_exit_code_2(args, key):
-    proc = subprocess.run([sys.executable, "-m", "npgmv_robotics.cli", *args],
+    proc = subprocess.run([sys.executable, "-m", "npgmv_robotics.app.cli", *args],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()

@@ -4,9 +4,9 @@ predictor makes NPGMV insensitive to an actuation delay that destabilises PD."""
 import numpy as np
 import pytest
 
-from npgmv_robotics.config import load_config
-from npgmv_robotics.scenario import Setup
-from npgmv_robotics.simulate import SimulationError, simulate
+from npgmv_robotics.app.config import load_config
+from npgmv_robotics.app.scenario import Setup
+from npgmv_robotics.loop.simulate import SimulationError, simulate
 
 
 def rms(result):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.estimation import KStepPredictor, SteadyStateKalmanFilter
-from npgmv_robotics.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.estimation import KStepPredictor, SteadyStateKalmanFilter
+from npgmv_robotics.law.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
 
 
 @pytest.mark.parametrize("k", [0, 1, 4])

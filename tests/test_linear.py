@@ -5,7 +5,7 @@ import pytest
 import scipy.signal
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
 
 
 def test_double_integrator_is_the_zoh_discretisation():

@@ -9,13 +9,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from npgmv_robotics import nmpc
+from npgmv_robotics.arm import nmpc
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.interfaces import Preview
-from npgmv_robotics.nmpc import CrocoddylNMPC, check_forward_dynamics
-from npgmv_robotics.reference import generate_reference, load_trajectory
-from npgmv_robotics.robot import Robot
-from npgmv_robotics.simulate import PlantOptions, simulate
+from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.arm.nmpc import CrocoddylNMPC, check_forward_dynamics
+from npgmv_robotics.loop.reference import generate_reference, load_trajectory
+from npgmv_robotics.arm.robot import Robot
+from npgmv_robotics.loop.simulate import PlantOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
-from npgmv_robotics.npgmv import NPGMV
+from npgmv_robotics.law.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.npgmv import NPGMV
 
 
 def random_system(rng, n=4, m=2, p=2, delay=2, proper=True):

@@ -1,4 +1,4 @@
-"""Tests for npgmv_robotics.reference: ruckig reference trajectories and preview windows."""
+"""Tests for npgmv_robotics.loop.reference: ruckig reference trajectories and preview windows."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import ruckig
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.reference import (
+from npgmv_robotics.loop.reference import (
     Reference,
     TrajectorySpec,
     check_position_limits,

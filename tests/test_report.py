@@ -1,4 +1,4 @@
-"""Tests for npgmv_robotics.report: metrics of a hand-built run, and the PNG plots."""
+"""Tests for npgmv_robotics.app.report: metrics of a hand-built run, and the PNG plots."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.report import METRIC_KEYS, metrics, plot_compare, plot_run
-from npgmv_robotics.simulate import SimulationResult
+from npgmv_robotics.app.report import METRIC_KEYS, metrics, plot_compare, plot_run
+from npgmv_robotics.loop.simulate import SimulationResult
 
 T, TS = 500, 0.002
 OFFSET = 0.01  # joint 1: q = q_ref - OFFSET, so the error is +OFFSET everywhere

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.robot import Robot
+from npgmv_robotics.arm.robot import Robot
 
 REPO = Path(__file__).resolve().parents[1]
 TWO_LINK = REPO / "urdf" / "two_link_planar.urdf"

@@ -7,11 +7,11 @@ import warnings
 import numpy as np
 import pytest
 
-from npgmv_robotics.config import load_config
+from npgmv_robotics.app.config import load_config
 from npgmv_robotics.errors import ConfigError, RunStopped
-from npgmv_robotics.interfaces import Preview
-from npgmv_robotics.scenario import Setup, build_controller
-from npgmv_robotics.simulate import PlantOptions, SimulationError, simulate
+from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.app.scenario import Setup, build_controller
+from npgmv_robotics.loop.simulate import PlantOptions, SimulationError, simulate
 
 HOLD = ["trajectory.amplitude=0.01", "trajectory.settle_s=1.5"]
 

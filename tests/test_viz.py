@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from npgmv_robotics import viz
-from npgmv_robotics.config import PROJECT_ROOT, load_config
-from npgmv_robotics.robot import Robot
-from npgmv_robotics.scenario import Setup
-from npgmv_robotics.simulate import SimulationResult
+from npgmv_robotics.app import viz
+from npgmv_robotics.app.config import PROJECT_ROOT, load_config
+from npgmv_robotics.arm.robot import Robot
+from npgmv_robotics.app.scenario import Setup
+from npgmv_robotics.loop.simulate import SimulationResult
 
 CHROMIUM = "/usr/bin/chromium"
 needs_chromium = pytest.mark.skipif(

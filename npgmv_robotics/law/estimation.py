@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from .errors import ConfigError
-from .linear import LinearSubsystem
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.law.linear import LinearSubsystem
 
 
 class KStepPredictor:

@@ -1,6 +1,6 @@
 """TOML scenario files -> validated settings, one clear error per bad field.
 
-A scenario is a TOML file (or the name of one shipped in npgmv_robotics/scenarios/). Every key
+A scenario is a TOML file (or the name of one shipped in npgmv_robotics/app/scenarios/). Every key
 is checked: unknown keys, wrong types, non-finite numbers and out-of-range values raise
 `ConfigError` naming the dotted key. `--set KEY=VALUE` overrides apply before validation.
 Relative paths resolve against the scenario's folder, then the project's root folder.
@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
+from npgmv_robotics.errors import ConfigError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
+PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
 CONTROLLER_TYPES = ("npgmv", "pd", "computed_torque")
 FC_SCALINGS = ("none", "inertia")
 

@@ -29,8 +29,8 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from .errors import ConfigError
-from .interfaces import Preview
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.loop.interfaces import Preview
 
 __all__ = [
     "CrocoddylNMPC",

@@ -16,12 +16,12 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg
 
-from .errors import ConfigError, RunStopped
-from .estimation import SteadyStateKalmanFilter
-from .interfaces import Preview
-from .linear import LinearSubsystem, Weighting, augment_weighting, double_integrator, pd_weighting
-from .npgmv import NPGMV
-from .plant_input import ManipulatorInput
+from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
+from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.law.linear import LinearSubsystem, Weighting, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.npgmv import NPGMV
+from npgmv_robotics.arm.plant_input import ManipulatorInput
 
 
 def arm_linear_model(n_joints: int, ts: float, Pc: Weighting, delay: int = 0,

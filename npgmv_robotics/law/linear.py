@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
+from npgmv_robotics.errors import ConfigError
 
 
 def as_matrix(value, rows: int | None, cols: int | None, field: str) -> np.ndarray:

@@ -7,10 +7,10 @@ import json
 import sys
 from collections.abc import Sequence
 
-from .config import load_config, scenario_names
-from .errors import ConfigError, RunStopped
-from .scenario import Setup
-from .simulate import stderr_progress
+from npgmv_robotics.app.config import load_config, scenario_names
+from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.app.scenario import Setup
+from npgmv_robotics.loop.simulate import stderr_progress
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _robots(args) -> int:
-    from .robot import KNOWN_MODELS, MODEL_ALIASES, Robot
+    from npgmv_robotics.arm.robot import KNOWN_MODELS, MODEL_ALIASES, Robot
 
     rows = []
     for name in KNOWN_MODELS:
@@ -86,7 +86,7 @@ def _robots(args) -> int:
 
 
 def _bench(args) -> int:
-    from .bench import format_table, run_bench
+    from npgmv_robotics.app.bench import format_table, run_bench
 
     say = None if (args.quiet or args.json) else (lambda msg: print(msg, file=sys.stderr,
                                                                     flush=True))
@@ -111,7 +111,7 @@ def _print_table(records: list[dict]) -> None:
 
 
 def _run(args) -> int:
-    from .report import metrics, plot_run
+    from npgmv_robotics.app.report import metrics, plot_run
 
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
@@ -124,11 +124,11 @@ def _run(args) -> int:
         plot_run(result, args.plot, title=f"{config.name} ({setup.robot.name}): {kind}"
                  + ("" if horizon is None else f", N = {horizon}"))
     if args.html:
-        from .viz import write_html
+        from npgmv_robotics.app.viz import write_html
         write_html(setup.plant_robot, result, args.html)
     url = None
     if args.meshcat:
-        from .viz import play_meshcat
+        from npgmv_robotics.app.viz import play_meshcat
         url = play_meshcat(setup.plant_robot, result)
         print(f"meshcat viewer: {url}", file=sys.stderr, flush=True)
     if args.json:
@@ -151,7 +151,7 @@ def _warn_overload(setup) -> None:
 def _keep_viewer_open() -> None:
     """The viewer's server lives as long as this process: on a terminal wait for Enter, else let
     the playback finish."""
-    from .viz import close_meshcat, wait_meshcat
+    from npgmv_robotics.app.viz import close_meshcat, wait_meshcat
 
     sys.stdout.flush()
     wait_meshcat()
@@ -164,7 +164,7 @@ def _keep_viewer_open() -> None:
 
 
 def _compare(args) -> int:
-    from .report import metrics, plot_compare
+    from npgmv_robotics.app.report import metrics, plot_compare
 
     if any(n < 0 for n in args.horizons):
         raise ConfigError("--horizons", f"must be >= 0, got {args.horizons}")
@@ -179,7 +179,7 @@ def _compare(args) -> int:
         plot_compare([(label, r) for label, _, r in runs], args.plot,
                      title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N")
     if args.html:  # the NPGMV run with the longest horizon
-        from .viz import write_html
+        from npgmv_robotics.app.viz import write_html
         write_html(setup.plant_robot, runs[-1][2], args.html)
     if args.json:
         print(json.dumps(records))

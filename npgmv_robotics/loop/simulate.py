@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .errors import ConfigError, RunStopped
-from .interfaces import Controller, Preview
-from .reference import Reference
+from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.loop.interfaces import Controller, Preview
+from npgmv_robotics.loop.reference import Reference
 
 
 class SimulationError(RunStopped):

@@ -23,8 +23,8 @@ matplotlib.use("Agg")  # headless: this module only ever writes files
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .errors import ConfigError  # noqa: E402
-from .simulate import SimulationResult  # noqa: E402
+from npgmv_robotics.errors import ConfigError  # noqa: E402
+from npgmv_robotics.loop.simulate import SimulationResult  # noqa: E402
 
 METRIC_KEYS = (
     "controller",

@@ -32,11 +32,11 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pinocchio as pin
 
-from .config import load_config
-from .errors import ConfigError
-from .reference import Reference
-from .scenario import Setup, build_controller
-from .simulate import SimulationError, simulate
+from npgmv_robotics.app.config import load_config
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.loop.reference import Reference
+from npgmv_robotics.app.scenario import Setup, build_controller
+from npgmv_robotics.loop.simulate import SimulationError, simulate
 
 __all__ = ["run_bench", "format_table", "time_aba", "BENCH_ROBOTS",
            "TUNED_OVERRIDES",
@@ -117,7 +117,7 @@ def _tuned_config(name: str, config):
 
 
 def _rebuild(config, robot) -> Setup:
-    from .scenario import load_reference, plant_options
+    from npgmv_robotics.app.scenario import load_reference, plant_options
 
     return Setup(config, robot, load_reference(config, robot), plant_options(config, robot))
 
@@ -128,7 +128,7 @@ def _nmpc_weights(name: str, robot) -> dict:
     accelerations as it does on the two-link arm (diag H there is about 1 to 6 kg m^2)."""
     if name == "two_link":
         return {}
-    from .nmpc import DEFAULT_WEIGHTS
+    from npgmv_robotics.arm.nmpc import DEFAULT_WEIGHTS
 
     q_ref = robot.reference_pose() if hasattr(robot, "reference_pose") else pin.neutral(robot.model)
     h = np.diag(robot.mass_matrix(q_ref))
@@ -158,7 +158,7 @@ def _machine() -> dict:
 
 
 def _versions() -> dict:
-    from .nmpc import crocoddyl_version
+    from npgmv_robotics.arm.nmpc import crocoddyl_version
 
     return {"numpy": np.__version__, "pinocchio": pin.__version__,
             "crocoddyl": crocoddyl_version()}
@@ -231,7 +231,7 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
                     "rows": [], "wall_s": None}
     nmpc_module = None
     if nmpc:
-        from . import nmpc as nmpc_module
+        from npgmv_robotics.arm import nmpc as nmpc_module
     else:
         report["nmpc"]["skipped"] = {n: "not requested" for n in names}
 

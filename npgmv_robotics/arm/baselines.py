@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .interfaces import Preview
+from npgmv_robotics.loop.interfaces import Preview
 
 
 class PDController:

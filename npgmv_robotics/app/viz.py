@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .simulate import SimulationResult
+from npgmv_robotics.loop.simulate import SimulationResult
 
 __all__ = [
     "COLLISION_FALLBACK",

@@ -24,9 +24,9 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg import lapack
 
-from .errors import ConfigError
-from .estimation import KStepPredictor
-from .linear import LinearSubsystem, as_matrix
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.law.estimation import KStepPredictor
+from npgmv_robotics.law.linear import LinearSubsystem, as_matrix
 
 
 class PlantInput(Protocol):

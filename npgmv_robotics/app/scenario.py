@@ -6,15 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arm_npgmv import ArmNPGMVController
-from .baselines import ComputedTorqueController, PDController
-from .config import Config
-from .default_reference import default_trajectory
-from .errors import ConfigError
-from .linear import Weighting
-from .reference import Reference, check_position_limits, generate_reference, load_trajectory
-from .robot import Robot, usable_limit
-from .simulate import PlantOptions, SimulationResult, simulate
+from npgmv_robotics.arm.controller import ArmNPGMVController
+from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
+from npgmv_robotics.app.config import Config
+from npgmv_robotics.arm.default_reference import default_trajectory
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.law.linear import Weighting
+from npgmv_robotics.loop.reference import Reference, check_position_limits, generate_reference, load_trajectory
+from npgmv_robotics.arm.robot import Robot, usable_limit
+from npgmv_robotics.loop.simulate import PlantOptions, SimulationResult, simulate
 
 
 def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ConfigError
-from .reference import TrajectorySpec
-from .robot import usable_limit
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.loop.reference import TrajectorySpec
+from npgmv_robotics.arm.robot import usable_limit
 
 DEFAULT_VELOCITY = 1.0  # rad/s (m/s): where the URDF gives no usable velocity limit
 ACCEL_TIME_S = 0.2      # s from rest to the velocity limit at the acceleration limit
