@@ -15,3 +15,16 @@ class ConfigError(ValueError):
 class RunStopped(RuntimeError):
     """A closed-loop run stopped on something unusable at run time (a non-finite measurement,
     estimate or torque); the message says at which time."""
+
+
+class Notice(UserWarning):
+    """Something a user should know that does not stop the run (a joint locked by default, a
+    substep count raised, a model difference found at start-up). Issued through `warnings`, so a
+    library user can filter it; the CLI prints each as one line on stderr."""
+
+
+def notify(message: str) -> None:
+    """Issue `message` as a `Notice` (one line)."""
+    import warnings
+
+    warnings.warn(" ".join(message.split()), Notice, stacklevel=3)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from collections.abc import Sequence
 
 from npgmv_robotics.app.config import load_config, scenario_names
@@ -188,8 +189,21 @@ def _compare(args) -> int:
     return 0
 
 
+def _one_line_warnings() -> None:
+    """Warnings and notices as one line each on stderr (no source line, no file name)."""
+    from npgmv_robotics.errors import Notice
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        kind = "" if issubclass(category, Notice) else "warning: "
+        print(f"npgmv-robotics: {kind}{' '.join(str(message).split())}",
+              file=sys.stderr if file is None else file, flush=True)
+
+    warnings.showwarning = show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    _one_line_warnings()
     try:
         return {"run": _run, "compare": _compare, "robots": _robots,
                 "bench": _bench}[args.command](args)

@@ -21,6 +21,8 @@ SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
 CONTROLLER_TYPES = ("npgmv", "pd", "computed_torque")
 FC_SCALINGS = ("none", "inertia")
+PLANT_ENGINES = ("rk4", "mujoco")
+MUJOCO_INTEGRATORS = ("rk4", "euler", "implicitfast")
 
 
 # --------------------------------------------------------------------------- value checkers
@@ -121,7 +123,9 @@ def string_list(key: str, value: Any) -> list[str]:
 SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     "": {"name": (text, None), "description": (text, None)},
     "robot": {"urdf": (text, None), "model": (text, None), "package_dirs": (string_list, None),
-              "locked_joints": (string_list, None), "gravity": (vector3, None)},
+              "locked_joints": (string_list, None), "gravity": (vector3, None),
+              # a link whose inertia is not physical: refuse it ("error") or only warn ("warn")
+              "check_inertia": (one_of(("error", "warn")), "error")},
     # without a file: the default reference (default_reference.py) with these three settings
     "trajectory": {"file": (text, None), "settle_s": (non_negative, 0.5),
                    "amplitude": (positive, 0.3), "velocity_scale": (fraction, 0.5),
@@ -142,8 +146,15 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "antiwindup_gain": (non_negative, 0.0),
         "knows_tau_limit": (flag, True),
         "delay": (count(0), None),
+        # W_1k includes the URDF's viscous joint damping: u0 = H^-1 (tau - C q_dot - g - B_v q_dot)
+        "model_friction": (flag, True),
     },
     "plant": {
+        "engine": (one_of(PLANT_ENGINES), "rk4"),
+        "mujoco_integrator": (one_of(MUJOCO_INTEGRATORS), "rk4"),
+        # the URDF's <dynamics damping friction> act in the plant (viscous_friction and
+        # coulomb_friction below add to them)
+        "urdf_friction": (flag, True),
         "tau_limit": (per_joint(positive), None),
         "delay": (count(0), 0),
         "substeps": (count(1), 2),

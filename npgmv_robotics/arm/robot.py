@@ -134,6 +134,8 @@ class Robot:
         reference_pose: np.ndarray | None = None,
         locked_joints: Sequence[str] = (),
         geometry_loader=None,
+        locked_configuration: dict[str, np.ndarray] | None = None,
+        model_error: dict | None = None,
     ) -> None:
         self.model: pin.Model = model
         self.data: pin.Data = model.createData()
@@ -144,6 +146,11 @@ class Robot:
         self.urdf_path = urdf_path
         self.package_dirs = package_dirs
         self.locked_joints = list(locked_joints)
+        # joint name -> its configuration (nq values) where it is locked: what a second simulator
+        # built from the same URDF needs to lock it the same way
+        self.locked_configuration = dict(locked_configuration or {})
+        # the plant.* model error of `with_model_error` (payload_kg, payload_offset_m, mass_scale)
+        self.model_error = dict(model_error or {})
         self._reference_pose = None if reference_pose is None else np.array(reference_pose, float)
         # Constant scratch for the hot path.
         nv = model.nv
@@ -275,9 +282,13 @@ class Robot:
         q_reduced = np.concatenate([
             q_full[model.joints[model.getJointId(n)].idx_q:][:reduced.joints[j].nq]
             for j, n in enumerate(reduced.names) if j > 0]) if reduced.nq else np.zeros(0)
+        locked_configuration = {
+            model.names[j]: q_full[model.joints[j].idx_q:model.joints[j].idx_q + model.joints[j].nq]
+            .copy() for j in ids}
         return cls(reduced, name=name, urdf_path=os.path.abspath(urdf_path),
                    package_dirs=package_dirs, reference_pose=q_reduced,
-                   locked_joints=locked_joints, geometry_loader=reduced_geometry)
+                   locked_joints=locked_joints, geometry_loader=reduced_geometry,
+                   locked_configuration=locked_configuration)
 
     @classmethod
     def from_example_robot_data(cls, name: str, locked_joints: Sequence[str] | None = None
@@ -364,6 +375,19 @@ class Robot:
         return np.array(self.model.effortLimit, dtype=float)
 
     @property
+    def damping(self) -> np.ndarray:
+        """Viscous joint friction B_v (N·m·s/rad or N·s/m), shape (nv,), from the URDF
+        ``<dynamics damping>``. Pinocchio's algorithms ignore it; the plants and the controller's
+        W_1k apply it."""
+        return np.array(self.model.damping, dtype=float)
+
+    @property
+    def coulomb_friction(self) -> np.ndarray:
+        """Coulomb joint friction (N·m or N), shape (nv,), from the URDF ``<dynamics friction>``;
+        applied by the plants only."""
+        return np.array(self.model.friction, dtype=float)
+
+    @property
     def velocity_limit(self) -> np.ndarray:
         """Maximum joint speed, shape (nv,), from the URDF ``<limit velocity>``."""
         return np.array(self.model.velocityLimit, dtype=float)
@@ -446,9 +470,13 @@ class Robot:
             last = model.njoints - 1
             model.inertias[last] = model.inertias[last] + pin.Inertia(
                 payload_kg, offset, 1e-6 * payload_kg * np.eye(3))
+        error = {"payload_kg": float(payload_kg), "mass_scale": float(mass_scale),
+                 "payload_offset_m": [0.0, 0.0, 0.0] if payload_offset is None
+                 else [float(x) for x in payload_offset]}
         return Robot(model, name=f"{self.name} (model error)", urdf_path=self.urdf_path,
                      package_dirs=self.package_dirs, reference_pose=self._reference_pose,
-                     locked_joints=self.locked_joints, geometry_loader=self._load_geometry_pair)
+                     locked_joints=self.locked_joints, geometry_loader=self._load_geometry_pair,
+                     locked_configuration=self.locked_configuration, model_error=error)
 
     def _load_geometry_pair(self):
         return self.visual_model, self.collision_model

@@ -1,0 +1,42 @@
+"""The Plant interface: what the closed loop drives, be it a simulator or a robot.
+
+A plant works in joint coordinates (nv of them: joint angles in rad, prismatic displacements
+in m, a continuous joint's angle accumulated over turns like a multi-turn encoder) and takes
+joint torques (N·m or N) held constant over each control interval (zero-order hold). The loop
+(`npgmv_robotics.loop.simulate`) owns torque saturation, actuation delay and measurement noise,
+so a plant implements only these four methods and applies exactly the torque it is given.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from npgmv_robotics.errors import RunStopped
+
+__all__ = ["Plant", "PlantStopped"]
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """A simulator or a robot driver, in joint coordinates."""
+
+    def reset(self, q0: np.ndarray, v0: np.ndarray) -> None:
+        """Start from joint coordinates q0 (nv,) and joint velocities v0 (nv,) (rad, rad/s)."""
+
+    def measure(self) -> np.ndarray:
+        """The joint coordinates now, shape (nv,), as the encoders read them (noise-free: the
+        loop adds measurement noise)."""
+
+    def apply(self, tau: np.ndarray, duration: float) -> None:
+        """Apply the joint torques tau (nv,) (N·m or N) for `duration` seconds (zero-order hold),
+        then return: the time of the plant has advanced by `duration`."""
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) now: joint coordinates and velocities, shape (nv,) each, for the metrics."""
+
+
+class PlantStopped(RunStopped):
+    """The plant cannot go on: it became unstable or returned something non-finite. The message
+    says what, where and when."""
