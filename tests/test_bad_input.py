@@ -21,9 +21,26 @@ BAD = {  # case -> (scenario, overrides, text the error line must contain); {f:.
     "unknown robot name": ("arm", ["robot.model=r2d2"], "robot.model: unknown"),
     "unparsable URDF": ("arm", ["robot.urdf={f:arm.urdf:<robot name='x'><link></robot>}"],
                         "robot.urdf"),
-    "missing mesh": ("arm", ["robot.urdf={f:mesh.urdf:<robot name='m'><link name='a'><visual>"
-                             "<geometry><mesh filename='package://nowhere/a.stl'/></geometry>"
-                             "</visual></link></robot>}"], "robot.urdf: mesh not found"),
+    "URDF with no joint to control": ("arm", [
+        "robot.urdf={f:nojoint.urdf:<robot name='m'><link name='a'/></robot>}"],
+        "robot.urdf: m has no joint to control"),
+    "floating joint": ("arm", ["robot.urdf={f:float.urdf:" + (
+        "<robot name='f'><link name='a'/><joint name='free' type='floating'><parent link='a'/>"
+        "<child link='b'/></joint><link name='b'><inertial><mass value='1'/><inertia ixx='1' "
+        "iyy='1' izz='1' ixy='0' ixz='0' iyz='0'/></inertial></link></robot>}")],
+        "robot.urdf: joint 'free' is floating"),
+    "lower > upper": ("arm", ["robot.urdf={f:lim.urdf:" + (
+        "<robot name='l'><link name='a'/><joint name='j' type='revolute'><parent link='a'/>"
+        "<child link='b'/><axis xyz='0 0 1'/><limit lower='1' upper='-1' effort='1' "
+        "velocity='1'/></joint><link name='b'><inertial><mass value='1'/><inertia ixx='1' "
+        "iyy='1' izz='1' ixy='0' ixz='0' iyz='0'/></inertial></link></robot>}")],
+        "robot.urdf: joint 'j': position limits lower = 1 > upper = -1"),
+    "unphysical inertia": ("arm", ["robot.urdf={f:inertia.urdf:" + (
+        "<robot name='i'><link name='a'/><joint name='j' type='revolute'><parent link='a'/>"
+        "<child link='b'/><axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='1' "
+        "velocity='1'/></joint><link name='b'><inertial><mass value='1'/><inertia ixx='0.1' "
+        "iyy='0.2' izz='0.5' ixy='0' ixz='0' iyz='0'/></inertial></link></robot>}")],
+        "robot.urdf: link 'b': inertia violates A + B >= C (0.1 + 0.2 < 0.5)"),
     "locked joint not in the model": ("arm", ["robot.locked_joints=['elbow']"],
                                       "robot.locked_joints"),
     "unknown config key": ("paper-two-link", ["controller.gain=3"], "controller.gain"),
@@ -80,3 +97,29 @@ def test_bad_input_gets_one_line_naming_the_field_and_exit_code_2(case, files, c
     assert len(lines) == 1, captured.err
     assert expected in lines[0] and "Traceback" not in captured.err
     assert captured.out == "" and not png.exists()
+
+
+MESH_ARM = ("<robot name='m'><link name='a'/><joint name='j' type='revolute'><parent link='a'/>"
+            "<child link='b'/><axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='100' "
+            "velocity='1'/></joint><link name='b'><inertial><origin xyz='0.2 0 0'/>"
+            "<mass value='1'/><inertia ixx='0.01' iyy='0.01' izz='0.01' ixy='0' ixz='0' "
+            "iyz='0'/></inertial><visual><geometry><mesh filename='package://nowhere/a.stl'/>"
+            "</geometry></visual></link></robot>")
+
+
+def test_missing_mesh_fails_only_when_drawing(files, capsys, tmp_path):
+    """Meshes only when drawing: the dynamics run without them; --html needs them and fails in
+    one line, writing nothing."""
+    urdf = files("mesh.urdf", MESH_ARM)
+    args = ["run", "arm", "--set", f"robot.urdf={urdf}", "--set", "trajectory.dwell_s=0.1",
+            "--set", "trajectory.settle_s=0.1", "--quiet", "--json"]
+    assert main(args) == 0
+    assert capsys.readouterr().out.startswith("{")
+    html = tmp_path / "never.html"
+    assert main([*args, "--html", str(html)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert "robot.urdf: mesh not found: 'package://nowhere/a.stl'" in lines[0]
+    assert lines[0].endswith("set robot.package_dirs") and "Traceback" not in captured.err
+    assert captured.out == "" and not html.exists()

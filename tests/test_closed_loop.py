@@ -66,4 +66,4 @@ def test_a_non_finite_torque_stops_the_run_with_the_time(paper):
             return np.full(2, np.nan) if preview.index == 7 else np.zeros(2)
 
     with pytest.raises(SimulationError, match=r"t = 0\.0140 s"):
-        simulate(paper.robot, Broken(), paper.reference, paper.plant)
+        simulate(paper.plant, Broken(), paper.reference, paper.loop)

@@ -83,7 +83,7 @@ def test_user_scenario_resolves_paths_next_to_it(tmp_path):
                                         'file = "ref.toml"\n[controller]\nhorizon = 3\n')
     setup = Setup.from_config(load_config(str(tmp_path / "mine.toml")))
     assert setup.reference.q.shape[1] == 2
-    np.testing.assert_allclose(setup.plant.tau_limit, 1e4)  # from the URDF's effort limits
+    np.testing.assert_allclose(setup.loop.tau_limit, 1e4)  # from the URDF's effort limits
 
 
 def test_weighting_in_state_space_form_equals_the_pd_weighting_from_gains():

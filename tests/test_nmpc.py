@@ -15,7 +15,8 @@ from npgmv_robotics.loop.interfaces import Preview
 from npgmv_robotics.arm.nmpc import CrocoddylNMPC, check_forward_dynamics
 from npgmv_robotics.loop.reference import generate_reference, load_trajectory
 from npgmv_robotics.arm.robot import Robot
-from npgmv_robotics.loop.simulate import PlantOptions, simulate
+from npgmv_robotics.loop.simulate import LoopOptions, simulate
+from npgmv_robotics.plants.rk4 import RK4Plant
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -169,8 +170,8 @@ def test_interface_and_warm_start(croc):
 def test_tracks_paper_two_link(croc):
     ref = generate_reference(load_trajectory(ROOT / "trajectories" / "paper_two_link.toml"),
                              0.002, settle_s=0.0)
-    plant = PlantOptions(tau_limit=np.full(2, 1e4))
-    result = simulate(croc, CrocoddylNMPC(croc, 0.002, 10, max_iterations=1, check=False),
-                      ref, plant)
+    result = simulate(RK4Plant(croc), CrocoddylNMPC(croc, 0.002, 10, max_iterations=1,
+                                                    check=False),
+                      ref, LoopOptions(tau_limit=np.full(2, 1e4)))
     rms = np.sqrt(np.mean((result.q_ref - result.q) ** 2, axis=0))
     assert np.all(rms < 1e-4), rms  # PD: about 2e-2, 7e-3 rad

@@ -169,7 +169,12 @@ def test_default_locks_and_fixed_base():
     assert panda.nq == panda.nv == 7 and "panda_finger_joint1" not in panda.joint_names
     so100 = Robot.load("so100")  # the loader's free flyer is not added; the gripper is locked
     assert so100.nq == 5 and "root_joint" not in so100.joint_names
-    assert Robot.load("panda", locked_joints=[]).nq == 9
+    # the fingers are two branches after panda_joint7: with none locked the tree is refused
+    with pytest.raises(ConfigError, match=r"robot.model: branched tree: after joint "
+                                          r"'panda_joint7' the joints split into "
+                                          r"\[panda_finger_joint1\] and \[panda_finger_joint2\]"):
+        Robot.load("panda", locked_joints=[])
+    assert Robot.load("panda", locked_joints=["panda_finger_joint2"]).nq == 8
 
 
 def test_locking_an_unknown_joint_names_it():
@@ -178,9 +183,11 @@ def test_locking_an_unknown_joint_names_it():
 
 
 def test_reduced_model_keeps_the_dynamics_at_the_lock_pose():
-    """The reduced Panda's H(q) is the full model's H restricted to the arm joints, fingers at
-    the lock pose (an independent check of buildReducedModel through crba on the full model)."""
-    full, arm = Robot.load("panda", locked_joints=[]), Robot.load("panda")
+    """The reduced Panda's H(q) is the 8-DOF model's H (finger 1 free) restricted to the arm
+    joints, finger 1 at the lock pose (an independent check of buildReducedModel through crba
+    on the larger model)."""
+    full = Robot.load("panda", locked_joints=["panda_finger_joint2"])
+    arm = Robot.load("panda")
     rng = np.random.default_rng(0)
     q_arm = arm.reference_pose() + 0.1 * rng.normal(size=7)
     q_full = np.concatenate([q_arm, full.reference_pose()[7:]])
@@ -204,3 +211,19 @@ def test_reference_pose_is_inside_the_limits():
         theta = robot.coordinates(robot.reference_pose())
         lo, hi = robot.coordinate_limits()
         assert np.all(theta >= lo) and np.all(theta <= hi), name
+
+
+def test_every_known_model_loads_fixed_base_with_1_dof_joints():
+    from npgmv_robotics.arm.robot import KNOWN_MODELS
+
+    for name in KNOWN_MODELS:
+        robot = Robot.load(name)
+        assert all(j.nv == 1 for j in robot.model.joints[1:]), name
+        assert list(robot.model.parents)[1:] == list(range(robot.model.njoints - 1)), name
+
+
+def test_load_passes_check_inertia_on():
+    with pytest.raises(ConfigError) as info:
+        Robot.load("ur5", check_inertia="maybe")
+    assert info.value.field == "robot.check_inertia"
+

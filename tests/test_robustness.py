@@ -11,7 +11,8 @@ from npgmv_robotics.app.config import load_config
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.interfaces import Preview
 from npgmv_robotics.app.scenario import Setup, build_controller
-from npgmv_robotics.loop.simulate import PlantOptions, SimulationError, simulate
+from npgmv_robotics.loop.simulate import LoopOptions, simulate
+from npgmv_robotics.plants.rk4 import RK4Plant
 
 HOLD = ["trajectory.amplitude=0.01", "trajectory.settle_s=1.5"]
 
@@ -49,10 +50,10 @@ def test_friction_slows_a_free_joint():
         def step(self, q, preview):
             return np.array([5.0, 0.0])
 
-    free = simulate(setup.robot, Push(), setup.reference, setup.plant)
-    rubbing = simulate(setup.robot, Push(), setup.reference, PlantOptions(
-        tau_limit=setup.plant.tau_limit, viscous_friction=np.array([2.0, 0.0]),
-        coulomb_friction=np.array([1.0, 0.0])))
+    free = simulate(setup.plant, Push(), setup.reference, setup.loop)
+    rubbing = simulate(RK4Plant(setup.robot, viscous_friction=np.array([2.0, 0.0]),
+                                coulomb_friction=np.array([1.0, 0.0])),
+                       Push(), setup.reference, setup.loop)
     travelled = lambda r: r.q[-1, 0] - r.q[0, 0]
     assert 0 < travelled(rubbing) < 0.7 * travelled(free)
 
@@ -76,7 +77,7 @@ def test_kalman_estimate_is_closer_than_the_noisy_measurement():
             predicted.append(controller.filter.x[:2].copy())  # x^(t+1|t), positions
             return tau
 
-    result = simulate(setup.robot, Recording(), setup.reference, setup.plant)
+    result = simulate(setup.plant, Recording(), setup.reference, setup.loop)
     rng = np.random.default_rng(3)  # the simulator's noise, drawn the same way
     noise = np.array([rng.normal(0.0, sigma, 2) for _ in range(len(result.t))])
     est_err = np.array(predicted[:-1]) - result.q[1:]
@@ -136,8 +137,8 @@ def test_stability_condition_refuses_a_design_whose_inverse_is_unstable():
         warnings.simplefilter("always")
         controller = build_controller(cfg, setup.robot)
     assert controller.stability_radius > 1 and "Theorem 4.1" in str(caught[0].message)
-    with pytest.raises(SimulationError, match="non-finite"):
-        simulate(setup.robot, controller, setup.reference, setup.plant)
+    with pytest.raises(RunStopped, match="non-finite"):
+        simulate(setup.plant, controller, setup.reference, setup.loop)
 
 
 def test_the_shipped_designs_pass_the_stability_condition():
@@ -170,6 +171,5 @@ def test_a_diverging_plant_stops_the_run_at_the_first_non_finite_measurement():
         def step(self, q, preview):
             return np.full(2, 1e300)
 
-    with pytest.raises(SimulationError, match=r"non-finite measurement at t = 0\.\d+ s"):
-        simulate(setup.robot, Huge(), setup.reference,
-                 PlantOptions(tau_limit=np.full(2, np.inf)))
+    with pytest.raises(RunStopped, match=r"non-finite state at t = 0\.\d+ s"):
+        simulate(setup.plant, Huge(), setup.reference, LoopOptions(tau_limit=np.inf))

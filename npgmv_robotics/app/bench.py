@@ -33,10 +33,10 @@ import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.app.config import load_config
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.app.scenario import Setup, build_controller
-from npgmv_robotics.loop.simulate import SimulationError, simulate
+from npgmv_robotics.loop.simulate import simulate
 
 __all__ = ["run_bench", "format_table", "time_aba", "BENCH_ROBOTS",
            "TUNED_OVERRIDES",
@@ -104,7 +104,8 @@ def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str
     if max_steps is not None and setup.reference.n_samples > max_steps:
         ref = setup.reference
         setup = Setup(setup.config, setup.robot, Reference(ts=ref.ts, q=ref.q[:max_steps],
-                      v=ref.v[:max_steps], a=ref.a[:max_steps]), setup.plant)
+                      v=ref.v[:max_steps], a=ref.a[:max_steps]), setup.loop, setup.plant,
+                      setup.plant_robot)
     text = scenario + "".join(f" --set {o}" for o in overrides)
     return setup, text
 
@@ -117,9 +118,9 @@ def _tuned_config(name: str, config):
 
 
 def _rebuild(config, robot) -> Setup:
-    from npgmv_robotics.app.scenario import load_reference, plant_options
+    from npgmv_robotics.app.scenario import load_reference, loop_options
 
-    return Setup(config, robot, load_reference(config, robot), plant_options(config, robot))
+    return Setup(config, robot, load_reference(config, robot), loop_options(config, robot))
 
 
 def _nmpc_weights(name: str, robot) -> dict:
@@ -237,7 +238,8 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
 
     for name in names:
         setup, scenario_text = _setup(name, min_steps, max_steps)
-        robot, ref, plant, config = setup.robot, setup.reference, setup.plant, setup.config
+        robot, ref, config = setup.robot, setup.reference, setup.config
+        plant, loop = setup.plant, setup.loop
         ts = ref.ts
         report["ts"] = ts
         say(f"{name}: timing pinocchio.aba ({aba_calls} calls)")
@@ -280,10 +282,10 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
             say(f"{name}: [{i + 1}/{len(runs)}] {label}")
             try:
                 controller = make()
-                result = simulate(robot, controller, ref, plant)
+                result = simulate(plant, controller, ref, loop)
             except Exception as exc:  # one failed run is a row of the report, not the end
                 message = _one_line(exc)
-                if not isinstance(exc, (ConfigError, SimulationError)):
+                if not isinstance(exc, (ConfigError, RunStopped)):
                     message = f"{type(exc).__name__}: {message}"
                 report["rows"].append(_failed_row(name, label, kind, N, iters, message))
                 say(f"{name}: {label} failed: {message}")

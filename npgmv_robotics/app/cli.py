@@ -116,11 +116,13 @@ def _run(args) -> int:
 
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
+    if args.html or args.meshcat:  # before the run: a missing mesh must not waste it
+        setup.plant_robot.check_meshes()
     _warn_overload(setup)
     kind = config.get("controller.type")
     horizon = config.get("controller.horizon") if kind == "npgmv" else None
     result = setup.run(progress=_progress(args, kind))
-    record = metrics(result, setup.plant.tau_limit, horizon=horizon)
+    record = metrics(result, setup.loop.tau_limit, horizon=horizon)
     if args.plot:
         plot_run(result, args.plot, title=f"{config.name} ({setup.robot.name}): {kind}"
                  + ("" if horizon is None else f", N = {horizon}"))
@@ -171,11 +173,13 @@ def _compare(args) -> int:
         raise ConfigError("--horizons", f"must be >= 0, got {args.horizons}")
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
+    if args.html:
+        setup.plant_robot.check_meshes()
     _warn_overload(setup)
     runs = [("PD", None, setup.run("pd", progress=_progress(args, "PD")))]
     for n in args.horizons:
         runs.append((f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}"))))
-    records = [metrics(r, setup.plant.tau_limit, horizon=n) for _, n, r in runs]
+    records = [metrics(r, setup.loop.tau_limit, horizon=n) for _, n, r in runs]
     if args.plot:
         plot_compare([(label, r) for label, _, r in runs], args.plot,
                      title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N")

@@ -80,7 +80,7 @@ def metrics(result: SimulationResult, tau_limit: np.ndarray, horizon: int | None
       step_time_us_median, step_time_us_p99 (controller step wall time, µs); sim_wall_s;
       duration_s (t[-1]); real_time_factor (duration_s / sim_wall_s; None if sim_wall_s <= 0).
 
-    tau_limit: scalar or (nv,) symmetric torque limit (N·m or N), as in PlantOptions.
+    tau_limit: scalar or (nv,) symmetric torque limit (N·m or N), as in LoopOptions.
     """
     err = _tracking_error(result)
     tau = np.asarray(result.tau, float)

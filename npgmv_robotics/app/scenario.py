@@ -7,14 +7,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from npgmv_robotics.arm.controller import ArmNPGMVController
+from npgmv_robotics.arm.plant_input import ManipulatorInput
 from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
 from npgmv_robotics.app.config import Config
 from npgmv_robotics.arm.default_reference import default_trajectory
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import ConfigError, notify
 from npgmv_robotics.law.linear import Weighting
 from npgmv_robotics.loop.reference import Reference, check_position_limits, generate_reference, load_trajectory
 from npgmv_robotics.arm.robot import Robot, usable_limit
-from npgmv_robotics.loop.simulate import PlantOptions, SimulationResult, simulate
+from npgmv_robotics.loop.simulate import LoopOptions, SimulationResult, simulate
+from npgmv_robotics.plants.base import Plant
+from npgmv_robotics.plants.rk4 import RK4Plant
 
 
 def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:
@@ -31,11 +34,14 @@ def load_robot(config: Config) -> Robot:
     """The arm, with its locked joints and, where robot.gravity is given, that gravity (m/s^2),
     which the controller's model and the simulated plant then share."""
     section = config.sections["robot"]
+    # locked_joints None (not given): the gripper and mimic joints are locked by default
     if section["urdf"] is not None:
         robot = Robot.from_urdf(config.resolve_path("robot.urdf"), section["package_dirs"],
-                                locked_joints=section["locked_joints"] or ())
+                                locked_joints=section["locked_joints"],
+                                check_inertia=section["check_inertia"])
     else:
-        robot = Robot.from_example_robot_data(section["model"], section["locked_joints"])
+        robot = Robot.from_example_robot_data(section["model"], section["locked_joints"],
+                                              check_inertia=section["check_inertia"])
     if section["gravity"] is not None:
         robot.set_gravity(np.array(section["gravity"]))
     return robot
@@ -79,11 +85,19 @@ def pd_gains(config: Config, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def torque_scale(config: Config, robot: Robot) -> np.ndarray:
     """S with F_ck = -rho S^-1 and the PD baseline tau = S C_PD e: I ("none", the paper's
-    F_ck = -rho I), or diag H(q) at the reference pose ("inertia": P_c's gains then act as
-    accelerations, so one set of gains suits arms of any size)."""
-    if config.get("controller.fc_scaling") == "inertia":
-        return np.diag(np.diag(robot.mass_matrix(robot.reference_pose())))
-    return np.eye(robot.nv)
+    F_ck = -rho I), or the diagonal of W_1k^-1 at the reference pose, at rest ("inertia":
+    diag H(q_ref), or of its sampled-data form H_d with the modelled damping (plant_input.py);
+    P_c's gains then act as accelerations, so one set of gains suits arms of any size, heavily
+    damped light joints included)."""
+    if config.get("controller.fc_scaling") != "inertia":
+        return np.eye(robot.nv)
+    n = robot.nv
+    damping = robot.damping if config.get("controller.model_friction") else None
+    x_ref = np.zeros(2 * n)
+    x_ref[:n] = robot.coordinates(robot.reference_pose())
+    W_inv, _ = ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), damping,
+                                config.get("controller.ts")).inverse_affine_at(x_ref)
+    return np.diag(np.diag(W_inv))
 
 
 def build_controller(config: Config, robot: Robot, kind: str | None = None,
@@ -96,8 +110,9 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
     kind = kind or c["type"]
     if kind == "pd":
         return PDController(S @ Kp, S @ Kd, ts)
+    damping = robot.damping if c["model_friction"] else None
     if kind == "computed_torque":
-        return ComputedTorqueController(robot, Kp, Kd, ts)
+        return ComputedTorqueController(robot, Kp, Kd, ts, damping=damping)
     est, w = config.sections["estimator"], config.sections["weighting"]
     Pc = None if w["D"] is None else Weighting(
         Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"], Dw=w["D"])
@@ -108,18 +123,53 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
         accel_noise_std=est["accel_noise_std"],
         tau_limit=torque_limit(config, robot) if c["knows_tau_limit"] else None, Pc=Pc,
         disturbance_std=est["disturbance_std"], stability_check=c["stability_check"],
-        antiwindup_gain=c["antiwindup_gain"])
+        antiwindup_gain=c["antiwindup_gain"], damping=damping)
 
 
-def plant_options(config: Config, robot: Robot) -> PlantOptions:
+def loop_options(config: Config, robot: Robot) -> LoopOptions:
+    """What the loop puts between controller and plant: saturation, actuation delay, noise."""
     p = config.sections["plant"]
-    return PlantOptions(tau_limit=torque_limit(config, robot), actuation_delay=p["delay"],
-                        substeps=p["substeps"], meas_noise_std=p["meas_noise_std"],
-                        seed=p["seed"],
-                        viscous_friction=per_joint_vector(config, "plant.viscous_friction",
-                                                          robot.nv),
-                        coulomb_friction=per_joint_vector(config, "plant.coulomb_friction",
-                                                          robot.nv))
+    return LoopOptions(tau_limit=torque_limit(config, robot), actuation_delay=p["delay"],
+                       meas_noise_std=p["meas_noise_std"], seed=p["seed"])
+
+
+def _say_what_the_controller_does_not_model(config: Config, plant_arm: Robot, common: dict
+                                            ) -> None:
+    """One notice for Coulomb friction in the plant (the controller models viscous damping
+    only), and one for damping the controller models but the plant does not have."""
+    urdf = config.get("plant.urdf_friction")
+    coulomb = common["coulomb_friction"] + (plant_arm.coulomb_friction if urdf else 0.0)
+    if np.any(coulomb > 0):
+        i = int(np.argmax(coulomb))
+        print_notice = f"{plant_arm.name}: the plant has Coulomb joint friction (up to " \
+            f"{coulomb[i]:g} N·m, at {plant_arm.joint_names_v[i]}) that the controller does " \
+            "not model: expect tracking offsets where the joints stick"
+        notify(print_notice)
+    if (config.get("controller.model_friction") and not urdf
+            and np.any(plant_arm.damping > 0)):
+        notify(f"{plant_arm.name}: controller.model_friction models the URDF damping but "
+               "plant.urdf_friction = false leaves it out of the plant; the controller then "
+               "cancels damping that is not there (set controller.model_friction = false)")
+
+
+def build_plant(config: Config, plant_arm: Robot) -> Plant:
+    """The plant named by plant.engine, simulating `plant_arm` (the arm with the plant.* model
+    errors) with the URDF's friction (plant.urdf_friction) plus plant.viscous_friction and
+    plant.coulomb_friction."""
+    p = config.sections["plant"]
+    n = plant_arm.nv
+    common = dict(substeps=p["substeps"], urdf_friction=p["urdf_friction"],
+                  viscous_friction=per_joint_vector(config, "plant.viscous_friction", n),
+                  coulomb_friction=per_joint_vector(config, "plant.coulomb_friction", n))
+    _say_what_the_controller_does_not_model(config, plant_arm, common)
+    if p["engine"] == "rk4":
+        return RK4Plant(plant_arm, **common)
+    try:
+        from npgmv_robotics.plants.mujoco import MuJoCoPlant
+    except ImportError as exc:
+        raise ConfigError("plant.engine", f"mujoco is not importable ({exc}); install it with "
+                          "pip install 'npgmv-robotics[mujoco]'") from None
+    return MuJoCoPlant(plant_arm, integrator=p["mujoco_integrator"], **common)
 
 
 def plant_robot(config: Config, robot: Robot) -> Robot:
@@ -140,21 +190,23 @@ class Setup:
     config: Config
     robot: Robot        # the model the controllers use
     reference: Reference
-    plant: PlantOptions
+    loop: LoopOptions
+    plant: Plant | None = None        # None: built from the config (plant.engine)
     plant_robot: Robot | None = None  # the simulated arm (None: `robot`; differs under plant.*)
 
     def __post_init__(self) -> None:
         if self.plant_robot is None:
             self.plant_robot = self.robot
+        if self.plant is None:
+            self.plant = build_plant(self.config, self.plant_robot)
 
     @classmethod
     def from_config(cls, config: Config) -> Setup:
         robot = load_robot(config)
-        return cls(config, robot, load_reference(config, robot), plant_options(config, robot),
-                   plant_robot(config, robot))
+        return cls(config, robot, load_reference(config, robot), loop_options(config, robot),
+                   plant_robot=plant_robot(config, robot))
 
     def run(self, kind: str | None = None, horizon: int | None = None,
             progress=None) -> SimulationResult:
         controller = build_controller(self.config, self.robot, kind, horizon)
-        return simulate(self.plant_robot, controller, self.reference, self.plant,
-                        progress=progress)
+        return simulate(self.plant, controller, self.reference, self.loop, progress=progress)

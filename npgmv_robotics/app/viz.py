@@ -162,11 +162,21 @@ def dae_draws_in_part(path: str) -> bool:
     return len(instances) > 1 and any(primitives.get(i, 0) > 1 for i in instances)
 
 
+def _require_meshes(robot) -> None:
+    """Drawing needs the meshes the dynamics did without: ``robot.check_meshes()`` raises
+    ConfigError (``robot.urdf: mesh not found: ...; set robot.package_dirs``) when the URDF's
+    meshes cannot be found. Robots without that method are drawn as they are."""
+    check = getattr(robot, "check_meshes", None)
+    if check is not None:
+        check()
+
+
 def uses_collision_meshes(robot, use_collision: bool | None = None) -> bool:
     """Whether the arm is drawn from its collision meshes: `use_collision` when given, else the
     robot's entry in ``COLLISION_FALLBACK``, else whether any of its visual .dae meshes
     :func:`dae_draws_in_part`. Always when it has no visual geometry, never when it has no collision
-    geometry."""
+    geometry. Raises ConfigError when the URDF's meshes cannot be found."""
+    _require_meshes(robot)
     visual, collision = robot.visual_model, robot.collision_model
     if visual is None or len(visual.geometryObjects) == 0:
         return True
@@ -498,9 +508,11 @@ def play_meshcat(robot, result: SimulationResult, zmq_url: str | None = None,
     or the end of the Python process, so a command-line caller that wants the user to watch should
     :func:`wait_meshcat` (and then keep the process alive as long as the viewer is wanted). With
     `zmq_url` (e.g. ``"tcp://127.0.0.1:6000"`` of a running ``meshcat-server``) that server is used
-    and outlives the caller. `open_browser` opens the URL with :mod:`webbrowser`.
+    and outlives the caller. `open_browser` opens the URL with :mod:`webbrowser`. Raises
+    ConfigError (one line) when the URDF's meshes cannot be found, before any server starts.
     """
     global _atexit_registered
+    _require_meshes(robot)  # before a meshcat-server is started
     viewer = _new_visualizer(zmq_url)
     try:
         scene = _Scene(viewer, robot, result, use_collision, ee_frame)
@@ -612,6 +624,7 @@ def _ordered_html(html: str) -> str:
 
 def _static_page(robot, result: SimulationResult, fps: float, use_collision: bool | None,
                  ee_frame, animate: bool, pose_index: int | None = None) -> str:
+    _require_meshes(robot)  # before a meshcat-server is started
     viewer = _new_visualizer()
     try:
         scene = _Scene(viewer, robot, result, use_collision, ee_frame)
@@ -633,7 +646,8 @@ def write_html(robot, result: SimulationResult, path, fps: float = 30, *,
     arm and 3-60 MB for example-robot-data arms) needs no server and no network. It shows the arm,
     the translucent reference arm and both end-effector paths; the motion, downsampled to `fps`
     frames per second of ``result.t``, plays once when the page opens and can be replayed or
-    scrubbed from the viewer's "Animations" panel.
+    scrubbed from the viewer's "Animations" panel. Raises ConfigError (one line, ``robot.urdf:
+    mesh not found: ...; set robot.package_dirs``) when the URDF's meshes cannot be found.
     """
     html = _static_page(robot, result, fps, use_collision, ee_frame, animate=True)
     out = Path(path)

@@ -33,7 +33,8 @@ class PDController:
 
 
 class ComputedTorqueController:
-    """Computed torque: tau = H(q) (q_dd_d + K_D e_dot + K_P e) + C(q, q_dot) q_dot + g(q).
+    """Computed torque: tau = H(q) (q_dd_d + K_D e_dot + K_P e) + C(q, q_dot) q_dot + g(q)
+    (+ B_v q_dot with `damping`, the viscous joint damping of the model).
 
     q_dot is the backward difference of the measured joint coordinates (the same information PD
     and NPGMV get); errors are in joint coordinates (`Robot.coordinates`).
@@ -42,8 +43,11 @@ class ComputedTorqueController:
     name = "computed_torque"
     preview_samples = 0
 
-    def __init__(self, robot, Kp: np.ndarray, Kd: np.ndarray, ts: float) -> None:
+    def __init__(self, robot, Kp: np.ndarray, Kd: np.ndarray, ts: float,
+                 damping: np.ndarray | None = None) -> None:
         self.robot, self.ts = robot, ts
+        self.damping = None if damping is None or not np.any(damping) else np.asarray(damping,
+                                                                                       float)
         self.Kp, self.Kd = np.asarray(Kp, float), np.asarray(Kd, float)
         self._q_prev: np.ndarray | None = None
 
@@ -58,4 +62,5 @@ class ComputedTorqueController:
         e = preview.q[0] - q_measured
         a_ref = preview.a + self.Kd @ (preview.v - v) + self.Kp @ e
         q = robot.configuration(q_measured)
-        return robot.mass_matrix(q) @ a_ref + robot.nle(q, v)
+        tau = robot.mass_matrix(q) @ a_ref + robot.nle(q, v)
+        return tau if self.damping is None else tau + self.damping * v

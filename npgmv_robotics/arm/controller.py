@@ -52,6 +52,9 @@ class ArmNPGMVController:
         disturbance unpenalised.
     antiwindup_gain: kappa > 0 makes the weighting know the torque limit (needs tau_limit):
         F_ck(u) = -rho S^-1 ((u - g) + kappa (u - sat(u))), see `NPGMV(saturation=...)`.
+    damping: B_v (nv,), the viscous joint damping W_1k includes (u0 = H^-1 (tau - C q_dot - g -
+        B_v q_dot)); None (default) models none. The scenario passes the URDF's damping unless
+        controller.model_friction = false.
     stability_check: "error" (default) refuses, "warn" warns about, "off" skips a design that
         fails Theorem 4.1's condition at the reference pose (see `check_stability`).
     """
@@ -64,7 +67,7 @@ class ArmNPGMVController:
                  tau_limit: np.ndarray | None = None, Pc: Weighting | None = None,
                  torque_scale: np.ndarray | None = None, gravity_offset: bool = True,
                  disturbance_std: float = 0.0, stability_check: str = "error",
-                 antiwindup_gain: float = 0.0) -> None:
+                 antiwindup_gain: float = 0.0, damping: np.ndarray | None = None) -> None:
         n = robot.nv
         if not np.isfinite(rho) or rho <= 0:
             raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
@@ -78,7 +81,7 @@ class ArmNPGMVController:
         self._d_slice = slice(2 * n, 3 * n) if disturbance_std else None
         S = np.eye(n) if torque_scale is None else np.asarray(torque_scale, float)
         self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.diag(1.0 / np.diag(S)),
-                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n)),
+                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), damping, ts),
                          control_offset=self._gravity if gravity_offset else None,
                          saturation=None if not antiwindup_gain or tau_limit is None
                          else (np.where(np.isfinite(tau_limit), tau_limit, 1e300),
@@ -96,10 +99,12 @@ class ArmNPGMVController:
 
     def check_stability(self, warn_only: bool = False) -> float:
         """Theorem 4.1: (C_I0 (Y_1 + C_phi Phi B) W_1k - F_ck) must have a stable inverse. W_1k
-        linearised at the reference pose is H(q_ref)^-1; returns the spectral radius of the
+        linearised at the reference pose, at rest, is H(q_ref)^-1 (its sampled-data form with
+        damping, plant_input.py); returns the spectral radius of the
         inverse's poles and refuses (or warns about) a design where it is >= 1."""
-        H = self.robot.mass_matrix(self.robot.reference_pose())
-        W0 = scipy.linalg.solve(H, np.eye(self.n), assume_a="pos")
+        x_ref = np.zeros(self.linear.n_states)
+        x_ref[: self.n] = self.robot.coordinates(self.robot.reference_pose())
+        W0, _ = self.law.plant_input.affine_at(x_ref)  # H(q_ref)^-1, damping included
         radius = float(np.abs(self.law.inverse_operator_poles(W0)).max())
         if radius >= 1.0:
             message = (f"the design fails the stability condition of Theorem 4.1 at the reference "
@@ -112,13 +117,16 @@ class ArmNPGMVController:
         return radius
 
     def _gravity(self, x_pred: np.ndarray) -> np.ndarray:
-        """The torque that holds the arm still at the predicted state: g(q), less H(q) d where the
-        model estimates an input disturbance d."""
+        """The torque that holds the arm still at the predicted state: g(q), less the torque
+        W_1k^-1 (H(q) d, or its sampled-data form with damping) of an input disturbance d that
+        the model estimates."""
         q = self.robot.configuration(x_pred[: self.n])
         g = pin.computeGeneralizedGravity(self.robot.model, self.robot.data, q)
         if self._d_slice is None:
             return g
-        return g - self.robot.mass_matrix(q) @ x_pred[self._d_slice]
+        H = self.law.plant_input.inverse_affine_at(x_pred)[0] if \
+            self.law.plant_input.damping is not None else self.robot.mass_matrix(q)
+        return g - H @ x_pred[self._d_slice]
 
     def reset(self) -> None:
         N, n = self.horizon, self.n

@@ -42,7 +42,8 @@ def default_trajectory(robot, amplitude: float = 0.3, velocity_scale: float = 0.
     if np.any(np.abs(step) < 1e-3):
         bad = [robot.joint_names_v[i] for i in np.flatnonzero(np.abs(step) < 1e-3)]
         raise ConfigError("trajectory", f"joint range too small for a default reference: "
-                          f"{', '.join(bad)}; give trajectory.file")
+                          f"{', '.join(bad)}; lock them with robot.locked_joints or give "
+                          "trajectory.file")
     v = reference_velocity_limit(robot, velocity_scale)
     a = v / ACCEL_TIME_S
     return TrajectorySpec(np.vstack([start, start + step, start]),

@@ -1,40 +1,115 @@
 """The nonlinear input subsystem W_1k of an arm: torques to joint accelerations (eq. 47).
 
-    u0 = W_1k(tau) = H(q)^-1 (tau - C(q, q_dot) q_dot - g(q))
+Without joint damping,
+
+    u0 = W_1k(tau) = H(q)^-1 (tau - C(q, q_dot) q_dot - g(q)),
 
 evaluated at the linear subsystem's state, which holds q and q_dot. It is affine in tau at a
 given state: u0 = G tau + w with G = H(q)^-1 and w = -H(q)^-1 (C(q, q_dot) q_dot + g(q)).
+
+With the URDF's viscous damping B_v modelled (`damping`), the arm is H q̈ + B_v q̇ = tau - C q̇ - g,
+and W_1k is taken as the sampled-data map that the linear subsystem (a ZOH double integrator)
+needs: the held acceleration u0 that gives the same velocity after one sample Ts as the torque
+tau held over it (H, C q̇ + g frozen over the sample). With B_v V = H V Lambda, V^T H V = I (the
+generalised eigenproblem) and phi(x) = (1 - e^-x)/x,
+
+    u0 = G (tau - C q̇ - g - B_v q̇),   G = V phi(Lambda Ts) V^T,
+    tau = H_d u0 + C q̇ + g + B_v q̇,    H_d = G^-1 = H V phi(Lambda Ts)^-1 V^T H.
+
+For b Ts / I -> 0 this is u0 = H^-1 (tau - C q̇ - g - B_v q̇), the continuous-time formula; for a
+stiff joint (b Ts / I of order 1 or more, a light wrist with heavy damping) the continuous formula
+would promise accelerations the damping eats within the sample, and the loop would go unstable.
+When the damping is mild at the reference pose (Ts lambda_max < 0.05), H_d = H + B_v Ts / 2, the
+same to O((Ts lambda)^2 / 12), saves the eigenproblem.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
+
+MILD_DAMPING = 0.05  # Ts * lambda_max(H^-1 B_v) below which H_d = H + B_v Ts / 2
+NEGLIGIBLE_DAMPING = 1e-3  # Ts * lambda_max below which the damping is frozen over the horizon
 
 
 class ManipulatorInput:
     """W_1k for a Pinocchio arm, read off the linear state x at slices `q_slice` (joint
-    coordinates, `Robot.coordinates`) and `v_slice` (joint velocities)."""
+    coordinates, `Robot.coordinates`) and `v_slice` (joint velocities).
 
-    def __init__(self, robot, q_slice: slice, v_slice: slice) -> None:
+    damping: B_v (nv,), N·m·s/rad, the viscous joint damping W_1k includes, with ts (s) the
+    sample time of the ZOH it is discretised for (module docstring); None: no damping.
+    """
+
+    def __init__(self, robot, q_slice: slice, v_slice: slice,
+                 damping: np.ndarray | None = None, ts: float | None = None) -> None:
         self.robot = robot
         self.q_slice, self.v_slice = q_slice, v_slice
         self._model, self._data = robot.model, robot.model.createData()
-        self._lower = np.tril(np.ones((robot.nv, robot.nv), dtype=bool), -1)
+        nv = robot.nv
+        self._lower = np.tril(np.ones((nv, nv), dtype=bool), -1)
+        damping = None if damping is None else np.asarray(damping, float)
+        if damping is not None and (damping.shape != (nv,) or np.any(damping < 0)
+                                    or not np.all(np.isfinite(damping))):
+            raise ValueError(f"damping must be ({nv},) finite and >= 0, got {damping}")
+        self.damping = None if damping is None or not np.any(damping) else damping
+        self.exact_damping = False
+        # NPGMV's `input_coupling`: the damping torque B_v q_dot(t+j) of a future sample grows
+        # with the accelerations planned before it, B_v Ts sum u0 (None: frozen over the horizon)
+        self.input_coupling = None
+        if self.damping is not None:
+            if ts is None or not ts > 0:
+                raise ValueError("ts (s) is needed to discretise the damping")
+            self.ts = float(ts)
+            self._B = np.diag(self.damping)
+            H = self._mass_matrix(robot.reference_pose())
+            lam_max = float(np.max(np.linalg.eigvals(np.linalg.solve(H, self._B)).real))
+            self.exact_damping = lam_max * self.ts >= MILD_DAMPING
+            if lam_max * self.ts >= NEGLIGIBLE_DAMPING:
+                self.input_coupling = self.ts * self._B
+
+    def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        H = np.array(pin.crba(self._model, self._data, q))
+        np.copyto(H, H.T, where=self._lower)  # CRBA fills the upper triangle
+        return H
+
+    def _bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        n = pin.nonLinearEffects(self._model, self._data, q, v)
+        return n if self.damping is None else n + self.damping * v
+
+    def _modes(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(V, phi(Lambda Ts)) of B_v V = H V Lambda, V^T H V = I."""
+        lam, V, info = lapack.dsygv(self._B, H, itype=1, jobz="V")
+        if info:
+            raise np.linalg.LinAlgError("generalised eigenproblem of (B_v, H) failed")
+        x = np.maximum(lam, 0.0) * self.ts
+        phi = np.where(x > 1e-8, -np.expm1(-x) / np.where(x > 1e-8, x, 1.0), 1.0 - 0.5 * x)
+        return V, phi
 
     def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(G, w) with u0 = G tau + w at the state x_pred (H^-1 from Pinocchio's ABA-based
-        computeMinverse, one factorisation per control step)."""
+        """(G, w) with u0 = G tau + w at the state x_pred (without damping H^-1 from
+        Pinocchio's computeMinverse, one factorisation per control step)."""
         q, v = self.robot.configuration(x_pred[self.q_slice]), x_pred[self.v_slice]
-        G = np.array(pin.computeMinverse(self._model, self._data, q))
-        np.copyto(G, G.T, where=self._lower)  # computeMinverse fills the upper triangle
-        nle = pin.nonLinearEffects(self._model, self._data, q, v)
-        return G, -G @ nle
+        if self.damping is None:
+            G = np.array(pin.computeMinverse(self._model, self._data, q))
+            np.copyto(G, G.T, where=self._lower)  # computeMinverse fills the upper triangle
+        elif self.exact_damping:
+            V, phi = self._modes(self._mass_matrix(q))
+            G = (V * phi) @ V.T
+        else:
+            G = np.linalg.inv(self._mass_matrix(q) + (0.5 * self.ts) * self._B)
+        return G, -G @ self._bias(q, v)
 
     def inverse_affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(H, n) with tau = H u0 + n: eq. (47) itself, H = H(q) (CRBA, symmetrised) and
-        n = C(q, q_dot) q_dot + g(q)."""
+        """(H_d, n) with tau = H_d u0 + n: eq. (47) itself, H_d = H(q) (CRBA, symmetrised)
+        without damping, n = C(q, q_dot) q_dot + g(q) (+ B_v q_dot)."""
         q, v = self.robot.configuration(x_pred[self.q_slice]), x_pred[self.v_slice]
-        H = pin.crba(self._model, self._data, q)
-        np.copyto(H, H.T, where=self._lower)  # CRBA fills the upper triangle
-        return H, pin.nonLinearEffects(self._model, self._data, q, v)
+        H = self._mass_matrix(q)
+        if self.damping is not None:
+            if self.exact_damping:
+                V, phi = self._modes(H)
+                HV = H @ V
+                H = (HV / phi) @ HV.T
+            else:
+                H += (0.5 * self.ts) * self._B
+        return H, self._bias(q, v)

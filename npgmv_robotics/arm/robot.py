@@ -26,11 +26,17 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import ConfigError, notify
+from npgmv_robotics.arm.urdf_checks import (GRIPPER_WORDS, TINY_PRISMATIC_RANGE_M, check_bodies,
+                                             check_inertias, check_limits, check_structure,
+                                             default_locked_joints, mimics, read_urdf)
 
-__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES", "KNOWN_MODELS", "usable_limit"]
+__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES", "KNOWN_MODELS", "usable_limit",
+           "default_locked_joints", "GRIPPER_WORDS", "TINY_PRISMATIC_RANGE_M"]
 
-# Joints that are not part of the arm, locked by default (at the reference pose).
+# What `default_locked_joints` gives for the example-robot-data arms that have a gripper (checked
+# by tests/test_urdf_checks.py): the joints that are not part of the arm, locked by default at the
+# reference pose. Every other known model locks nothing.
 DEFAULT_LOCKED_JOINTS: dict[str, tuple[str, ...]] = {
     "panda": ("panda_finger_joint1", "panda_finger_joint2"),
     "z1": ("jointGripper",),
@@ -46,6 +52,8 @@ KNOWN_MODELS: tuple[str, ...] = (
 )
 # example-robot-data's "ur3" loads the UR5 file; the UR3 model is "ur3_limited".
 MODEL_ALIASES: dict[str, str] = {"ur3": "ur3_limited"}
+
+_CHECK_INERTIA = ("error", "warn")
 
 
 @contextlib.contextmanager
@@ -70,7 +78,7 @@ def _missing_meshes(root: ET.Element, urdf_path: str, package_dirs: Sequence[str
             candidates = [name[len("file://"):]]
         else:
             candidates = [name if os.path.isabs(name) else os.path.join(here, name)]
-        if name and not any(os.path.isfile(c) for c in candidates):
+        if name and not any(os.path.isfile(c) for c in candidates) and name not in missing:
             missing.append(name)
     return missing
 
@@ -121,6 +129,11 @@ class Robot:
         The URDF the model came from, if any (kept for viewers and reports).
     package_dirs:
         Directories searched for ``package://`` mesh paths, kept for rebuilding geometry.
+    missing_meshes:
+        The URDF's meshes that could not be found: the dynamics do not need them, drawing does
+        (:meth:`check_meshes`).
+    source_key:
+        The config key the model came from (``robot.urdf`` or ``robot.model``), for messages.
     """
 
     def __init__(
@@ -136,6 +149,8 @@ class Robot:
         geometry_loader=None,
         locked_configuration: dict[str, np.ndarray] | None = None,
         model_error: dict | None = None,
+        missing_meshes: Sequence[str] = (),
+        source_key: str = "robot.urdf",
     ) -> None:
         self.model: pin.Model = model
         self.data: pin.Data = model.createData()
@@ -151,6 +166,8 @@ class Robot:
         self.locked_configuration = dict(locked_configuration or {})
         # the plant.* model error of `with_model_error` (payload_kg, payload_offset_m, mass_scale)
         self.model_error = dict(model_error or {})
+        self.missing_meshes = list(missing_meshes)
+        self.source_key = source_key
         self._reference_pose = None if reference_pose is None else np.array(reference_pose, float)
         # Constant scratch for the hot path.
         nv = model.nv
@@ -161,7 +178,7 @@ class Robot:
     @property
     def visual_model(self) -> pin.GeometryModel | None:
         """The visual geometry, built on first use (meshes are slow to load and the dynamics do not
-        need them)."""
+        need them); None when the meshes cannot be found (see :meth:`check_meshes`)."""
         self._load_geometry()
         return self._visual_model
 
@@ -175,6 +192,17 @@ class Robot:
             loader, self._geometry_loader = self._geometry_loader, None
             self._visual_model, self._collision_model = loader()
 
+    def check_meshes(self) -> None:
+        """Raise ConfigError (one line, on robot.urdf or robot.model) if some of the URDF's meshes
+        cannot be found: what drawing the arm (meshcat, HTML) needs and the dynamics do not."""
+        if self.missing_meshes:
+            first, more = self.missing_meshes[0], len(self.missing_meshes) - 1
+            dirs = self.package_dirs if self.package_dirs is not None else []
+            raise ConfigError(self.source_key, f"mesh not found: {first!r}"
+                              + (f" (and {more} more)" if more else "")
+                              + f" (looked beside the URDF and in {list(dirs)}); set "
+                              "robot.package_dirs")
+
     # ------------------------------------------------------------------ loading
 
     @classmethod
@@ -183,36 +211,37 @@ class Robot:
         path: str | os.PathLike[str],
         package_dirs: Sequence[str] | str | None = None,
         name: str | None = None,
-        locked_joints: Sequence[str] = (),
+        locked_joints: Sequence[str] | None = None,
         reference_pose: np.ndarray | None = None,
+        check_inertia: str = "error",
     ) -> Robot:
         """Load a fixed-base arm from a URDF file, locking `locked_joints` at `reference_pose`
         (default: the neutral configuration, moved into the joint limits).
 
-        The visual and collision geometry are built on first use (``visual_model``); if the meshes
-        cannot be found they are ``None`` and the dynamics are still available. ``package_dirs``
-        defaults to the URDF's folder and its parent (for ``package://`` meshes).
+        ``locked_joints=None`` locks the gripper and mimic joints that `default_locked_joints`
+        finds, and says which on one line (`npgmv_robotics.errors.notify`); a list (even empty)
+        locks exactly those joints.
+
+        The visual and collision geometry are built on first use (``visual_model``); meshes that
+        cannot be found are recorded in ``missing_meshes`` and the dynamics are still available
+        (drawing raises, see :meth:`check_meshes`). ``package_dirs`` defaults to the URDF's folder
+        and its parent (for ``package://`` meshes).
+
+        What the controller cannot control is refused at load (see `_assemble`): a joint of more
+        than one degree of freedom, a branched tree, lower > upper, inertias that are not physical
+        (only warned about with ``check_inertia="warn"``).
 
         Raises
         ------
         ConfigError
-            ``robot.urdf``: the file does not exist, or is not a URDF that Pinocchio can parse;
-            ``robot.locked_joints``: a joint to lock is not in the model.
+            ``robot.urdf``: the file does not exist, is not a URDF that Pinocchio can parse, or
+            describes what the controller cannot control; ``robot.locked_joints``: a joint to lock
+            is not in the model.
         """
         path = os.fspath(path)
         if not os.path.isfile(path):
             raise ConfigError("robot.urdf", f"URDF file not found: {path!r}")
-        # Check the XML ourselves first: the message is clearer, and urdfdom would print to stderr.
-        try:
-            root = ET.parse(path).getroot()
-        except ET.ParseError as exc:
-            raise ConfigError("robot.urdf", f"{path!r} is not valid XML ({_one_line(exc)})") from None
-        except OSError as exc:
-            raise ConfigError("robot.urdf", f"cannot read {path!r} ({_one_line(exc)})") from None
-        if root.tag != "robot":
-            raise ConfigError(
-                "robot.urdf", f"{path!r} is not a URDF (root element <{root.tag}>, expected <robot>)"
-            )
+        root = read_urdf(path, "robot.urdf")
 
         if package_dirs is None:
             here = os.path.dirname(os.path.abspath(path))
@@ -222,21 +251,50 @@ class Robot:
         else:
             package_dirs = [os.fspath(p) for p in package_dirs]
 
-        missing = _missing_meshes(root, path, package_dirs)
-        if missing:
-            raise ConfigError("robot.urdf", f"mesh not found: {missing[0]!r} (looked beside the "
-                              f"URDF and in {package_dirs}; set robot.package_dirs)")
         try:
             model = pin.buildModelFromUrdf(path)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with multi-line text
             raise ConfigError("robot.urdf", f"cannot parse {path!r}: {_one_line(exc)}") from None
         return cls._assemble(model, path, package_dirs, name or model.name, locked_joints,
-                             reference_pose)
+                             reference_pose, root=root, key="robot.urdf",
+                             check_inertia=check_inertia, announce_defaults=True)
 
     @classmethod
     def _assemble(cls, model: pin.Model, urdf_path: str, package_dirs: list[str], name: str,
-                  locked_joints: Sequence[str], reference_pose: np.ndarray | None) -> Robot:
-        """Lock joints (pinocchio.buildReducedModel) and attach lazily built geometry."""
+                  locked_joints: Sequence[str] | None, reference_pose: np.ndarray | None, *,
+                  root: ET.Element | None = None, key: str = "robot.urdf",
+                  check_inertia: str = "error", announce_defaults: bool = False) -> Robot:
+        """Lock joints (pinocchio.buildReducedModel), check that the result is what the
+        controller can control, and attach lazily built geometry.
+
+        In order: the joints to lock (`default_locked_joints` when `locked_joints` is None), the
+        position limits of the joints left (lower > upper refused), the structure after locking
+        (a fixed-base serial chain of 1-DOF joints), the URDF's inertias per link (refused, or
+        notified with `check_inertia` "warn") and the bodies each joint moves (mass > 0 and a
+        positive-definite rotational inertia, always: else H(q) is singular)."""
+        if check_inertia not in _CHECK_INERTIA:
+            raise ConfigError("robot.check_inertia", f"must be one of {list(_CHECK_INERTIA)}, "
+                              f"got {check_inertia!r}")
+        mimic = {n: leader for n, leader in mimics(root).items() if model.existJointName(n)}
+        notices = []  # issued once every check has passed: a refusal stays one line
+        if locked_joints is None:
+            locked_joints = default_locked_joints(model, root)
+            if locked_joints and announce_defaults:
+                kinds = "gripper and mimic joints" if set(mimic) & set(locked_joints) else \
+                    "gripper joints"
+                notices.append(f"{name}: {kinds} locked by default at the reference pose (set "
+                               f"robot.locked_joints to choose): {', '.join(locked_joints)}")
+        locked_joints = list(locked_joints)
+        for joint in locked_joints:
+            if not model.existJointName(joint):
+                raise ConfigError("robot.locked_joints", f"no joint named {joint!r} in "
+                                  f"{name}; its joints: {', '.join(list(model.names)[1:])}")
+        for follower, leader in mimic.items():
+            if follower not in locked_joints:
+                notices.append(f"{name}: mimic joint {follower!r} (it follows {leader!r}) is "
+                               "driven as an independent joint: robot.locked_joints leaves it "
+                               "free")
+        check_limits(model, key, skip=locked_joints)
 
         def geometry():
             try:
@@ -247,30 +305,35 @@ class Robot:
             except Exception:  # missing meshes or no collision support: dynamics only
                 return None, None
 
+        missing = [] if root is None else _missing_meshes(root, urdf_path, package_dirs)
         q_full = inside_limits(model, pin.neutral(model) if reference_pose is None
                                else np.asarray(reference_pose, float))
-        ids = []
-        for joint in locked_joints:
-            if not model.existJointName(joint):
-                raise ConfigError("robot.locked_joints", f"no joint named {joint!r} in "
-                                  f"{name}; its joints: {', '.join(list(model.names)[1:])}")
-            ids.append(model.getJointId(joint))
+        ids = [model.getJointId(joint) for joint in locked_joints]
+        common = dict(name=name, urdf_path=os.path.abspath(urdf_path), package_dirs=package_dirs,
+                      missing_meshes=missing, source_key=key)
+        if ids:
+            # buildReducedModel looks frames up by the joint's name and refuses a link of the
+            # same name (so100's "gripper"): rename such body frames, in a copy (the geometry is
+            # built on the original, whose link names the URDF uses)
+            renamed = pin.Model(model)
+            for i, frame in enumerate(renamed.frames):
+                if frame.name in locked_joints and frame.type != pin.FrameType.JOINT:
+                    frame.name = f"{frame.name}_body"
+                    renamed.frames[i] = frame
+            try:
+                reduced = pin.buildReducedModel(renamed, ids, q_full)
+            except Exception as exc:
+                raise ConfigError("robot.locked_joints", f"cannot lock {list(locked_joints)}: "
+                                  f"{_one_line(exc)}") from None
+        else:
+            reduced = model
+        check_structure(reduced, root, key, locked_joints, name)
+        notices += check_inertias(root, locked_joints, key, check_inertia)
+        check_bodies(reduced, root, key)
+        for notice in notices:
+            notify(notice)
         if not ids:
-            return cls(model, name=name, urdf_path=os.path.abspath(urdf_path),
-                       package_dirs=package_dirs, reference_pose=q_full, geometry_loader=geometry)
-        # buildReducedModel looks frames up by the joint's name and refuses a link of the same
-        # name (so100's "gripper"): rename such body frames, in a copy (the geometry is built on
-        # the original, whose link names the URDF uses)
-        renamed = pin.Model(model)
-        for i, frame in enumerate(renamed.frames):
-            if frame.name in locked_joints and frame.type != pin.FrameType.JOINT:
-                frame.name = f"{frame.name}_body"
-                renamed.frames[i] = frame
-        try:
-            reduced = pin.buildReducedModel(renamed, ids, q_full)
-        except Exception as exc:
-            raise ConfigError("robot.locked_joints", f"cannot lock {list(locked_joints)}: "
-                              f"{_one_line(exc)}") from None
+            return cls(model, reference_pose=q_full, geometry_loader=geometry, **common)
 
         def reduced_geometry():
             visual, collision = geometry()
@@ -285,21 +348,21 @@ class Robot:
         locked_configuration = {
             model.names[j]: q_full[model.joints[j].idx_q:model.joints[j].idx_q + model.joints[j].nq]
             .copy() for j in ids}
-        return cls(reduced, name=name, urdf_path=os.path.abspath(urdf_path),
-                   package_dirs=package_dirs, reference_pose=q_reduced,
-                   locked_joints=locked_joints, geometry_loader=reduced_geometry,
-                   locked_configuration=locked_configuration)
+        return cls(reduced, reference_pose=q_reduced, locked_joints=locked_joints,
+                   geometry_loader=reduced_geometry, locked_configuration=locked_configuration,
+                   **common)
 
     @classmethod
-    def from_example_robot_data(cls, name: str, locked_joints: Sequence[str] | None = None
-                                ) -> Robot:
+    def from_example_robot_data(cls, name: str, locked_joints: Sequence[str] | None = None,
+                                check_inertia: str = "error") -> Robot:
         """Load a model shipped by example-robot-data, by its name (e.g. ``"ur5"``, ``"panda"``),
         always fixed-base (the loader's free flyer, for so100/so101, is not added).
 
-        ``locked_joints=None`` applies the defaults of `DEFAULT_LOCKED_JOINTS` (Panda's fingers, the
-        grippers of z1, talos_arm, so100, so101); ``"ur3"`` loads the UR3 model ``ur3_limited``
-        (example-robot-data's ``ur3`` is the UR5 file). The reference pose is the SRDF's posture
-        where the model has one.
+        ``locked_joints=None`` locks what `default_locked_joints` finds (Panda's fingers, the
+        grippers of z1, talos_arm, so100, so101: `DEFAULT_LOCKED_JOINTS`); ``"ur3"`` loads the
+        UR3 model ``ur3_limited`` (example-robot-data's ``ur3`` is the UR5 file). The reference
+        pose is the SRDF's posture where the model has one. The same checks as :meth:`from_urdf`
+        apply, reported on ``robot.model``.
 
         Raises
         ------
@@ -325,6 +388,7 @@ class Robot:
             raise ConfigError("robot.model", f"example-robot-data files for {name!r} not found: "
                               f"{_one_line(exc)}") from None
         urdf = os.path.normpath(os.path.join(root, sub))
+        xml = read_urdf(urdf, "robot.model")
         model = pin.buildModelFromUrdf(urdf)
         pose = None
         if loader.srdf_filename:
@@ -335,18 +399,19 @@ class Robot:
                                               loader.ref_posture)
             except Exception:  # a posture naming joints this model lacks: use neutral
                 pose = None
-        locks = DEFAULT_LOCKED_JOINTS.get(name, ()) if locked_joints is None else locked_joints
         return cls._assemble(model, urdf, [os.path.normpath(os.path.join(root, "../..")), root],
-                             name, locks, pose)
+                             name, locked_joints, pose, root=xml, key="robot.model",
+                             check_inertia=check_inertia)
 
     @classmethod
     def load(cls, spec: str | os.PathLike[str], package_dirs: Sequence[str] | str | None = None,
-             locked_joints: Sequence[str] | None = None) -> Robot:
+             locked_joints: Sequence[str] | None = None, check_inertia: str = "error") -> Robot:
         """A path ending in ``.urdf`` → :meth:`from_urdf`; anything else → an example-robot-data name."""
         text = os.fspath(spec)
         if text.lower().endswith(".urdf"):
-            return cls.from_urdf(text, package_dirs=package_dirs, locked_joints=locked_joints or ())
-        return cls.from_example_robot_data(text, locked_joints)
+            return cls.from_urdf(text, package_dirs=package_dirs, locked_joints=locked_joints,
+                                 check_inertia=check_inertia)
+        return cls.from_example_robot_data(text, locked_joints, check_inertia=check_inertia)
 
     # --------------------------------------------------------------- description
 
@@ -476,7 +541,8 @@ class Robot:
         return Robot(model, name=f"{self.name} (model error)", urdf_path=self.urdf_path,
                      package_dirs=self.package_dirs, reference_pose=self._reference_pose,
                      locked_joints=self.locked_joints, geometry_loader=self._load_geometry_pair,
-                     locked_configuration=self.locked_configuration, model_error=error)
+                     locked_configuration=self.locked_configuration, model_error=error,
+                     missing_meshes=self.missing_meshes, source_key=self.source_key)
 
     def _load_geometry_pair(self):
         return self.visual_model, self.collision_model
@@ -512,7 +578,8 @@ class Robot:
         kinds = []
         for joint in self.model.joints[1:]:
             short = joint.shortname()
-            kind = ("continuous" if "RUB" in short else "prismatic" if "JointModelP" in short
+            kind = ("continuous" if "RUB" in short or "Unbounded" in short
+                    else "prismatic" if "JointModelP" in short and "Planar" not in short
                     else "revolute" if "JointModelR" in short else short)
             kinds.extend([kind] * joint.nv)
         return kinds

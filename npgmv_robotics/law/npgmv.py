@@ -35,6 +35,11 @@ class PlantInput(Protocol):
     An input may also offer `inverse_affine_at(x_pred) -> (H, n)` with u = H u0 + n and H
     symmetric positive definite (an arm: u0 = H^-1 (tau - n)); `NPGMV.control` then uses the
     structured solve.
+
+    An input whose bias grows with the accumulated earlier inputs (viscous friction on a velocity
+    that integrates u0) says so with an attribute `input_coupling` K (m x m): over the horizon
+    u(t+j) = H u0(t+j) + n + K (u0(t) + ... + u0(t+j-1)), W_1k,N evaluated along the predicted
+    trajectory instead of frozen (for an arm with damping B_v, K = B_v Ts).
     """
 
     def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -193,6 +198,18 @@ class NPGMV:
             self.Fc = Fc
         else:
             self.Fc = as_matrix(Fc, m, m, "controller.Fc")
+        # W_1k,N along the horizon: U = M U0 + 1 (x) n, M = I (x) H + S (x) K (S: strictly lower
+        # triangular ones); condition (40) is then (Y - F M) U0 = b + F (1 (x) (n - u_bar))
+        coupling = None if plant_input is None else getattr(plant_input, "input_coupling", None)
+        self.input_coupling = None
+        if coupling is not None and N > 0:
+            if self._Fc_callable:
+                raise ConfigError("controller.Fc", "an input coupling needs Fc as a matrix")
+            K = as_matrix(coupling, m, m, "input_coupling")
+            self.input_coupling = K
+            self._SK = np.kron(np.tril(np.ones((N + 1, N + 1)), -1), K)
+            self._coupled_const = self.Y - np.kron(np.tril(np.ones((N + 1, N + 1)), -1),
+                                                   self.Fc @ K)
         # block views of Y for the back-substitution: diagonal blocks and the strip to their right
         self._Y_diag = [self.Y[i * m:(i + 1) * m, i * m:(i + 1) * m] for i in range(N + 1)]
         self._Y_right = [self.Y[i * m:(i + 1) * m, (i + 1) * m:] for i in range(N + 1)]
@@ -206,7 +223,7 @@ class NPGMV:
         (Y = Y_s (x) I_m, true for one double integrator per joint with the same weighting),
         a negative diagonal F_ck and an input with `inverse_affine_at`."""
         m = self.n_inputs
-        if (self._Fc_callable or self.saturation is not None
+        if (self._Fc_callable or self.saturation is not None or self.input_coupling is not None
                 or not hasattr(self.plant_input, "inverse_affine_at")):
             return None
         d = -np.diag(self.Fc)
@@ -288,6 +305,8 @@ class NPGMV:
         self.last_affine = (G, w)
         if self.control_offset is not None:  # F_ck(u) = Fc (u - u_bar): move Fc u_bar to the right
             b = b - np.tile(self.Fc @ self.control_offset(x_pred), N + 1)
+        if self.input_coupling is not None:
+            return self._coupled_controls(x_pred, b, G, w)
         U = np.empty((N + 1, m))
         U0 = np.empty((N + 1) * m)
         for i in range(N, -1, -1):
@@ -297,6 +316,43 @@ class NPGMV:
             U0[i * m:(i + 1) * m] = u if G is None else G @ u + w
         self.last_U0 = U0.reshape(N + 1, m)
         return U
+
+    def _coupled_controls(self, x_pred: np.ndarray, b: np.ndarray, G: np.ndarray,
+                          w: np.ndarray) -> np.ndarray:
+        """Condition (40) with W_1k,N along the horizon (`input_coupling`), all N+1 blocks at
+        once: (Y - F M) U0 = b + F (1 (x) n), F = I (x) Fc, one dense solve of size m(N+1);
+        with a saturation-aware weighting, semi-smooth Newton from that solution."""
+        N1, m = self.horizon + 1, self.n_inputs
+        if hasattr(self.plant_input, "inverse_affine_at"):
+            H, n = self.plant_input.inverse_affine_at(x_pred)
+        else:
+            H = np.linalg.inv(G)
+            n = -H @ w
+        self.last_inverse = (H, n)
+        A = self._coupled_const.copy()
+        FH = self.Fc @ H
+        for j in range(N1):
+            A[j * m:(j + 1) * m, j * m:(j + 1) * m] -= FH
+        rhs = b + np.tile(self.Fc @ n, N1)
+        U0 = np.linalg.solve(A, rhs)
+
+        def controls(U0):
+            return (U0.reshape(N1, m) @ H.T + (self._SK @ U0).reshape(N1, m) + n).ravel()
+
+        if self.saturation is not None:
+            u_max, kappa = self.saturation
+            limit = np.tile(u_max, N1)
+            FcN = np.kron(np.eye(N1), self.Fc)
+            M = np.kron(np.eye(N1), H) + self._SK
+            for _ in range(50):
+                U = controls(U0)
+                r = A @ U0 - rhs - kappa * FcN @ (U - np.clip(U, -limit, limit))
+                if np.linalg.norm(r) <= 1e-12 * max(1.0, np.linalg.norm(rhs)):
+                    break
+                active = (np.abs(U) > limit).astype(float)
+                U0 = U0 - np.linalg.solve(A - kappa * FcN @ (active[:, None] * M), r)
+        self.last_U0 = U0.reshape(N1, m)
+        return controls(U0).reshape(N1, m)
 
     def _solve_block(self, Yii: np.ndarray, G: np.ndarray | None, w: np.ndarray | None,
                      c: np.ndarray) -> np.ndarray:
@@ -371,6 +427,13 @@ class NPGMV:
         U = np.asarray(U).reshape(N + 1, m)
         if self.plant_input is None:
             U0 = U.ravel()
+        elif self.input_coupling is not None:  # u0(t+j) = G (u(t+j) - K sum_{i<j} u0(t+i)) + w
+            G, w = self.plant_input.affine_at(x_pred)
+            U0m, acc = np.empty((N + 1, m)), np.zeros(m)
+            for j in range(N + 1):
+                U0m[j] = G @ (U[j] - self.input_coupling @ acc) + w
+                acc = acc + U0m[j]
+            U0 = U0m.ravel()
         else:
             G, w = self.plant_input.affine_at(x_pred)
             U0 = (U @ G.T + w).ravel()

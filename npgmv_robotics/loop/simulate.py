@@ -1,8 +1,10 @@
-"""The closed loop: sample q, ask the controller for tau, hold it for Ts through the actuators
-(saturation, optional transport delay), integrate Pinocchio's forward dynamics with RK4.
+"""The closed loop: sample the plant, ask the controller for tau, pass it through the actuators
+(saturation, then the actuation delay), hold it for Ts on the plant.
 
-The simulator knows nothing about which controller it runs: only `reset()`, `step()` and
-`preview_samples` (see interfaces.py).
+The loop knows neither which controller it runs (only `reset()`, `step()` and
+`preview_samples`, see interfaces.py) nor which plant it drives (only the four methods of
+`npgmv_robotics.plants.base.Plant`), and imports no Pinocchio. Saturation, actuation delay and
+measurement noise are the loop's, so every plant, simulated or real, gets them the same way.
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.interfaces import Controller, Preview
@@ -25,22 +26,19 @@ class SimulationError(RunStopped):
 
 
 @dataclass(frozen=True)
-class PlantOptions:
-    """The simulated actuators and sensors.
+class LoopOptions:
+    """What the loop puts between the controller and the plant.
 
-    tau_limit: (nv,) symmetric torque saturation (N·m or N); actuation_delay: samples between a
-    command and its effect; substeps: RK4 steps per Ts; meas_noise_std: white noise on the
-    measured q (rad); seed: of that noise; viscous_friction (N·m·s/rad) and coulomb_friction
-    (N·m) per joint: the joint torque is tau - b v - c tanh(v / 1e-3).
+    tau_limit: (nv,) or scalar symmetric torque saturation (N·m or N; inf: none);
+    actuation_delay: samples between a command and its effect on the plant (0: the command acts
+    over the sample it was computed in); meas_noise_std: white noise added to the measured joint
+    coordinates (rad or m); seed: of that noise.
     """
 
-    tau_limit: np.ndarray
+    tau_limit: np.ndarray | float = np.inf
     actuation_delay: int = 0
-    substeps: int = 4
     meas_noise_std: float = 0.0
     seed: int = 0
-    viscous_friction: np.ndarray | float = 0.0
-    coulomb_friction: np.ndarray | float = 0.0
 
 
 @dataclass(frozen=True)
@@ -61,59 +59,36 @@ class SimulationResult:
     wall_s: float
 
 
-COULOMB_SMOOTHING = 1e-3  # rad/s: Coulomb friction as c tanh(v / this), smooth for RK4
+def simulate(plant, controller: Controller, reference: Reference,
+             options: LoopOptions = LoopOptions(), q0: np.ndarray | None = None,
+             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
+    """Run the closed loop over the whole reference (one control step per reference sample)
+    against `plant` (anything with the `Plant` methods).
 
-
-def rk4_step(robot, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-             viscous: np.ndarray | float = 0.0, coulomb: np.ndarray | float = 0.0):
-    """One RK4 step of q_dot = v, v_dot = aba(q, v, tau - friction(v)), positions through
-    pinocchio.integrate (plain addition for an arm of revolute and prismatic joints)."""
-    model, data = robot.model, robot.data
-    if np.any(viscous) or np.any(coulomb):
-        def aba(model, data, q, v, tau):
-            return pin.aba(model, data, q, v,
-                           tau - viscous * v - coulomb * np.tanh(v / COULOMB_SMOOTHING))
-    else:
-        aba = pin.aba
-    integ = (lambda q0, dq: q0 + dq) if robot.is_euclidean else robot.integrate
-    half = 0.5 * h
-    a1 = aba(model, data, q, v, tau)
-    v2 = v + half * a1
-    a2 = aba(model, data, integ(q, half * v), v2, tau)
-    v3 = v + half * a2
-    a3 = aba(model, data, integ(q, half * v2), v3, tau)
-    v4 = v + h * a3
-    a4 = aba(model, data, integ(q, h * v3), v4, tau)
-    sixth = h / 6.0
-    return integ(q, sixth * (v + 2.0 * (v2 + v3) + v4)), v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
-
-
-def simulate(robot, controller: Controller, reference: Reference, plant: PlantOptions,
-             q0: np.ndarray | None = None, progress: Callable[[int, int], None] | None = None
-             ) -> SimulationResult:
-    """Run the closed loop over the whole reference (one control step per reference sample).
-
-    The reference and the measurements are in joint coordinates (nv, see `Robot.coordinates`);
-    q0 (joint coordinates) defaults to the reference's first sample, at rest.
+    The reference and the measurements are in joint coordinates (nv); the plant starts at q0
+    (default: the reference's first sample), at rest.
     """
-    ts, T, nv = reference.ts, reference.n_samples, robot.nv
-    if plant.substeps < 1:
-        raise ConfigError("plant.substeps", f"must be >= 1, got {plant.substeps}")
-    rng = np.random.default_rng(plant.seed)
-    # theta: the joint coordinates a multi-turn encoder would read; q: Pinocchio's configuration
-    theta = np.array(reference.q[0] if q0 is None else q0, dtype=float)
-    q = robot.configuration(theta)
-    v = np.zeros(nv)
-    limit = np.asarray(plant.tau_limit, float)
-    pending = [np.zeros(nv)] * plant.actuation_delay  # commands still in the actuator
-    h = ts / plant.substeps
+    ts, T = reference.ts, reference.n_samples
+    nv = reference.q.shape[1]
+    delay = options.actuation_delay
+    if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
+        raise ConfigError("plant.delay", f"must be an integer >= 0, got {delay!r}")
+    rng = np.random.default_rng(options.seed)
+    plant.reset(np.array(reference.q[0] if q0 is None else q0, dtype=float), np.zeros(nv))
+    limit = np.broadcast_to(np.asarray(options.tau_limit, float), (nv,))
+    pending = [np.zeros(nv)] * delay  # commands still in the actuator
+    noise = options.meas_noise_std
     L = controller.preview_samples
     out_q, out_v = np.empty((T, nv)), np.empty((T, nv))
     out_tau, out_cmd, times = np.empty((T, nv)), np.empty((T, nv)), np.empty(T)
     controller.reset()
     wall0 = time.perf_counter()
     for i in range(T):
-        meas = theta + rng.normal(0.0, plant.meas_noise_std, nv) if plant.meas_noise_std else theta
+        theta = plant.measure()
+        if i == 0 and np.shape(theta) != (nv,):
+            raise ConfigError("plant", f"measure() returned shape {np.shape(theta)}, the "
+                              f"reference has {nv} joint coordinates")
+        meas = theta + rng.normal(0.0, noise, nv) if noise else theta
         if not np.all(np.isfinite(meas)):
             raise SimulationError(f"non-finite measurement at t = {i * ts:.4f} s; the run was "
                                   "stopped")
@@ -129,11 +104,9 @@ def simulate(robot, controller: Controller, reference: Reference, plant: PlantOp
         if pending:
             pending.append(tau)
             tau = pending.pop(0)
-        out_q[i], out_v[i], out_tau[i], out_cmd[i] = theta, v, tau, tau_cmd
-        q_start = q
-        for _ in range(plant.substeps):
-            q, v = rk4_step(robot, q, v, tau, h, plant.viscous_friction, plant.coulomb_friction)
-        theta = q if robot.is_euclidean else theta + robot.difference(q_start, q)
+        out_q[i], out_v[i] = plant.state()
+        out_tau[i], out_cmd[i] = tau, tau_cmd
+        plant.apply(tau, ts)
         if progress is not None:
             progress(i + 1, T)
     wall = time.perf_counter() - wall0

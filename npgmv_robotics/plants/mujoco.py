@@ -1,0 +1,575 @@
+"""The arm in MuJoCo: the same URDF compiled by MuJoCo's own URDF importer, driven in joint
+coordinates through the `Plant` interface.
+
+What is modelled
+----------------
+The rigid-body dynamics of eq. (47) as MuJoCo computes them, H(q) q̈ + C(q, q̇) q̇ + g(q) = τ − f,
+from the robot's URDF (`robot.urdf_path`) rewritten in memory so that it is the model the
+controller's Pinocchio model describes:
+
+- geometry dropped: every <visual> and <collision> is removed (and <transmission>, <gazebo>, any
+  <mujoco> block), so a URDF whose meshes are missing runs; there are no contacts;
+- `<compiler fusestatic="false" discardvisual="true"/>`: fusing static bodies would drop the
+  rotational inertia of massless intermediate links (Panda's H was 21 % off with it);
+- the robot's locked joints (`robot.locked_joints`) become fixed joints whose origin is composed
+  with the joint's motion at its locked value (`robot.locked_configuration`);
+- the robot's model error (`robot.model_error`, from `Robot.with_model_error`): every <inertial>
+  mass and inertia scaled by mass_scale, and a payload link (mass payload_kg, inertia
+  1e-6·payload_kg·I) on a fixed joint at payload_offset_m in the child link of the model's last
+  joint, as Pinocchio's copy has it;
+- fixed base (the URDF root is welded to the world, as in MuJoCo's importer), gravity
+  `robot.model.gravity`, rotor inertia `robot.model.armature` (MuJoCo's dof_armature);
+- joint friction f = B_v q̇ + Coulomb: MuJoCo 4's URDF importer itself reads
+  <dynamics damping friction> into dof_damping and dof_frictionloss; the plant sets both from the
+  robot (`robot.damping`, `robot.coulomb_friction`: the same numbers, one source) when
+  `urdf_friction=True`, zeroes them when False, and adds `viscous_friction` (damping) and
+  `coulomb_friction` (frictionloss) on top, scalar or per joint (model error: the controller does
+  not see them).
+
+Each Pinocchio joint (named by `robot.joint_names_v`) must be a MuJoCo hinge (revolute,
+continuous) or slide (prismatic); torques go into qfrc_applied at its dof address. A continuous
+joint's hinge angle accumulates over turns, like a multi-turn encoder: that is the measurement.
+
+Options
+-------
+integrator: "rk4" (MuJoCo's 4th-order Runge-Kutta, the default), "euler" (semi-implicit Euler,
+with joint damping implicit) or "implicitfast" (damping and other velocity terms implicit);
+each `apply(tau, duration)` runs `substeps` steps of duration / substeps. RK4 is explicit in the
+damping: a stiff joint (large b/I) would blow up at a plain step, so the plant works out the
+largest stable step h_max from the generalised eigenvalues of (B, H) at the reference pose and a
+few random ones (h·λ_max ≤ 2.785/2.5, a factor 2.5 inside RK4's stability limit on the real axis)
+and takes ceil(duration / h_max) substeps when that is more than `substeps`, saying so once.
+joint_limits: MuJoCo enforces the URDF position limits as soft constraints when True; False
+(the default) leaves them out, as the Pinocchio plant does.
+
+At start-up MuJoCo's mass matrix (mj_fullM) and bias forces (qfrc_bias = C q̇ + g; damping is
+not in it) are compared with Pinocchio's at the reference pose and three seeded random states;
+the largest relative differences are in `model_check` and reported in one Notice line.
+
+Caveats
+-------
+- MuJoCo refuses inertias that violate the triangle inequality A + B ≥ C. The plant then compiles
+  with balanceinertia="true", which changes them, and names the links: that is a difference
+  from the controller's model, i.e. a model error (`model_check` shows its size).
+- MuJoCo's frictionloss is its soft dry friction, a constraint solved each step (regularised by
+  solreffriction/solimpfriction), not the tanh(q̇/ε) of the rk4 plant: near zero velocity the
+  two differ.
+- MuJoCo refuses a moving link without mass (e.g. a massless link at the end of the chain) that
+  Pinocchio accepts: lock that joint (robot.locked_joints) or give the link an inertial.
+- A mimic joint that Pinocchio couples rigidly would be a soft equality constraint in MuJoCo:
+  refused (lock it); a mimic joint that Pinocchio drives independently is independent here too.
+- After an instability MuJoCo would reset itself and carry on; the plant disables that,
+  checks MuJoCo's warnings and the state after every `apply` and raises `PlantStopped`.
+- MuJoCo prints its warnings and appends them to MUJOCO_LOG.TXT in the working directory; the
+  plant collects them instead: the compiler's into one Notice (its handler is swapped only while
+  building), the simulation's into the `PlantStopped` message (the warning counters start at 1,
+  and MuJoCo prints only at 0).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pinocchio as pin
+
+from npgmv_robotics.errors import ConfigError, notify
+from npgmv_robotics.plants.base import PlantStopped
+
+__all__ = ["MuJoCoPlant", "INTEGRATORS"]
+
+INTEGRATORS = ("rk4", "euler", "implicitfast")
+_RK4_REAL_LIMIT = 2.785  # RK4's stability interval on the negative real axis: h·λ ≤ 2.785
+_RK4_SAFETY = 2.5        # h·λ_max ≤ 2.785 / 2.5 ≈ 1.1
+_CHECK_STATES = 3        # random states in the start-up check, besides the reference pose
+_PAYLOAD = "npgmv_payload"
+_JOINT_CHILDREN_TO_DROP = ("axis", "limit", "dynamics", "mimic", "safety_controller",
+                           "calibration")
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def _per_joint(name: str, value, nv: int) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        array = np.full(nv, float(array))
+    if array.shape != (nv,):
+        raise ConfigError(name, f"has {array.size} values, the robot has {nv} joints")
+    if not np.all(np.isfinite(array)) or np.any(array < 0):
+        raise ConfigError(name, f"must be finite and >= 0, got {array.tolist()}")
+    return array
+
+
+def _vector(text: str | None, default: tuple[float, float, float]) -> np.ndarray:
+    return np.array([float(x) for x in text.split()] if text else default, dtype=float)
+
+
+def _numbers(values) -> str:
+    return " ".join(f"{float(x):.17g}" for x in values)
+
+
+# ------------------------------------------------------------------ the URDF for MuJoCo
+
+
+def _lock(joint: ET.Element, name: str, values: np.ndarray) -> None:
+    """Turn `joint` into a fixed joint at configuration `values` (Pinocchio's nq values)."""
+    kind = joint.get("type", "")
+    origin = joint.find("origin")
+    if origin is None:
+        origin = ET.SubElement(joint, "origin")
+    placement = pin.SE3(pin.rpy.rpyToMatrix(*_vector(origin.get("rpy"), (0.0, 0.0, 0.0))),
+                        _vector(origin.get("xyz"), (0.0, 0.0, 0.0)))
+    axis_element = joint.find("axis")
+    axis = _vector(None if axis_element is None else axis_element.get("xyz"), (1.0, 0.0, 0.0))
+    norm = np.linalg.norm(axis)
+    if kind in ("revolute", "continuous", "prismatic") and not norm > 0:
+        raise ConfigError("robot.locked_joints", f"joint {name!r} has a zero axis")
+    axis = axis / norm if norm > 0 else axis
+    values = np.asarray(values, dtype=float)
+    if kind == "revolute":
+        motion = pin.SE3(pin.AngleAxis(float(values[0]), axis).matrix(), np.zeros(3))
+    elif kind == "continuous":
+        angle = math.atan2(values[1], values[0]) if values.size == 2 else float(values[0])
+        motion = pin.SE3(pin.AngleAxis(angle, axis).matrix(), np.zeros(3))
+    elif kind == "prismatic":
+        motion = pin.SE3(np.eye(3), float(values[0]) * axis)
+    elif kind == "floating" and values.size == 7:
+        motion = pin.XYZQUATToSE3(values)
+    elif kind == "fixed":
+        return
+    else:
+        raise ConfigError("robot.locked_joints", f"cannot lock joint {name!r} of type {kind!r} "
+                          "in the MuJoCo plant (revolute, continuous, prismatic, floating only)")
+    placement = placement * motion
+    origin.set("xyz", _numbers(placement.translation))
+    origin.set("rpy", _numbers(pin.rpy.matrixToRpy(placement.rotation)))
+    joint.set("type", "fixed")
+    for tag in _JOINT_CHILDREN_TO_DROP:
+        for child in joint.findall(tag):
+            joint.remove(child)
+
+
+def _scale_inertials(root: ET.Element, scale: float) -> None:
+    for inertial in root.iter("inertial"):
+        mass = inertial.find("mass")
+        if mass is not None:
+            mass.set("value", f"{scale * float(mass.get('value', '0')):.17g}")
+        inertia = inertial.find("inertia")
+        if inertia is not None:
+            for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                inertia.set(key, f"{scale * float(inertia.get(key, '0')):.17g}")
+
+
+def _add_payload(root: ET.Element, link: str, mass: float, offset) -> None:
+    names = {e.get("name") for e in root if e.tag in ("link", "joint")}
+    name = _PAYLOAD
+    while name in names or f"{name}_joint" in names:
+        name += "_"
+    body = ET.SubElement(root, "link", name=name)
+    inertial = ET.SubElement(body, "inertial")
+    ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=f"{mass:.17g}")
+    i = 1e-6 * mass
+    ET.SubElement(inertial, "inertia", ixx=f"{i:.17g}", iyy=f"{i:.17g}", izz=f"{i:.17g}",
+                  ixy="0", ixz="0", iyz="0")
+    joint = ET.SubElement(root, "joint", name=f"{name}_joint", type="fixed")
+    ET.SubElement(joint, "parent", link=link)
+    ET.SubElement(joint, "child", link=name)
+    ET.SubElement(joint, "origin", xyz=_numbers(offset), rpy="0 0 0")
+
+
+def mujoco_urdf(robot, balance_inertia: bool = False, joint_limits: bool = False
+                ) -> tuple[str, dict[str, np.ndarray]]:
+    """The robot's URDF rewritten for MuJoCo (module docstring), as a string, and each link's
+    inertia tensor as written (for naming the links MuJoCo had to balance)."""
+    path = robot.urdf_path
+    if not path:
+        raise ConfigError("plant.engine", f"the MuJoCo plant builds {robot.name} from its URDF, "
+                          "and this robot has none (robot.urdf_path is empty)")
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise ConfigError("robot.urdf", f"cannot read {path!r}: {_one_line(exc)}") from None
+    for parent in root.iter():
+        for child in list(parent):
+            if child.tag in ("visual", "collision"):
+                parent.remove(child)
+    for child in list(root):
+        if child.tag in ("transmission", "gazebo", "mujoco"):
+            root.remove(child)
+
+    joints = {j.get("name"): j for j in root.findall("joint")}
+    for name in robot.locked_joints:
+        if name not in joints:
+            raise ConfigError("robot.locked_joints", f"no joint named {name!r} in {path!r}")
+        if name not in robot.locked_configuration:
+            raise ConfigError("robot.locked_joints", f"joint {name!r} is locked but its value "
+                              "is unknown (robot.locked_configuration)")
+        _lock(joints[name], name, robot.locked_configuration[name])
+    # position limits: left out unless asked for, and never when empty (MuJoCo warns on them)
+    for joint in joints.values():
+        for limit in joint.findall("limit"):
+            lower, upper = limit.get("lower"), limit.get("upper")
+            if not joint_limits or (lower is not None and upper is not None
+                                    and float(lower) >= float(upper)):
+                limit.attrib.pop("lower", None)
+                limit.attrib.pop("upper", None)
+    # a mimic joint Pinocchio drives independently (or whose leader is locked) is independent
+    # here too: MuJoCo would couple it by a soft equality constraint
+    free = set(robot.joint_names_v)
+    for joint in joints.values():
+        for mimic in joint.findall("mimic"):
+            if joint.get("name") in free or mimic.get("joint") not in free:
+                joint.remove(mimic)
+
+    error = robot.model_error or {}
+    scale = float(error.get("mass_scale", 1.0))
+    if scale != 1.0:
+        _scale_inertials(root, scale)
+    payload = float(error.get("payload_kg", 0.0))
+    if payload:
+        last = robot.model.names[robot.model.njoints - 1]
+        child = joints[last].find("child") if last in joints else None
+        if child is None or not child.get("link"):
+            raise ConfigError("plant.payload", f"the payload goes on the child link of joint "
+                              f"{last!r}, which the URDF does not give")
+        _add_payload(root, child.get("link"), payload, error.get("payload_offset_m", [0, 0, 0]))
+
+    inertias = {}
+    for link in root.findall("link"):
+        inertia = link.find("inertial/inertia")
+        if inertia is not None:
+            g = {k: float(inertia.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+            inertias[link.get("name")] = np.array([[g["ixx"], g["ixy"], g["ixz"]],
+                                                   [g["ixy"], g["iyy"], g["iyz"]],
+                                                   [g["ixz"], g["iyz"], g["izz"]]])
+    block = ET.SubElement(root, "mujoco")
+    ET.SubElement(block, "compiler", fusestatic="false", discardvisual="true",
+                  balanceinertia="true" if balance_inertia else "false")
+    return ET.tostring(root, encoding="unicode"), inertias
+
+
+# ------------------------------------------------------------------ the plant
+
+
+class MuJoCoPlant:
+    """The robot's URDF simulated by MuJoCo (module docstring), in joint coordinates.
+
+    robot: an `npgmv_robotics.arm.robot.Robot` (the plant's copy, model errors included);
+    substeps: MuJoCo steps per `apply` (at least; raised for RK4 on stiff damping);
+    integrator: "rk4", "euler" or "implicitfast"; urdf_friction: apply the URDF's damping and
+    friction; viscous_friction (N·m·s/rad) and coulomb_friction (N·m), scalar or per joint,
+    add to them; joint_limits: let MuJoCo enforce the URDF position limits.
+
+    Attributes: mj_model, mj_data (MuJoCo's), qpos_address and dof_address (per Pinocchio
+    velocity coordinate), damping and frictionloss (per joint, as applied), h_max (the largest
+    RK4 step the damping allows; inf otherwise), model_check (start-up comparison), t (s).
+    """
+
+    name = "mujoco"
+
+    def __init__(self, robot, substeps: int = 2, integrator: str = "rk4",
+                 urdf_friction: bool = True, viscous_friction: np.ndarray | float = 0.0,
+                 coulomb_friction: np.ndarray | float = 0.0, joint_limits: bool = False) -> None:
+        try:
+            import mujoco
+        except ImportError:
+            raise ConfigError("plant.engine", "mujoco is not installed (pip install mujoco)"
+                              ) from None
+        self._mujoco = mujoco
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
+                or substeps < 1:
+            raise ConfigError("plant.substeps", f"must be an integer >= 1, got {substeps!r}")
+        if integrator not in INTEGRATORS:
+            raise ConfigError("plant.mujoco_integrator", f"must be one of "
+                              f"{', '.join(INTEGRATORS)}, got {integrator!r}")
+        nv = robot.nv
+        self.robot, self.nv, self.substeps, self.integrator = robot, nv, int(substeps), integrator
+        viscous = _per_joint("plant.viscous_friction", viscous_friction, nv)
+        coulomb = _per_joint("plant.coulomb_friction", coulomb_friction, nv)
+        if urdf_friction:
+            viscous = viscous + np.maximum(robot.damping, 0.0)
+            coulomb = coulomb + np.maximum(robot.coulomb_friction, 0.0)
+        self.damping, self.frictionloss = viscous, coulomb
+
+        heard: list[str] = []
+        with _mujoco_warnings(mujoco, heard):
+            m = self._compile(robot, joint_limits)
+        if heard:
+            notify(f"mujoco plant: MuJoCo warned while compiling {robot.name}: "
+                   + "; ".join(_one_line(h) for h in dict.fromkeys(heard)))
+        self._map_joints(m, robot)
+        dof = self.dof_address
+        m.opt.integrator = {"rk4": mujoco.mjtIntegrator.mjINT_RK4,
+                            "euler": mujoco.mjtIntegrator.mjINT_EULER,
+                            "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}[integrator]
+        m.opt.gravity[:] = np.asarray(robot.model.gravity.linear, dtype=float)
+        m.dof_damping[:] = 0.0
+        m.dof_frictionloss[:] = 0.0
+        m.dof_armature[:] = 0.0
+        m.dof_damping[dof] = viscous
+        m.dof_frictionloss[dof] = coulomb
+        m.dof_armature[dof] = np.asarray(robot.model.armature, dtype=float)
+        m.jnt_stiffness[:] = 0.0
+        # MuJoCo would reset the state after a NaN/huge acceleration and carry on: stop instead
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        if not joint_limits:
+            m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+        self.mj_model, self.mj_data = m, mujoco.MjData(m)
+
+        with _mujoco_warnings(mujoco, heard):
+            self.model_check, stiffest = self._check_model(self._check_states())
+        self.h_max = math.inf
+        self._stiffest = ""
+        if integrator == "rk4" and stiffest is not None:
+            lam, joint, b, inertia = stiffest
+            self.h_max = _RK4_REAL_LIMIT / _RK4_SAFETY / lam
+            self._stiffest = (f"joint {joint} has b = {b:.3g} N·m·s/rad on an effective inertia "
+                              f"of {inertia:.3g} kg·m² (b/I = {b / inertia:.3g} 1/s)")
+        check = self.model_check
+        verdict = "match" if max(check["mass_matrix"], check["bias"]) <= 1e-6 else "differ"
+        notify(f"mujoco plant: MuJoCo's and Pinocchio's dynamics of {robot.name} {verdict} at "
+               f"{check['states']} states: mass matrix to {check['mass_matrix']:.1e}, bias forces "
+               f"(C q̇ + g) to {check['bias']:.1e} (largest relative difference)")
+
+        # fast paths: views of MuJoCo's arrays, and slices when the addresses are 0..nv-1
+        d = self.mj_data
+        ident = np.arange(nv)
+        self._q_index = slice(0, nv) if np.array_equal(self.qpos_address, ident) \
+            else self.qpos_address
+        self._v_index = slice(0, nv) if np.array_equal(dof, ident) else dof
+        self._qpos, self._qvel, self._qfrc = d.qpos, d.qvel, d.qfrc_applied
+        self._warnings = d.warning.number
+        self._quiet = np.ones_like(self._warnings).tobytes()
+        self._shape = (nv,)
+        self._step = mujoco.mj_step
+        self._duration = None
+        self._n = self.substeps
+        self._told_substeps = False
+        self.t = 0.0
+        self.reset(np.array(robot.coordinates(robot.reference_pose()), dtype=float), np.zeros(nv))
+
+    # ------------------------------------------------------------------ building
+
+    def _compile(self, robot, joint_limits: bool):
+        mujoco = self._mujoco
+        self.balanced_links: list[str] = []
+        xml, inertias = mujoco_urdf(robot, joint_limits=joint_limits)
+        try:
+            return mujoco.MjModel.from_xml_string(xml)
+        except ValueError as exc:
+            message = _one_line(exc)
+            if "balanceinertia" not in message and "A + B" not in message:
+                raise ConfigError("plant.engine", f"MuJoCo cannot compile {robot.name} "
+                                  f"({robot.urdf_path}): {message}") from None
+        xml, inertias = mujoco_urdf(robot, balance_inertia=True, joint_limits=joint_limits)
+        try:
+            m = mujoco.MjModel.from_xml_string(xml)
+        except ValueError as exc:
+            raise ConfigError("plant.engine", f"MuJoCo cannot compile {robot.name} "
+                              f"({robot.urdf_path}): {_one_line(exc)}") from None
+        changed = []
+        for body in range(1, m.nbody):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, body)
+            if name in inertias:
+                principal = np.sort(np.linalg.eigvalsh(inertias[name]))
+                scale = max(float(np.abs(principal).max()), 1e-300)
+                if np.abs(np.sort(m.body_inertia[body]) - principal).max() > 1e-9 * scale:
+                    changed.append(name)
+        notify(f"mujoco plant: MuJoCo refused the inertia of {robot.name}'s link(s) "
+               f"{', '.join(changed) or '(unknown)'} (principal moments violate A + B >= C) and "
+               "changed it (balanceinertia): the plant differs there from the controller's "
+               "model, a model error")
+        self.balanced_links = changed
+        return m
+
+    def _map_joints(self, m, robot) -> None:
+        """qpos and dof address of each Pinocchio velocity coordinate, by joint name."""
+        mujoco = self._mujoco
+        hinge, slide = mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE
+        names, kinds = robot.joint_names_v, robot.joint_kinds()
+        qadr, dof, mj_joints = [], [], []
+        for name, kind in zip(names, kinds):
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if kind not in ("revolute", "continuous", "prismatic") or names.count(name) != 1:
+                raise ConfigError("plant.engine", f"joint {name!r} is a {kind} joint: the MuJoCo "
+                                  "plant drives revolute, continuous and prismatic joints only")
+            if j < 0:
+                raise ConfigError("plant.engine", f"MuJoCo's model of {robot.name} has no joint "
+                                  f"{name!r}")
+            expected = slide if kind == "prismatic" else hinge
+            if m.jnt_type[j] != expected:
+                raise ConfigError("plant.engine", f"joint {name!r} is {kind} in Pinocchio but a "
+                                  f"{mujoco.mjtJoint(m.jnt_type[j]).name} joint in MuJoCo")
+            qadr.append(int(m.jnt_qposadr[j]))
+            dof.append(int(m.jnt_dofadr[j]))
+            mj_joints.append(j)
+        extra = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)
+                 if j not in mj_joints]
+        if extra or m.nv != len(dof):
+            raise ConfigError("plant.engine", f"MuJoCo's model of {robot.name} has joints the "
+                              f"controller's model does not drive: {', '.join(map(str, extra))} "
+                              "(a mimic joint Pinocchio couples rigidly?); lock them "
+                              "(robot.locked_joints)")
+        self.qpos_address = np.array(qadr, dtype=int)
+        self.dof_address = np.array(dof, dtype=int)
+
+    def _check_states(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The reference pose at rest and a few seeded random states inside the limits."""
+        robot, nv = self.robot, self.nv
+        lo, hi = robot.coordinate_limits()
+        lo = np.where(np.isfinite(lo), lo, -np.pi)
+        hi = np.where(np.isfinite(hi), hi, np.pi)
+        rng = np.random.default_rng(20240611)
+        states = [(np.array(robot.coordinates(robot.reference_pose()), float), np.zeros(nv))]
+        for _ in range(_CHECK_STATES):
+            states.append((rng.uniform(lo, hi), rng.uniform(-1.0, 1.0, nv)))
+        return states
+
+    def _check_model(self, states):
+        """Largest relative differences of MuJoCo's H and C q̇ + g from Pinocchio's, and the
+        stiffest damping (λ_max of H⁻¹B, joint, b, effective inertia) over `states`."""
+        mujoco, m, d, robot = self._mujoco, self.mj_model, self.mj_data, self.robot
+        dof = self.dof_address
+        full = np.zeros((m.nv, m.nv))
+        dh = db = 0.0
+        stiffest = None
+        for theta, v in states:
+            mujoco.mj_resetData(m, d)
+            d.qpos[self.qpos_address] = theta
+            d.qvel[dof] = v
+            mujoco.mj_forward(m, d)
+            mujoco.mj_fullM(m, d, full)
+            H_mj, b_mj = full[np.ix_(dof, dof)], d.qfrc_bias[dof]
+            q = robot.configuration(theta)
+            H, b = robot.mass_matrix(q), robot.nle(q, v)
+            scale_h = float(np.abs(H).max())
+            dh = max(dh, float(np.abs(H_mj - H).max()) / scale_h)
+            db = max(db, float(np.abs(b_mj - b).max()) / max(float(np.abs(b).max()), scale_h))
+            if np.any(self.damping > 0):
+                lam = _largest_rate(self.damping, H_mj)
+                if stiffest is None or lam > stiffest[0]:
+                    inverse_diag = np.diag(np.linalg.inv(H_mj))
+                    i = int(np.argmax(self.damping * inverse_diag))
+                    stiffest = (lam, robot.joint_names_v[i], float(self.damping[i]),
+                                float(1.0 / inverse_diag[i]))
+        mujoco.mj_resetData(m, d)
+        return {"states": len(states), "mass_matrix": dh, "bias": db}, stiffest
+
+    # ------------------------------------------------------------------ Plant interface
+
+    def reset(self, q0: np.ndarray, v0: np.ndarray) -> None:
+        """Start at joint coordinates q0 and velocities v0 (nv each), at t = 0."""
+        q0, v0 = self._checked("q0", q0), self._checked("v0", v0)
+        m, d = self.mj_model, self.mj_data
+        self._mujoco.mj_resetData(m, d)
+        self._qpos[self._q_index] = q0
+        self._qvel[self._v_index] = v0
+        # MuJoCo prints a warning (and appends it to MUJOCO_LOG.TXT in the working directory)
+        # only while its counter is 0; start the counters at 1 and report any increase ourselves
+        self._warnings[:] = 1
+        self.t = 0.0
+
+    def measure(self) -> np.ndarray:
+        """The joint coordinates now (nv): hinge angles accumulate over turns."""
+        return self._qpos[self._q_index].copy()
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._qpos[self._q_index].copy(), self._qvel[self._v_index].copy()
+
+    def apply(self, tau: np.ndarray, duration: float) -> None:
+        """Hold tau (nv) for `duration` s: substeps MuJoCo steps of duration / substeps."""
+        tau = np.asarray(tau, dtype=float)
+        # cheap checks first: a sum is non-finite if an entry is (or if it overflows)
+        if tau.shape != self._shape or not (math.isfinite(tau.sum()) or np.isfinite(tau).all()):
+            self._checked("tau", tau)
+        if duration != self._duration:
+            self._set_duration(duration)
+        self._qfrc[self._v_index] = tau
+        self._step(self.mj_model, self.mj_data, self._n)
+        qpos, qvel = self._qpos, self._qvel
+        if self._warnings.tobytes() != self._quiet or not math.isfinite(qvel.sum() + qpos.sum()):
+            self._stop(tau, duration)
+        self.t += duration
+
+    # ------------------------------------------------------------------ helpers
+
+    def _checked(self, name: str, x) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.nv,):
+            raise ConfigError("plant", f"{name} must have shape ({self.nv},), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ConfigError("plant", f"{name} contains NaN or infinite entries")
+        return x
+
+    def _set_duration(self, duration) -> None:
+        try:
+            duration = float(duration)
+        except (TypeError, ValueError):
+            raise ConfigError("plant", f"duration must be a number of seconds > 0, got "
+                              f"{duration!r}") from None
+        if not (duration > 0 and math.isfinite(duration)):
+            raise ConfigError("plant", f"duration must be > 0 s and finite, got {duration!r}")
+        n = self.substeps
+        if duration > n * self.h_max:
+            n = math.ceil(duration / self.h_max)
+            if not self._told_substeps:
+                self._told_substeps = True
+                notify(f"mujoco plant: integrator rk4 is explicit in joint damping and "
+                       f"{self._stiffest}: {n} substeps per {duration * 1e3:.4g} ms sample "
+                       f"instead of {self.substeps} (steps <= {self.h_max:.3g} s); "
+                       'plant.mujoco_integrator = "implicitfast" takes damping implicitly')
+        self._duration, self._n = duration, n
+        self.mj_model.opt.timestep = duration / n
+
+    def _stop(self, tau: np.ndarray, duration: float) -> None:
+        mujoco, d = self._mujoco, self.mj_data
+        W = mujoco.mjtWarning
+        what = "non-finite joint positions or velocities"
+        # the likeliest cause first: a bad acceleration makes bad velocities, then positions
+        for w in (W.mjWARN_BADQACC, W.mjWARN_BADQVEL, W.mjWARN_BADQPOS, W.mjWARN_INERTIA,
+                  W.mjWARN_CNSTRFULL, W.mjWARN_CONTACTFULL, W.mjWARN_BADCTRL):
+            w = int(w)
+            if self._warnings[w] > 1:
+                info = int(d.warning[w].lastinfo)
+                what = _one_line(mujoco.mju_warningText(w, info))
+                what = what.replace(" The simulation is unstable.", "").rstrip(".")
+                name = self._dof_name(info) if w in (int(W.mjWARN_BADQACC),
+                                                     int(W.mjWARN_BADQVEL),
+                                                     int(W.mjWARN_INERTIA)) else None
+                if name and f"DOF {info}" in what:
+                    what = what.replace(f"DOF {info}", f"DOF {info} (joint {name})")
+                break
+        raise PlantStopped(
+            f"mujoco plant: unstable at t = {self.t + duration:.4f} s: {what} (integrator "
+            f"{self.integrator}, {self._n} substeps of {duration / self._n:.3g} s, |tau| up to "
+            f"{np.abs(tau).max():.3g}); try more plant.substeps or "
+            'plant.mujoco_integrator = "implicitfast"')
+
+    def _dof_name(self, dof: int) -> str | None:
+        hits = np.flatnonzero(self.dof_address == dof)
+        return self.robot.joint_names_v[int(hits[0])] if hits.size else None
+
+
+@contextlib.contextmanager
+def _mujoco_warnings(mujoco, heard: list[str]):
+    """Collect MuJoCo's warnings into `heard` instead of letting it print them and append them to
+    MUJOCO_LOG.TXT in the working directory (MuJoCo's handler is process-wide: restored after)."""
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(heard.append)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def _largest_rate(damping: np.ndarray, H: np.ndarray) -> float:
+    """λ_max of H⁻¹ B, B = diag(damping): the largest generalised eigenvalue of (B, H)."""
+    L = np.linalg.cholesky(H)
+    Linv = np.linalg.inv(L)
+    S = (Linv * damping) @ Linv.T
+    return float(np.linalg.eigvalsh(0.5 * (S + S.T)).max())
