@@ -42,6 +42,28 @@ def test_report_structure(tiny):
     json.dumps(report, allow_nan=False)  # plain, strict JSON
 
 
+def test_plants_side_by_side(tiny):
+    """One row per plant engine, timed in the same run: cost of a sample, in aba calls, and the
+    real-time factor Ts / median sample time."""
+    report, messages = tiny
+    rows = {r["engine"]: r for r in report["plants"] if r["robot"] == "two_link"}
+    assert set(rows) == set(bench.PLANT_ENGINES)
+    aba_us = report["robots"]["two_link"]["aba_us"]
+    for engine, row in rows.items():
+        if row["error"] is not None:
+            assert engine == "mujoco" and "mujoco" in row["error"], row
+            continue
+        assert row["samples"] == 60 and row["substeps"] == 2
+        assert 0 < row["sample_us_median"] <= row["sample_us_p99"]
+        assert row["sample_median_aba"] == pytest.approx(row["sample_us_median"] / aba_us,
+                                                         rel=1e-12)
+        assert row["real_time_factor"] == pytest.approx(
+            report["ts"] / (row["sample_us_median"] * 1e-6), rel=1e-12)
+    assert any("rk4 plant:" in m for m in messages)
+    table = bench.format_table(report)
+    assert "plants: the cost of one simulated sample" in table and "mujoco" in table
+
+
 def test_times_are_positive_and_ratios_to_aba(tiny):
     report, _ = tiny
     aba_us = report["robots"]["two_link"]["aba_us"]

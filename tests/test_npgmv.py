@@ -211,3 +211,51 @@ def test_unstructured_designs_fall_back_to_the_general_solve():
     assert not ctrl.is_structured  # different gains per joint: Y is not Y_s (x) I
     x, R = rng.normal(size=arm.n_states), rng.normal(size=(5, m))
     np.testing.assert_allclose(ctrl.control(x, R), ctrl.future_controls(x, R)[0])
+
+
+class DampedInertiaInput(RandomInertiaInput):
+    """An arm-like input with viscous damping on the velocity that integrates u0: over the
+    horizon u(t+j) = H u0(t+j) + n + K (u0(t) + ... + u0(t+j-1)), K = B_v Ts."""
+
+    def __init__(self, rng, m, ts, damping):
+        super().__init__(rng, m)
+        self.input_coupling = ts * np.diag(damping)
+
+
+@pytest.mark.parametrize("N, delay, antiwindup", [(3, 0, False), (10, 2, False), (6, 0, True)])
+def test_input_coupling_satisfies_condition_40_to_round_off(N, delay, antiwindup):
+    """W_1k,N along the horizon (`input_coupling`): the dense solve satisfies condition (40)
+    evaluated literally (forward substitution u -> u0, no matrix M), also with the
+    saturation-aware weighting; a perturbed U does not."""
+    rng = np.random.default_rng(N + delay)
+    m, ts = 3, 0.002
+    arm = augment_weighting(double_integrator(m, ts, delay=delay),
+                            pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts))
+    plant = DampedInertiaInput(rng, m, ts, damping=rng.uniform(0.0, 3000.0, m))
+    saturation = (np.full(m, 40.0), 5.0) if antiwindup else None
+    ctrl = NPGMV(arm, horizon=N, lam=0.05, Fc=-np.diag(rng.uniform(0.2, 2.0, m)),
+                 plant_input=plant, control_offset=lambda x: 0.1 * x[:m],
+                 saturation=saturation)
+    assert ctrl.input_coupling is not None and not ctrl.is_structured
+    x = rng.normal(size=arm.n_states)
+    R, past = 50 * rng.normal(size=(N + 1, m)), rng.normal(size=(delay, m))
+    U = ctrl.future_controls(x, R, past)
+    if antiwindup:
+        assert np.abs(U).max() > 40.0  # the limit is active somewhere
+    scale = np.abs(ctrl.P_CN @ R.ravel()).max()
+    assert np.abs(ctrl.condition_residual(U, x, R, past)).max() < 1e-9 * scale
+    assert np.abs(ctrl.condition_residual(U + 1e-3, x, R, past)).max() > 1e-7 * scale
+    np.testing.assert_allclose(ctrl.control(x, R, past), U[0])
+
+
+def test_zero_input_coupling_is_the_frozen_law():
+    rng = np.random.default_rng(11)
+    m, ts, N = 2, 0.002, 5
+    arm = augment_weighting(double_integrator(m, ts), pd_weighting(2000 * np.eye(m),
+                                                                   100 * np.eye(m), ts))
+    coupled = DampedInertiaInput(np.random.default_rng(1), m, ts, damping=np.zeros(m))
+    frozen = RandomInertiaInput(np.random.default_rng(1), m)
+    a = NPGMV(arm, horizon=N, lam=0.1, Fc=-np.eye(m), plant_input=coupled)
+    b = NPGMV(arm, horizon=N, lam=0.1, Fc=-np.eye(m), plant_input=frozen)
+    x, R = rng.normal(size=arm.n_states), rng.normal(size=(N + 1, m))
+    np.testing.assert_allclose(a.control(x, R), b.control(x, R), rtol=1e-10)

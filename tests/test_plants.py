@@ -225,3 +225,30 @@ def test_unmodelled_coulomb_friction_and_missing_damping_are_said(tmp_path):
         Setup.from_config(load_config(str(DAMPED_ARM)))
     with pytest.warns(Notice, match="plant.urdf_friction"):
         Setup.from_config(load_config(str(DAMPED_ARM), ["plant.urdf_friction=false"]))
+
+
+def test_sampled_data_w1k_predicts_the_velocity_after_one_sample():
+    """W_1k with damping is the held acceleration that gives the plant's velocity after one
+    sample under a held torque (checked against the rk4 plant at 200 substeps); the continuous
+    formula H^-1 (tau - n - B_v v) is far off on the stiff wrist (b Ts / I = 20)."""
+    from npgmv_robotics.arm.plant_input import ManipulatorInput
+
+    robot = Robot.from_urdf(DAMPED_ARM)
+    n = robot.nv
+    W = ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), robot.damping, TS)
+    assert W.exact_damping and W.input_coupling is not None
+    rng = np.random.default_rng(4)
+    theta = robot.coordinates(robot.reference_pose())
+    v, tau = 0.05 * rng.standard_normal(n), 0.3 * rng.standard_normal(n)
+    plant = RK4Plant(robot, substeps=200, urdf_friction=False, viscous_friction=robot.damping)
+    plant.reset(theta, v)
+    plant.apply(tau, TS)
+    v_next = plant.state()[1]
+    G, w = W.affine_at(np.concatenate([theta, v]))
+    np.testing.assert_allclose(v + TS * (G @ tau + w), v_next, rtol=0, atol=1e-3 * np.abs(
+        v_next - v).max())
+    q = robot.configuration(theta)
+    continuous = np.linalg.solve(robot.mass_matrix(q), tau - robot.nle(q, v) - robot.damping * v)
+    assert np.abs(v + TS * continuous - v_next).max() > 0.5 * np.abs(v_next - v).max()
+    H_d, bias = W.inverse_affine_at(np.concatenate([theta, v]))
+    np.testing.assert_allclose(H_d @ (G @ tau + w) + bias, tau, atol=1e-10)

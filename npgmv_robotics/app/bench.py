@@ -194,6 +194,63 @@ def _failed_row(robot_name, label, controller, horizon, iterations, message) -> 
             "error": message}
 
 
+PLANT_ENGINES = ("rk4", "mujoco")
+
+
+def time_plant(plant, robot, ts: float, samples: int, seed: int = 0) -> np.ndarray:
+    """Wall time (s) of each of `samples` calls plant.apply(tau, ts), under a PD hold of the
+    reference pose with gravity compensation and seeded torque noise (the torque is computed
+    outside the timed call), from rest at the reference pose."""
+    rng = np.random.default_rng(seed)
+    theta0 = robot.coordinates(robot.reference_pose())
+    plant.reset(theta0, np.zeros(robot.nv))
+    H = np.diag(robot.mass_matrix(robot.reference_pose()))
+    kp, kd = 400.0 * H, 40.0 * H
+    times = np.empty(samples)
+    for i in range(samples):
+        q, v = plant.state()
+        tau = robot.gravity(robot.configuration(q)) + kp * (theta0 - q) - kd * v \
+            + 5.0 * H * rng.standard_normal(robot.nv)
+        t0 = time.perf_counter()
+        plant.apply(tau, ts)
+        times[i] = time.perf_counter() - t0
+    return times
+
+
+def _plant_rows(name: str, setup, samples: int, aba_s: float, say) -> list[dict]:
+    """One row per plant engine on this arm: the cost of one simulated sample (median and 99th
+    percentile, µs and in aba calls) and its real-time factor Ts / median, side by side."""
+    from npgmv_robotics.app.config import load_config as load
+    from npgmv_robotics.app.scenario import build_plant
+
+    rows = []
+    ts = setup.reference.ts
+    overrides = BENCH_ROBOTS[name][1]
+    for engine in PLANT_ENGINES:
+        row = {"robot": name, "engine": engine, "substeps": setup.config.get("plant.substeps"),
+               "integrator": setup.config.get("plant.mujoco_integrator")
+               if engine == "mujoco" else "rk4 (friction implicit)",
+               "samples": samples, "sample_us_median": None, "sample_us_p99": None,
+               "sample_median_aba": None, "real_time_factor": None, "error": None}
+        try:
+            config = load(BENCH_ROBOTS[name][0], [*overrides, f"plant.engine={engine}"])
+            plant = build_plant(config, setup.plant_robot)
+            times = time_plant(plant, setup.plant_robot, ts, samples)
+        except (ConfigError, RunStopped) as exc:
+            row["error"] = _one_line(exc)
+            say(f"{name}: {engine} plant skipped: {row['error']}")
+            rows.append(row)
+            continue
+        med = float(np.median(times))
+        row.update(sample_us_median=med * 1e6,
+                   sample_us_p99=float(np.percentile(times, 99)) * 1e6,
+                   sample_median_aba=med / aba_s, real_time_factor=ts / med)
+        say(f"{name}: {engine} plant: {med * 1e6:.1f} us per sample, RTF "
+            f"{row['real_time_factor']:.0f}")
+        rows.append(row)
+    return rows
+
+
 def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None, *,
               robots: Sequence[str] | None = None, horizons: Sequence[int] | None = None,
               steps: int | None = None, nmpc: bool = True,
@@ -210,7 +267,9 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
     duration_s, scenario), nmpc (included, skipped: robot -> reason, converged_max_iterations),
     rows (one per run: robot, label, controller, horizon, iterations, n_steps, step_us_median,
     step_us_p99, step_median_aba, step_p99_aba, rms_error_rad, rms_error_max_rad, sim_wall_s,
-    real_time_factor, error, and for NMPC mean_iterations), wall_s.
+    real_time_factor, error, and for NMPC mean_iterations), plants (one per arm and plant engine:
+    robot, engine, integrator, substeps, samples, sample_us_median, sample_us_p99,
+    sample_median_aba, real_time_factor, error), wall_s.
     """
     say = progress or (lambda _msg: None)
     wall0 = time.perf_counter()
@@ -229,7 +288,7 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
                     "machine": _machine(), "versions": _versions(), "robots": {},
                     "nmpc": {"included": False, "skipped": {},
                              "converged_max_iterations": int(nmpc_converged_iterations)},
-                    "rows": [], "wall_s": None}
+                    "rows": [], "plants": [], "wall_s": None}
     nmpc_module = None
     if nmpc:
         from npgmv_robotics.arm import nmpc as nmpc_module
@@ -248,6 +307,7 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
                                   "n_steps": ref.n_samples, "duration_s": ref.n_samples * ts,
                                   "scenario": scenario_text}
         say(f"{name}: nv = {robot.nv}, {ref.n_samples} steps, aba {aba_s * 1e6:.2f} us")
+        report["plants"] += _plant_rows(name, setup, ref.n_samples, aba_s, say)
 
         runs: list[tuple[str, str, int | None, int | None, Callable[[], object]]] = [
             ("PD", "pd", None, None, lambda: build_controller(config, robot, "pd")),
@@ -338,6 +398,19 @@ def format_table(report: dict) -> str:
             f"{row['robot']:<9} {label:<24} {row['step_us_median']:11.1f} "
             f"{row['step_us_p99']:9.1f} {row['step_median_aba']:8.1f} {row['step_p99_aba']:8.1f} "
             f"{row['rms_error_max_rad']:11.2e} {_fmt(row['real_time_factor'], '7.1f')}  {rms}")
+    if report.get("plants"):
+        head = (f"{'robot':<9} {'plant':<8} {'integrator':<24} {'substeps':>8} "
+                f"{'sample med us':>13} {'p99 us':>9} {'med/aba':>8} {'RTF':>8}")
+        lines += ["", "plants: the cost of one simulated sample (Ts) under a PD hold, side by "
+                  "side in this run", head, "-" * len(head)]
+        for row in report["plants"]:
+            if row["error"]:
+                lines.append(f"{row['robot']:<9} {row['engine']:<8} skipped: {row['error']}")
+                continue
+            lines.append(f"{row['robot']:<9} {row['engine']:<8} {row['integrator']:<24} "
+                         f"{row['substeps']:8d} {row['sample_us_median']:13.1f} "
+                         f"{row['sample_us_p99']:9.1f} {row['sample_median_aba']:8.1f} "
+                         f"{row['real_time_factor']:8.0f}")
     skipped = report["nmpc"]["skipped"]
     if skipped:
         lines.append("")

@@ -16,7 +16,9 @@ end of it: f = B_v v⁺ + F_c tanh(v⁺/ε) with v⁺ the backward-Euler velocit
 one linear solve for viscous friction alone, a few Newton steps on a convex function when there is
 Coulomb friction. For a scalar joint this makes the new velocity exactly v⁺, so friction of any
 stiffness decays instead of blowing up (b h / I = 10 is as stable as 0.01), a joint held by
-Coulomb friction stays put, and without friction the scheme is plain RK4.
+Coulomb friction stays put, and without friction the scheme is plain RK4. Viscous damping alone
+and mild (h lambda_max(H^-1 B_v) < `MILD_DAMPING` at the reference pose, Panda's 0.003 N·m·s/rad)
+stays inside the RK4 stages, explicit and fourth order.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ __all__ = ["RK4Plant", "COULOMB_SMOOTHING"]
 
 COULOMB_SMOOTHING = 1e-3  # rad/s (m/s): Coulomb friction is F_c tanh(v / this)
 _NEWTON_ITERATIONS = 60
+MILD_DAMPING = 0.1  # h * lambda_max(H^-1 B_v) below which viscous damping is left explicit
 
 
 def _log_cosh(x: np.ndarray) -> np.ndarray:
@@ -77,6 +80,11 @@ class RK4Plant:
         self._lower = np.tril(np.ones((nv, nv), dtype=bool), -1)
         self._has_viscous = bool(np.any(self.viscous))
         self._has_coulomb = bool(np.any(self.coulomb))
+        self._lambda_max = 0.0  # of H^-1 B_v at the reference pose, 1/s
+        if self._has_viscous:
+            H = robot.mass_matrix(robot.reference_pose())
+            self._lambda_max = float(np.max(np.linalg.eigvals(
+                np.linalg.solve(H, np.diag(self.viscous))).real))
         self._euclidean = robot.is_euclidean
         self.t = 0.0
         self.reset(np.array(robot.coordinates(robot.reference_pose()), float), np.zeros(nv))
@@ -101,8 +109,10 @@ class RK4Plant:
             raise ConfigError("plant", f"duration must be > 0 s, got {duration!r}")
         h = duration / self.substeps
         q, v = self._q, self._v
+        implicit = self._has_coulomb or (self._has_viscous
+                                         and h * self._lambda_max >= MILD_DAMPING)
         for _ in range(self.substeps):
-            q, v = self._substep(q, v, tau, h)
+            q, v = self._substep(q, v, tau, h, implicit)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             raise PlantStopped(f"rk4 plant: non-finite state at t = {self.t + duration:.4f} s "
                                f"(|tau| up to {np.abs(tau).max():.3g} N·m); the run was stopped")
@@ -124,10 +134,18 @@ class RK4Plant:
     def _integrate(self, q: np.ndarray, dv: np.ndarray) -> np.ndarray:
         return q + dv if self._euclidean else pin.integrate(self._model, q, dv)
 
-    def _substep(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float):
-        if self._has_viscous or self._has_coulomb:
+    def _substep(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
+                 implicit: bool):
+        model, data, integ = self._model, self._data, self._integrate
+        if implicit:
             tau = tau - self._friction_torque(q, v, tau, h)
-        model, data, aba, integ = self._model, self._data, pin.aba, self._integrate
+        if self._has_viscous and not implicit:
+            b = self.viscous
+
+            def aba(model, data, q, v, tau):
+                return pin.aba(model, data, q, v, tau - b * v)
+        else:
+            aba = pin.aba
         half = 0.5 * h
         a1 = aba(model, data, q, v, tau)
         v2 = v + half * a1
