@@ -235,7 +235,7 @@ def test_sampled_data_w1k_predicts_the_velocity_after_one_sample():
 
     robot = Robot.from_urdf(DAMPED_ARM)
     n = robot.nv
-    W = ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), robot.damping, TS)
+    W = ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), robot.damping, TS, horizon=10)
     assert W.exact_damping and W.input_coupling is not None
     rng = np.random.default_rng(4)
     theta = robot.coordinates(robot.reference_pose())

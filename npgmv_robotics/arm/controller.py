@@ -81,7 +81,8 @@ class ArmNPGMVController:
         self._d_slice = slice(2 * n, 3 * n) if disturbance_std else None
         S = np.eye(n) if torque_scale is None else np.asarray(torque_scale, float)
         self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.diag(1.0 / np.diag(S)),
-                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), damping, ts),
+                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n),
+                                                     damping, ts, horizon),
                          control_offset=self._gravity if gravity_offset else None,
                          saturation=None if not antiwindup_gain or tau_limit is None
                          else (np.where(np.isfinite(tau_limit), tau_limit, 1e300),

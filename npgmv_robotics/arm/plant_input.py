@@ -30,7 +30,9 @@ import pinocchio as pin
 from scipy.linalg import lapack
 
 MILD_DAMPING = 0.05  # Ts * lambda_max(H^-1 B_v) below which H_d = H + B_v Ts / 2
-NEGLIGIBLE_DAMPING = 1e-3  # Ts * lambda_max below which the damping is frozen over the horizon
+# N Ts lambda_max below which the damping torque is frozen over the horizon (the structured
+# solve); above it, it is propagated (`input_coupling`): z1's wrist at N = 10 has 26
+COUPLING_THRESHOLD = 2.0
 
 
 class ManipulatorInput:
@@ -39,10 +41,14 @@ class ManipulatorInput:
 
     damping: B_v (nv,), N·m·s/rad, the viscous joint damping W_1k includes, with ts (s) the
     sample time of the ZOH it is discretised for (module docstring); None: no damping.
+    horizon: N of the law it serves: the damping torque is propagated over the horizon
+    (`input_coupling`) when N Ts lambda_max(H^-1 B_v) >= `COUPLING_THRESHOLD` at the reference
+    pose, and frozen otherwise (its effect over the horizon is then small).
     """
 
     def __init__(self, robot, q_slice: slice, v_slice: slice,
-                 damping: np.ndarray | None = None, ts: float | None = None) -> None:
+                 damping: np.ndarray | None = None, ts: float | None = None,
+                 horizon: int = 0) -> None:
         self.robot = robot
         self.q_slice, self.v_slice = q_slice, v_slice
         self._model, self._data = robot.model, robot.model.createData()
@@ -65,7 +71,7 @@ class ManipulatorInput:
             H = self._mass_matrix(robot.reference_pose())
             lam_max = float(np.max(np.linalg.eigvals(np.linalg.solve(H, self._B)).real))
             self.exact_damping = lam_max * self.ts >= MILD_DAMPING
-            if lam_max * self.ts >= NEGLIGIBLE_DAMPING:
+            if horizon * lam_max * self.ts >= COUPLING_THRESHOLD:
                 self.input_coupling = self.ts * self._B
 
     def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
