@@ -45,6 +45,14 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="a short smoke run")
     bench.add_argument("--json", action="store_true", help="print the report as JSON")
     bench.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+    analyze = sub.add_parser("analyze", help="closed-loop stability margins of NPGMV, PD and "
+                             "computed torque on the scenario's plant, worst over poses")
+    analyze.add_argument("config", help="a scenario TOML file or a shipped scenario name")
+    analyze.add_argument("--set", dest="overrides", action="append", default=[],
+                         metavar="KEY=VALUE", help="override a config key (repeatable)")
+    analyze.add_argument("--json", action="store_true", help="print the margins as JSON")
+    analyze.add_argument("--plot", metavar="FILE.png", help="save the poles and the margins "
+                         "along the reference")
     robots = sub.add_parser("robots", help="the arm models it knows, with sizes and limits")
     robots.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
@@ -96,6 +104,17 @@ def _bench(args) -> int:
     return 0
 
 
+def _analyze(args) -> int:
+    from npgmv_robotics.app.analyze import analyze, format_table, plot_margins
+
+    setup = Setup.from_config(load_config(args.config, args.overrides))
+    report = analyze(setup)
+    if args.plot:
+        plot_margins(report, args.plot)
+    print(json.dumps(report) if args.json else format_table(report))
+    return 0
+
+
 def _progress(args, label: str):
     return None if (args.quiet or args.json) else stderr_progress(label)
 
@@ -121,6 +140,8 @@ def _run(args) -> int:
     _warn_overload(setup)
     kind = config.get("controller.type")
     horizon = config.get("controller.horizon") if kind == "npgmv" else None
+    from npgmv_robotics.app.analyze import check_closed_loop
+    check_closed_loop(setup, kind, horizon, config.get("controller.stability_check"))
     result = setup.run(progress=_progress(args, kind))
     record = metrics(result, setup.loop.tau_limit, horizon=horizon)
     if args.plot:
@@ -176,8 +197,12 @@ def _compare(args) -> int:
     if args.html:
         setup.plant_robot.check_meshes()
     _warn_overload(setup)
+    from npgmv_robotics.app.analyze import check_closed_loop
+    check = "off" if config.get("controller.stability_check") == "off" else "warn"
+    check_closed_loop(setup, "pd", None, check)
     runs = [("PD", None, setup.run("pd", progress=_progress(args, "PD")))]
     for n in args.horizons:
+        check_closed_loop(setup, "npgmv", n, check)
         runs.append((f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}"))))
     records = [metrics(r, setup.loop.tau_limit, horizon=n) for _, n, r in runs]
     if args.plot:
@@ -209,8 +234,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _one_line_warnings()
     try:
-        return {"run": _run, "compare": _compare, "robots": _robots,
-                "bench": _bench}[args.command](args)
+        return {"run": _run, "compare": _compare, "robots": _robots, "bench": _bench,
+                "analyze": _analyze}[args.command](args)
     except ConfigError as exc:
         print(f"npgmv-robotics: error: {exc}", file=sys.stderr)
         return 2

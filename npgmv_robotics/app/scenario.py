@@ -152,6 +152,13 @@ def _say_what_the_controller_does_not_model(config: Config, plant_arm: Robot, co
                "cancels damping that is not there (set controller.model_friction = false)")
 
 
+def plant_damping(config: Config, plant_arm: Robot) -> np.ndarray:
+    """The viscous joint damping (N·m·s/rad) the plant applies: the URDF's (unless
+    plant.urdf_friction = false) plus plant.viscous_friction."""
+    extra = per_joint_vector(config, "plant.viscous_friction", plant_arm.nv)
+    return extra + (plant_arm.damping if config.get("plant.urdf_friction") else 0.0)
+
+
 def build_plant(config: Config, plant_arm: Robot) -> Plant:
     """The plant named by plant.engine, simulating `plant_arm` (the arm with the plant.* model
     errors) with the URDF's friction (plant.urdf_friction) plus plant.viscous_friction and

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.loop.interfaces import LinearController, Preview
 
 
 class PDController:
@@ -24,6 +24,13 @@ class PDController:
 
     def reset(self) -> None:
         self._e_prev = None
+
+    def linearised(self, q_star: np.ndarray) -> LinearController:
+        """State e(t-1) = -dq(t-1): tau = -(K_P + K_D/Ts) dq + (K_D/Ts) dq(t-1)."""
+        n = self.Kp.shape[0]
+        Kd_ts = self.Kd / self.ts
+        return LinearController(A=np.zeros((n, n)), B=-np.eye(n), C=-Kd_ts,
+                                D=-(self.Kp + Kd_ts))
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         e = preview.q[0] - q_measured
@@ -53,6 +60,17 @@ class ComputedTorqueController:
 
     def reset(self) -> None:
         self._q_prev = None
+
+    def linearised(self, q_star: np.ndarray) -> LinearController:
+        """About the pose at rest: v = (dq - dq(t-1))/Ts, dtau = -H K_P dq - H K_D v + dg/dq dq
+        + B_v v, with H and dg/dq at the pose (H(q) a_ref has no first-order part there)."""
+        robot, n = self.robot, self.Kp.shape[0]
+        q = robot.configuration(q_star)
+        H, dg = robot.mass_matrix(q), robot.gravity_jacobian(q)
+        b = np.zeros(n) if self.damping is None else self.damping
+        Kv = (H @ self.Kd - np.diag(b)) / self.ts  # dtau = ... - Kv (dq - dq(t-1))
+        return LinearController(A=np.zeros((n, n)), B=np.eye(n), C=Kv,
+                                D=-H @ self.Kp + dg - Kv)
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         robot = self.robot

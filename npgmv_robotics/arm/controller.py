@@ -9,6 +9,7 @@ paper's example (where g = 0).
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 
@@ -18,10 +19,10 @@ import scipy.linalg
 
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
-from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.loop.interfaces import LinearController, Preview
 from npgmv_robotics.law.linear import LinearSubsystem, Weighting, augment_weighting, double_integrator, pd_weighting
 from npgmv_robotics.law.npgmv import NPGMV
-from npgmv_robotics.arm.plant_input import ManipulatorInput
+from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
 
 
 def arm_linear_model(n_joints: int, ts: float, Pc: Weighting, delay: int = 0,
@@ -184,6 +185,57 @@ class ArmNPGMVController:
         else:
             self.filter.predict(u0)
         return tau
+
+    def linearised(self, q_star: np.ndarray) -> LinearController:
+        """The whole loop of `step` (Kalman update, predictor, the law's N+1 blocks, the
+        filter's time update and the u0 delay line) linearised about the pose q_star at rest
+        with a constant reference there: W_1k is `LinearisedInput`, so the step is exactly affine
+        in its state [x^(t|t-1), u0(t-k), ..., u0(t-1)] and the measurement, and its matrices are
+        its differences on unit vectors (exact, not a finite-difference approximation). The
+        torque limit is left out (it is not active at rest)."""
+        n, k, law, f = self.n, self.delay, self.law, self.filter
+        lin = LinearisedInput(law.plant_input, q_star)
+        frozen = copy.copy(law)
+        frozen.plant_input = lin
+        if law.control_offset is not None:
+            d_slice = self._d_slice
+
+            def offset(x_pred):
+                g = lin.gravity(x_pred)
+                return g if d_slice is None else g - lin.H @ x_pred[d_slice]
+            frozen.control_offset = offset
+        q_star = np.asarray(q_star, float)
+        nx = self.linear.n_states
+        x_star = np.zeros(nx)
+        x_star[:n] = q_star
+        w_star = self.Pc.rest_state(q_star)
+        x_star[nx - self.Pc.n_states:] = w_star
+        references = np.tile(self.Pc.Cw @ w_star + self.Pc.Dw @ q_star, (self.horizon + 1, 1))
+        has_E = bool(np.any(f.E))
+
+        def step(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            x, past = s[:nx], s[nx:].reshape(k, n)
+            delayed = past[0] if k else np.zeros(n)
+            innovation = y - f.C @ x - (f.E @ delayed if has_E else 0.0)
+            x = x + f.gain @ innovation
+            tau = frozen.control(x, references, past)
+            u0 = frozen.last_U0[0]
+            if k:
+                return np.concatenate([f.A @ x + f.B @ delayed, past[1:].ravel(), u0]), tau
+            return f.A @ x + f.B @ u0, tau
+
+        s_star = np.concatenate([x_star, np.zeros(k * n)])
+        s0, tau0 = step(s_star, q_star)
+        ns = s_star.size
+        A, C = np.empty((ns, ns)), np.empty((n, ns))
+        for i in range(ns):
+            s1, tau1 = step(s_star + np.eye(ns)[i], q_star)
+            A[:, i], C[:, i] = s1 - s0, tau1 - tau0
+        B, D = np.empty((ns, n)), np.empty((n, n))
+        for i in range(n):
+            s1, tau1 = step(s_star, q_star + np.eye(n)[i])
+            B[:, i], D[:, i] = s1 - s0, tau1 - tau0
+        return LinearController(A=A, B=B, C=C, D=D)
 
     def _applied_u0(self, tau: np.ndarray) -> np.ndarray:
         """u0(t) the model believes was applied: through the torque limit the controller knows."""

@@ -119,3 +119,38 @@ class ManipulatorInput:
             else:
                 H += (0.5 * self.ts) * self._B
         return H, self._bias(q, v)
+
+
+class LinearisedInput:
+    """W_1k linearised at a pose at rest, for the closed-loop analysis: H_d frozen at the pose,
+    and the bias linearised, n(x) = g(q*) + dg/dq (q - q*) + B_v q_dot (the Coriolis terms have
+    no first-order part at rest, and H(q) u0 none since u0 = 0 there). With it the law's u(t) is
+    exactly affine in the state and the references."""
+
+    def __init__(self, base: ManipulatorInput, theta_star: np.ndarray) -> None:
+        robot = base.robot
+        self.q_slice, self.v_slice = base.q_slice, base.v_slice
+        self.damping, self.input_coupling = base.damping, base.input_coupling
+        self.theta_star = np.asarray(theta_star, float)
+        nv = robot.nv
+        x = np.zeros(max(base.q_slice.stop, base.v_slice.stop))
+        x[base.q_slice] = self.theta_star
+        self.H, _ = base.inverse_affine_at(x)
+        self.G = np.linalg.inv(self.H)
+        q = robot.configuration(self.theta_star)
+        self.g = robot.gravity(q)
+        self.dg_dq = robot.gravity_jacobian(q)
+        self._b = np.zeros(nv) if base.damping is None else base.damping
+
+    def gravity(self, x_pred: np.ndarray) -> np.ndarray:
+        """g(q) to first order about the pose."""
+        return self.g + self.dg_dq @ (x_pred[self.q_slice] - self.theta_star)
+
+    def _bias(self, x_pred: np.ndarray) -> np.ndarray:
+        return self.gravity(x_pred) + self._b * x_pred[self.v_slice]
+
+    def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.G, -self.G @ self._bias(x_pred)
+
+    def inverse_affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.H, self._bias(x_pred)

@@ -605,6 +605,11 @@ class Robot:
         """g(q) of eq. (47), shape (nv,)."""
         return _owned(pin.computeGeneralizedGravity(self.model, self.data, q))
 
+    def gravity_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """dg/dq at q, shape (nv, nv) (in joint coordinates, the tangent space): the gravity
+        stiffness of the linearised arm."""
+        return np.array(pin.computeGeneralizedGravityDerivatives(self.model, self.data, q))
+
     def nle(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """C(q, q̇) q̇ + g(q) of eq. (47), shape (nv,)."""
         return _owned(pin.nonLinearEffects(self.model, self.data, q, v))

@@ -23,6 +23,22 @@ class Preview:
     a: np.ndarray
 
 
+@dataclass(frozen=True)
+class LinearController:
+    """A controller linearised about a pose held at rest (constant reference q* = the pose):
+
+        x_c(t+1) = A x_c(t) + B dq(t),    dtau(t) = C x_c(t) + D dq(t),
+
+    dq the measured joint coordinates less q*, dtau the torque less its value at the pose
+    (N·m or N). A controller that offers `linearised(q_star) -> LinearController` can be
+    analysed (`npgmv_robotics.analysis.margins`)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+
+
 class Controller(Protocol):
     """Anything with `reset()` and `step(q_measured, preview) -> tau` (N·m or N)."""
 

@@ -1,0 +1,1 @@
+"""Analysis of designs: closed-loop stability margins of the loop that runs (margins.py)."""

@@ -1,0 +1,245 @@
+"""Closed-loop stability margins of the loop that actually runs.
+
+At a pose q* held at rest with a constant reference there, the loop is linearised piece by piece:
+
+- the plant: zero-order-hold double integrators through the true arm (the plant's model, with
+  its model errors) at the pose, with the plant's viscous damping B and the gravity stiffness
+  dg/dq: q̈ = α H(q*)⁻¹ (τ − dg/dq δq − B q̇), α = 1 nominal (the inertia gain margin is the
+  range of α that stays stable: a mass scaling of the plant by 1/α);
+- the actuation delay of the plant (`plant.delay`) as a shift register of d_p torques, which may
+  differ from the delay the controller models;
+- the controller, as its own `linearised(q*)` gives it: for NPGMV the Kalman filter, the k-step
+  predictor, the weighting P_c and the whole law with all N+1 blocks (exact: the step is affine
+  once W_1k is linearised at the pose); PD and computed torque likewise.
+
+The closed-loop state is [plant, delay line, controller]; its eigenvalues decide stability.
+Margins, each the worst over the poses analysed:
+
+- pole radius: the largest eigenvalue modulus (< 1: stable);
+- delay margin: the largest extra actuation delay (samples) the loop tolerates when the
+  controller does not model it (None: unstable without extra delay);
+- inertia gain margin: the interval of α around 1 on H⁻¹ for which the loop stays stable.
+
+Coulomb friction and the torque limit are left out: they are not smooth at rest. The poses are
+samples along the reference, the reference pose, and corners of the position limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from npgmv_robotics.loop.interfaces import LinearController
+
+__all__ = ["PlantModel", "closed_loop", "pole_radius", "delay_margin", "inertia_margin",
+           "PoseMargins", "analyse_poses", "poses_to_analyse", "unstable_mode_joints",
+           "MAX_EXTRA_DELAY", "ALPHA_RANGE"]
+
+MAX_EXTRA_DELAY = 64        # samples: the delay margin is searched up to this
+ALPHA_RANGE = (1e-2, 1e2)   # the inertia gain margin is searched within this range of alpha
+_STABLE = 1.0 - 1e-9        # pole radius below which the loop counts as stable
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """The plant linearised at a pose: H (nv x nv), dg/dq (nv x nv), B the viscous damping (nv,),
+    Ts, and the actuation delay in samples."""
+
+    H: np.ndarray
+    dg_dq: np.ndarray
+    damping: np.ndarray
+    ts: float
+    delay: int = 0
+
+    @classmethod
+    def at_pose(cls, robot, q_star: np.ndarray, ts: float, damping: np.ndarray,
+                delay: int = 0) -> PlantModel:
+        q = robot.configuration(np.asarray(q_star, float))
+        return cls(robot.mass_matrix(q), robot.gravity_jacobian(q),
+                   np.asarray(damping, float) * np.ones(robot.nv), ts, int(delay))
+
+    def discrete(self, alpha: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """(Ad, Bd) of the zero-order-hold sampled plant, state [dq, dv], input dtau."""
+        n = self.H.shape[0]
+        Hinv = alpha * np.linalg.inv(self.H)
+        Ac = np.zeros((2 * n, 2 * n))
+        Ac[:n, n:] = np.eye(n)
+        Ac[n:, :n] = -Hinv @ self.dg_dq
+        Ac[n:, n:] = -Hinv * self.damping  # H^-1 diag(b)
+        Bc = np.vstack([np.zeros((n, n)), Hinv])
+        M = np.zeros((3 * n, 3 * n))
+        M[:2 * n, :2 * n], M[:2 * n, 2 * n:] = Ac * self.ts, Bc * self.ts
+        E = scipy.linalg.expm(M)
+        return E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
+
+
+def closed_loop(plant: PlantModel, controller: LinearController, extra_delay: int = 0,
+                alpha: float = 1.0) -> np.ndarray:
+    """The closed-loop state matrix over [plant (2n), delay line (d n), controller], with the
+    loop's order: measure dq(t), the controller gives dtau(t), the actuator applies the command
+    of d = plant.delay + extra_delay samples before, held over the sample."""
+    n = plant.H.shape[0]
+    d = plant.delay + extra_delay
+    Ad, Bd = plant.discrete(alpha)
+    Ac, Bc, Cc, Dc = controller.A, controller.B, controller.C, controller.D
+    nc = Ac.shape[0]
+    size = 2 * n + d * n + nc
+    A = np.zeros((size, size))
+    P, K = slice(0, 2 * n), slice(2 * n + d * n, size)
+    Cy = np.hstack([np.eye(n), np.zeros((n, n))])  # dq = [I 0] x_p
+    # the command: dtau = Cc x_c + Dc Cy x_p
+    cmd_p, cmd_c = Dc @ Cy, Cc
+    A[K, P] = Bc @ Cy
+    A[K, K] = Ac
+    if d == 0:
+        A[P, P] = Ad + Bd @ cmd_p
+        A[P, K] = Bd @ cmd_c
+        return A
+    A[P, P] = Ad
+    A[P, 2 * n:2 * n + n] = Bd  # the oldest command acts now
+    for j in range(d - 1):  # the line shifts by one
+        A[2 * n + j * n:2 * n + (j + 1) * n, 2 * n + (j + 1) * n:2 * n + (j + 2) * n] = np.eye(n)
+    last = slice(2 * n + (d - 1) * n, 2 * n + d * n)
+    A[last, P] = cmd_p
+    A[last, K] = cmd_c
+    return A
+
+
+def pole_radius(A: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def delay_margin(plant: PlantModel, controller: LinearController,
+                 max_extra: int = MAX_EXTRA_DELAY) -> int | None:
+    """The largest extra actuation delay (samples, up to max_extra) with every delay from 0 to it
+    stable; None when the loop is unstable without extra delay. Doubling, then bisection (the
+    loop is taken to lose stability once as the delay grows)."""
+    def stable(d: int) -> bool:
+        return pole_radius(closed_loop(plant, controller, d)) < _STABLE
+
+    if not stable(0):
+        return None
+    good, d = 0, 1
+    while True:
+        if d >= max_extra:
+            if stable(max_extra):
+                return max_extra
+            bad = max_extra
+            break
+        if not stable(d):
+            bad = d
+            break
+        good, d = d, 2 * d
+    while bad - good > 1:
+        mid = (good + bad) // 2
+        if stable(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+def inertia_margin(plant: PlantModel, controller: LinearController,
+                   search: tuple[float, float] = ALPHA_RANGE) -> tuple[float, float] | None:
+    """(alpha_low, alpha_high): the interval around alpha = 1 on H^-1 within which the loop
+    stays stable (the ends of `search` when it is stable that far); None when unstable at 1."""
+    def stable(alpha: float) -> bool:
+        return pole_radius(closed_loop(plant, controller, 0, alpha)) < _STABLE
+
+    if not stable(1.0):
+        return None
+
+    def edge(far: float) -> float:
+        # geometric steps from 1 towards `far`, then bisection in log alpha
+        inside, step = 1.0, 2.0 if far > 1 else 0.5
+        a = inside * step
+        while (a < far if far > 1 else a > far):
+            if not stable(a):
+                lo, hi = math.log(inside), math.log(a)
+                for _ in range(12):
+                    mid = 0.5 * (lo + hi)
+                    if stable(math.exp(mid)):
+                        lo = mid
+                    else:
+                        hi = mid
+                return math.exp(lo)
+            inside, a = a, a * step
+        return far if stable(far) else inside
+
+    return edge(search[0]), edge(search[1])
+
+
+def unstable_mode_joints(A: np.ndarray, n: int, names: list[str], share: float = 0.3
+                         ) -> list[str]:
+    """The joints that move in the least stable closed-loop mode: the plant-position part of its
+    eigenvector, the joints whose component is at least `share` of the largest."""
+    values, vectors = np.linalg.eig(A)
+    v = np.abs(vectors[:n, int(np.argmax(np.abs(values)))])
+    if not v.max() > 0:
+        return []
+    return [names[i] for i in np.flatnonzero(v >= share * v.max())]
+
+
+@dataclass
+class PoseMargins:
+    """The margins of one controller at one pose."""
+
+    label: str
+    q: np.ndarray
+    radius: float
+    delay_margin: int | None = None
+    inertia_margin: tuple[float, float] | None = None
+    poles: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    mode_joints: list[str] = field(default_factory=list)
+
+
+def poses_to_analyse(robot, reference, samples: int = 8, corners: int = 8, seed: int = 0
+                     ) -> list[tuple[str, np.ndarray]]:
+    """(label, joint coordinates): `samples` poses evenly along the reference, the reference
+    pose, and up to `corners` corners of the position limits (each joint 5 % of its range inside
+    a limit; continuous and unlimited joints at the reference pose), all of them when there are
+    at most that many, else a seeded choice."""
+    T = reference.n_samples
+    out = [(f"t = {i * reference.ts:.3f} s", reference.q[i].copy())
+           for i in np.unique(np.linspace(0, T - 1, samples).round().astype(int))]
+    home = robot.coordinates(robot.reference_pose())
+    out.append(("reference pose", home))
+    lo, hi = robot.coordinate_limits()
+    bounded = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
+    if corners and bounded.size:
+        inner_lo, inner_hi = lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo)
+        count = 2 ** bounded.size
+        rng = np.random.default_rng(seed)
+        picks = range(count) if count <= corners else rng.choice(count, corners, replace=False)
+        for c in picks:
+            q = home.copy()
+            for b, j in enumerate(bounded):
+                q[j] = inner_hi[j] if (int(c) >> b) & 1 else inner_lo[j]
+            out.append((f"corner {int(c)}", q))
+    return out
+
+
+def analyse_poses(controller, plant_robot, poses: list[tuple[str, np.ndarray]], ts: float,
+                  damping: np.ndarray, plant_delay: int = 0, margins: bool = True
+                  ) -> list[PoseMargins]:
+    """The margins of `controller` (anything with `linearised`) against the plant arm at each
+    pose; margins=False computes the pole radius alone (the start-up check)."""
+    out = []
+    names = plant_robot.joint_names_v
+    n = plant_robot.nv
+    for label, q in poses:
+        lin = controller.linearised(q)
+        plant = PlantModel.at_pose(plant_robot, q, ts, damping, plant_delay)
+        A = closed_loop(plant, lin)
+        poles = np.linalg.eigvals(A)
+        radius = float(np.max(np.abs(poles)))
+        result = PoseMargins(label, np.asarray(q, float), radius, poles=poles,
+                             mode_joints=unstable_mode_joints(A, n, names))
+        if margins:
+            result.delay_margin = delay_margin(plant, lin)
+            result.inertia_margin = inertia_margin(plant, lin)
+        out.append(result)
+    return out

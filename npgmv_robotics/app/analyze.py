@@ -1,0 +1,156 @@
+"""`npgmv-robotics analyze`: the closed-loop margins of a scenario's NPGMV design and of the
+baselines on the same plant (npgmv_robotics.analysis.margins), and the start-up check of `run`."""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import numpy as np
+
+from npgmv_robotics.analysis.margins import analyse_poses, poses_to_analyse
+from npgmv_robotics.app.config import Config
+from npgmv_robotics.app.scenario import Setup, build_controller, plant_damping
+from npgmv_robotics.errors import ConfigError
+
+__all__ = ["KINDS", "analyze", "format_table", "plot_margins", "check_closed_loop"]
+
+KINDS = ("npgmv", "pd", "computed_torque")
+
+
+def _unchecked(config: Config) -> Config:
+    """The config with controller.stability_check = "off": the analysis analyses any design."""
+    sections = copy.deepcopy(config.sections)
+    sections["controller"]["stability_check"] = "off"
+    return Config(source=config.source, sections=sections)
+
+
+def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, margins: bool
+                        ) -> dict:
+    config = _unchecked(setup.config)
+    controller = build_controller(config, setup.robot, kind, horizon)
+    results = analyse_poses(controller, setup.plant_robot, poses, setup.reference.ts,
+                            plant_damping(setup.config, setup.plant_robot),
+                            setup.loop.actuation_delay, margins=margins)
+    worst = max(results, key=lambda r: r.radius)
+    row = {"controller": kind, "horizon": horizon if kind == "npgmv" else None,
+           "worst_radius": worst.radius, "worst_pose": worst.label,
+           "worst_q": [float(x) for x in worst.q], "mode_joints": worst.mode_joints,
+           "stable": bool(worst.radius < 1.0),
+           "poles_at_worst": [[float(p.real), float(p.imag)] for p in worst.poles],
+           "per_pose": []}
+    for r in results:
+        entry = {"pose": r.label, "radius": r.radius}
+        if margins:
+            entry["delay_margin"] = r.delay_margin
+            entry["inertia_margin"] = None if r.inertia_margin is None else list(r.inertia_margin)
+        row["per_pose"].append(entry)
+    if margins:
+        delays = [(r.delay_margin if r.delay_margin is not None else -1, r.label) for r in results]
+        d, at = min(delays)
+        row["delay_margin"], row["delay_margin_pose"] = (None if d < 0 else d), at
+        intervals = [r.inertia_margin for r in results]
+        if any(i is None for i in intervals):
+            row["inertia_margin"] = None
+        else:
+            row["inertia_margin"] = [max(i[0] for i in intervals), min(i[1] for i in intervals)]
+    return row
+
+
+def analyze(setup: Setup, kinds=KINDS, horizon: int | None = None, margins: bool = True,
+            poses=None) -> dict:
+    """The margins of each controller kind against the scenario's plant, worst over the poses
+    (default `poses_to_analyse`: along the reference, the reference pose, limit corners)."""
+    poses = poses_to_analyse(setup.plant_robot, setup.reference) if poses is None else poses
+    horizon = setup.config.get("controller.horizon") if horizon is None else horizon
+    return {"robot": setup.robot.name, "ts": setup.reference.ts,
+            "plant_delay": setup.loop.actuation_delay,
+            "controller_delay": setup.config.get("controller.delay"),
+            "poses": [label for label, _ in poses],
+            "controllers": [_controller_margins(setup, k, horizon, poses, margins)
+                            for k in kinds]}
+
+
+def _interval(m) -> str:
+    return "unstable" if m is None else f"[{m[0]:.3g}, {m[1]:.3g}]"
+
+
+def format_table(report: dict) -> str:
+    lines = [f"{report['robot']}: Ts = {report['ts']:g} s, plant delay {report['plant_delay']} "
+             f"samples (the controller models {report['controller_delay']}); worst over "
+             f"{len(report['poses'])} poses",
+             f"{'controller':>16s} {'N':>3s} {'pole radius':>11s} {'delay margin':>12s} "
+             f"{'inertia margin (alpha on H^-1)':>30s}  worst pose"]
+    for row in report["controllers"]:
+        n = "-" if row["horizon"] is None else str(row["horizon"])
+        dm = row.get("delay_margin")
+        dm_text = "unstable" if dm is None else f"{dm} samples"
+        lines.append(f"{row['controller']:>16s} {n:>3s} {row['worst_radius']:11.4f} "
+                     f"{dm_text:>12s} {_interval(row.get('inertia_margin')):>30s}  "
+                     f"{row['worst_pose']}" + ("" if row["stable"] else
+                                             f" (mode: {', '.join(row['mode_joints'])})"))
+    return "\n".join(lines)
+
+
+def plot_margins(report: dict, path: str) -> None:
+    """The closed-loop poles at each controller's worst pose in the unit circle, and the pole
+    radius and delay margin at every pose analysed."""
+    from npgmv_robotics.app.report import plt  # the Agg backend, set up once
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    circle = np.linspace(0, 2 * np.pi, 400)
+    axes[0].plot(np.cos(circle), np.sin(circle), "k-", lw=0.8)
+    markers = ["o", "x", "+", "s"]
+    for i, row in enumerate(report["controllers"]):
+        poles = np.array(row["poles_at_worst"])
+        label = row["controller"] + ("" if row["horizon"] is None else f" N={row['horizon']}")
+        axes[0].plot(poles[:, 0], poles[:, 1], markers[i % 4], ms=5, mfc="none",
+                     label=f"{label} ({row['worst_pose']})")
+        radius = [p["radius"] for p in row["per_pose"]]
+        axes[1].plot(radius, markers[i % 4] + "-", label=label)
+        if "delay_margin" in row["per_pose"][0]:
+            dm = [np.nan if p["delay_margin"] is None else p["delay_margin"]
+                  for p in row["per_pose"]]
+            axes[2].plot(dm, markers[i % 4] + "-", label=label)
+    axes[0].set_aspect("equal")
+    axes[0].set_title("closed-loop poles at the worst pose")
+    axes[0].legend(fontsize=7, loc="lower left")
+    axes[1].axhline(1.0, color="r", lw=0.8)
+    axes[1].set_title("pole radius per pose (< 1: stable)")
+    axes[2].set_title("delay margin per pose [samples]")
+    for ax in axes[1:]:
+        ax.set_xticks(range(len(report["poses"])))
+        ax.set_xticklabels(report["poses"], rotation=70, fontsize=6)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{report['robot']}: closed-loop margins (plant delay {report['plant_delay']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def check_closed_loop(setup: Setup, kind: str, horizon: int | None, mode: str) -> float | None:
+    """The start-up check of a run: the closed loop linearised at the poses of
+    `poses_to_analyse` must have every pole inside the unit circle; mode "error" refuses a design
+    that fails it (one line naming the pose and the joints of the unstable mode), "warn" warns,
+    "off" skips. Returns the worst pole radius (None when skipped)."""
+    if mode == "off":
+        return None
+    with warnings.catch_warnings():
+        if mode == "warn":
+            warnings.simplefilter("ignore")  # the run builds it again and warns then
+        build_controller(setup.config, setup.robot, kind, horizon)  # Theorem 4.1 first
+    row = analyze(setup, (kind,), horizon, margins=False)["controllers"][0]
+    if row["stable"]:
+        return row["worst_radius"]
+    hint = {"npgmv": "raise controller.rho or controller.horizon, lower the weighting's gains "
+                     "(controller.kd, controller.kp), or model the delay (controller.delay)",
+            "pd": "lower controller.kd and controller.kp",
+            "computed_torque": "lower controller.kd and controller.kp"}[kind]
+    message = (f"{kind}: the closed loop is predicted unstable (pole radius "
+               f"{row['worst_radius']:.4f} >= 1 at the pose {row['worst_pose']}, mode in "
+               f"{', '.join(row['mode_joints']) or 'all joints'}); {hint}, or set "
+               "controller.stability_check = \"warn\" to run it anyway")
+    if mode == "error":
+        raise ConfigError("controller.stability_check", message)
+    warnings.warn(message, stacklevel=2)
+    return row["worst_radius"]
