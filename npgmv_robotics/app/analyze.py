@@ -148,9 +148,9 @@ def check_closed_loop(setup: Setup, kind: str, horizon: int | None, mode: str) -
             "computed_torque": "lower controller.kd and controller.kp"}[kind]
     message = (f"{kind}: the closed loop is predicted unstable (pole radius "
                f"{row['worst_radius']:.4f} >= 1 at the pose {row['worst_pose']}, mode in "
-               f"{', '.join(row['mode_joints']) or 'all joints'}); {hint}, or set "
-               "controller.stability_check = \"warn\" to run it anyway")
+               f"{', '.join(row['mode_joints']) or 'all joints'}); {hint}")
     if mode == "error":
-        raise ConfigError("controller.stability_check", message)
-    warnings.warn(message, stacklevel=2)
+        raise ConfigError("controller.stability_check", message + ', or set '
+                          'controller.stability_check = "warn" to run it anyway')
+    warnings.warn(message + "; running it anyway", stacklevel=2)
     return row["worst_radius"]
