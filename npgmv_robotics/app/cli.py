@@ -53,6 +53,10 @@ def _parser() -> argparse.ArgumentParser:
     analyze.add_argument("--json", action="store_true", help="print the margins as JSON")
     analyze.add_argument("--plot", metavar="FILE.png", help="save the poles and the margins "
                          "along the reference")
+    from npgmv_robotics.app.sweeps import add_sweep_parser, add_tune_parser
+
+    add_sweep_parser(sub)
+    add_tune_parser(sub)
     robots = sub.add_parser("robots", help="the arm models it knows, with sizes and limits")
     robots.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
@@ -234,8 +238,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _one_line_warnings()
     try:
+        from npgmv_robotics.app.sweeps import sweep_command, tune_command
+
         return {"run": _run, "compare": _compare, "robots": _robots, "bench": _bench,
-                "analyze": _analyze}[args.command](args)
+                "analyze": _analyze, "sweep": sweep_command,
+                "tune": tune_command}[args.command](args)
     except ConfigError as exc:
         print(f"npgmv-robotics: error: {exc}", file=sys.stderr)
         return 2

@@ -139,6 +139,8 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         "kp": (per_joint(positive), 2000.0),
         "kd": (per_joint(positive), 100.0),
         "bandwidth_rad_s": (positive, None),
+        # the derivative of the PD weighting low-pass filtered with this time constant (s)
+        "derivative_filter_s": (non_negative, 0.0),
         "damping": (positive, 1.0),
         "fc_scaling": (one_of(FC_SCALINGS), "none"),
         "gravity_offset": (flag, True),
@@ -275,14 +277,15 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
     return Config(source=source, sections=sections)
 
 
-def load_config(spec: str, overrides: Sequence[str] = ()) -> Config:
-    """Read, override and validate a scenario (a TOML path or a shipped scenario's name). A URDF
+def load_flat(spec: str, overrides: Sequence[str] = ()) -> tuple[dict[str, Any], Path]:
+    """The scenario as plain data: its flattened keys (dotted) with the overrides applied, not
+    yet validated, and the file it came from (relative paths resolve against its folder). A URDF
     path stands for the shipped `arm` scenario with that robot."""
     if spec.lower().endswith(".urdf"):
         urdf = Path(spec).expanduser()
         if not urdf.is_file():
             raise ConfigError("robot.urdf", f"file not found: {spec!r}")
-        return load_config("arm", [f"robot.urdf={str(urdf.resolve())!r}", *overrides])
+        return load_flat("arm", [f"robot.urdf={str(urdf.resolve())!r}", *overrides])
     path = find_scenario(spec)
     try:
         data = tomllib.loads(path.read_text())
@@ -293,7 +296,19 @@ def load_config(spec: str, overrides: Sequence[str] = ()) -> Config:
     flat = _flatten(data)
     for item in overrides:
         key, value = parse_override(item)
-        if key in ("robot.urdf", "robot.model"):  # choosing one robot source drops the other
-            flat.pop("robot.model" if key == "robot.urdf" else "robot.urdf", None)
-        flat[key] = value
+        apply_override(flat, key, value)
+    return flat, path.resolve()
+
+
+def apply_override(flat: dict[str, Any], key: str, value: Any) -> None:
+    """Set one dotted key; choosing one robot source drops the other."""
+    if key in ("robot.urdf", "robot.model"):
+        flat.pop("robot.model" if key == "robot.urdf" else "robot.urdf", None)
+    flat[key] = value
+
+
+def load_config(spec: str, overrides: Sequence[str] = ()) -> Config:
+    """Read, override and validate a scenario (a TOML path or a shipped scenario's name). A URDF
+    path stands for the shipped `arm` scenario with that robot."""
+    flat, path = load_flat(spec, overrides)
     return validate(flat, path)

@@ -12,7 +12,7 @@ from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
 from npgmv_robotics.app.config import Config
 from npgmv_robotics.arm.default_reference import default_trajectory
 from npgmv_robotics.errors import ConfigError, notify
-from npgmv_robotics.law.linear import Weighting
+from npgmv_robotics.law.linear import Weighting, filtered_pd_weighting
 from npgmv_robotics.loop.reference import Reference, check_position_limits, generate_reference, load_trajectory
 from npgmv_robotics.arm.robot import Robot, usable_limit
 from npgmv_robotics.loop.simulate import LoopOptions, SimulationResult, simulate
@@ -114,8 +114,13 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
     if kind == "computed_torque":
         return ComputedTorqueController(robot, Kp, Kd, ts, damping=damping)
     est, w = config.sections["estimator"], config.sections["weighting"]
-    Pc = None if w["D"] is None else Weighting(
-        Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"], Dw=w["D"])
+    if w["D"] is not None:
+        Pc = Weighting(Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"],
+                       Dw=w["D"])
+    elif c["derivative_filter_s"] > 0:
+        Pc = filtered_pd_weighting(Kp, Kd, ts, c["derivative_filter_s"])
+    else:
+        Pc = None
     return ArmNPGMVController(
         robot, ts, Kp, Kd, c["horizon"] if horizon is None else horizon, rho=c["rho"],
         torque_scale=S, gravity_offset=c["gravity_offset"],

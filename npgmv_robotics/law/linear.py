@@ -160,6 +160,27 @@ def pd_weighting(Kp, Kd, ts: float) -> Weighting:
     return Weighting(Aw=np.zeros((n, n)), Bw=np.eye(n), Cw=-Kd / ts, Dw=Kp + Kd / ts)
 
 
+def filtered_pd_weighting(Kp, Kd, ts: float, tf: float) -> Weighting:
+    """P_c(z^-1) = K_P + K_D (1 - z^-1) / (Ts + T_f (1 - z^-1)): the PD with its derivative
+    low-pass filtered with time constant T_f (s); T_f = 0 is `pd_weighting`. The backward
+    difference has its largest gain 2 K_D / Ts at the Nyquist frequency; the filter caps it at
+    2 K_D / (Ts + 2 T_f).
+
+    Two filter states per joint, w = [y(t-1), d(t-1)] with d the filtered derivative:
+    d(t) = a d(t-1) + c (y(t) - y(t-1)), a = T_f / (Ts + T_f), c = K_D / (Ts + T_f), and
+    y_p(t) = K_P y(t) + d(t).
+    """
+    Kp = np.atleast_2d(np.asarray(Kp, dtype=float))
+    Kd = np.atleast_2d(np.asarray(Kd, dtype=float))
+    if not tf > 0:
+        return pd_weighting(Kp, Kd, ts)
+    n = Kp.shape[0]
+    a, c = tf / (ts + tf), Kd / (ts + tf)
+    I, Z = np.eye(n), np.zeros((n, n))
+    return Weighting(Aw=np.block([[Z, Z], [-c, a * I]]), Bw=np.vstack([I, c]),
+                     Cw=np.hstack([-c, a * I]), Dw=Kp + c)
+
+
 def double_integrator(n_joints: int, ts: float, delay: int = 0, accel_noise_std: float = 1.0,
                       disturbance_std: float = 0.0) -> LinearSubsystem:
     """One zero-order-hold double integrator per joint: the arm's linear part with u0 = q_ddot.

@@ -1,0 +1,361 @@
+"""Automatic tuning: Optuna searches the design, each trial is a pure function of plain data run
+as a Dask task (on the cluster of `analysis.sweep`), and the predicted margins are constraints.
+
+The paper's procedure is the starting point (start from the PD design, lower rho, raise N); the
+search covers, for NPGMV, rho, N, K_D, K_P / K_D, lambda, the derivative filter of P_c, the Kalman
+filter's process noise and the input-disturbance model; for computed torque, K_P and K_D. A trial
+is feasible when the loop that runs is predicted stable at every pose analysed, with a delay
+margin of at least `min_delay_margin` samples and an inertia margin covering plant masses from
+1/F to F times nominal, and its nominal run saturates the torque less than 1 % of the time. Its
+score is the largest per-joint RMS error (or max error) of the nominal run, or with `robust` the
+worst over seeded model errors (mass scale 0.8-1.2, payload 0-1 kg, 0-1 sample of unmodelled
+delay: the same draws for every trial). Infeasible trials score 1e3 plus the violation.
+
+Trials are asked and told in batches of `batch` (not as they finish), so with a seed the result
+is the same whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from npgmv_robotics.errors import ConfigError
+
+__all__ = ["tune", "evaluate_trial", "suggest", "robust_samples", "write_scenario",
+           "format_result", "INFEASIBLE"]
+
+INFEASIBLE = 1e3
+MAX_SATURATION = 0.01
+ROBUST_RANGES = {"plant.mass_scale": (0.8, 1.2), "plant.payload_kg": (0.0, 1.0),
+                 "plant.delay": (0, 1)}
+
+
+def suggest(trial, controller: str) -> dict[str, Any]:
+    """The trial's design as config overrides."""
+    if controller == "computed_torque":
+        return {"controller.kp": trial.suggest_float("controller.kp", 10.0, 1e5, log=True),
+                "controller.kd": trial.suggest_float("controller.kd", 1.0, 1e3, log=True)}
+    kd = trial.suggest_float("controller.kd", 2.0, 500.0, log=True)
+    ratio = trial.suggest_float("kp_over_kd", 1.0, 500.0, log=True)
+    out = {"controller.rho": trial.suggest_float("controller.rho", 1e-4, 10.0, log=True),
+           "controller.horizon": trial.suggest_int("controller.horizon", 0, 20),
+           "controller.kd": kd, "controller.kp": kd * ratio,
+           "controller.lam": trial.suggest_float("controller.lam", 0.0, 0.5),
+           "estimator.accel_noise_std": trial.suggest_float("estimator.accel_noise_std", 1.0,
+                                                            1e3, log=True)}
+    if trial.suggest_categorical("filtered_derivative", [False, True]):
+        out["controller.derivative_filter_s"] = trial.suggest_float(
+            "controller.derivative_filter_s", 2e-4, 0.05, log=True)
+    else:
+        out["controller.derivative_filter_s"] = 0.0
+    if trial.suggest_categorical("disturbance_model", [False, True]):
+        out["estimator.disturbance_std"] = trial.suggest_float("estimator.disturbance_std",
+                                                               0.1, 100.0, log=True)
+    else:
+        out["estimator.disturbance_std"] = 0.0
+    return out
+
+
+def robust_samples(samples: int, seed: int = 0) -> list[dict[str, Any]]:
+    """Seeded model errors: mass scale, payload and unmodelled delay (the controller keeps the
+    delay it models)."""
+    rng = np.random.default_rng(seed + 7919)
+    out = []
+    for _ in range(samples):
+        out.append({"plant.mass_scale": float(rng.uniform(*ROBUST_RANGES["plant.mass_scale"])),
+                    "plant.payload_kg": float(rng.uniform(*ROBUST_RANGES["plant.payload_kg"])),
+                    "plant.delay": int(rng.integers(0, 2))})
+    return out
+
+
+def evaluate_trial(task: dict) -> dict:
+    """Score one design (plain data in, plain dict out; never raises)."""
+    import warnings
+
+    from threadpoolctl import threadpool_limits
+
+    from npgmv_robotics.app.analyze import analyze
+    from npgmv_robotics.app.config import apply_override, validate
+    from npgmv_robotics.app.report import metrics
+    from npgmv_robotics.app.scenario import Setup
+    from npgmv_robotics.errors import RunStopped
+
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"number": task["number"], "params": task["params"],
+                           "feasible": False, "value": INFEASIBLE * 10, "error": None}
+    source = Path(task["source"])
+    kind = task["controller"]
+
+    def config_for(extra: dict) -> Any:
+        flat = dict(task["flat"])
+        for key, value in {**task["params"], **extra}.items():
+            apply_override(flat, key, value)
+        flat["controller.type"] = kind
+        flat["controller.stability_check"] = "off"
+        return validate(flat, source)
+
+    def score(setup) -> tuple[float, dict]:
+        result = setup.run()
+        record = metrics(result, setup.loop.tau_limit)
+        value = max(record["rms_error_rad"]) if task["objective"] == "rms" \
+            else record["max_error_rad"]
+        if not math.isfinite(value):
+            raise RunStopped("non-finite error")
+        return value, record
+
+    with threadpool_limits(limits=1), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            setup = Setup.from_config(config_for({}))
+            m = analyze(setup, (kind,))["controllers"][0]
+            out["margins"] = {"pole_radius": m["worst_radius"],
+                              "delay_margin": m["delay_margin"],
+                              "inertia_margin": m["inertia_margin"]}
+            F = task["min_inertia_margin"]
+            violation = 0.0
+            if m["worst_radius"] >= 1.0:
+                violation += 10.0 + m["worst_radius"]
+            dm = -1 if m["delay_margin"] is None else m["delay_margin"]
+            violation += max(0, task["min_delay_margin"] - dm)
+            interval = m["inertia_margin"]
+            if interval is None:
+                violation += 1.0
+            else:
+                violation += max(0.0, math.log(interval[0] * F)) + max(0.0, -math.log(
+                    interval[1] / F))
+            if violation > 0:
+                out["value"] = INFEASIBLE + violation
+                out["why"] = "margins"
+                return out
+            value, record = score(setup)
+            out["nominal_rms_max_rad"] = max(record["rms_error_rad"])
+            out["nominal_max_error_rad"] = record["max_error_rad"]
+            out["saturated_fraction"] = record["saturated_fraction"]
+            if record["saturated_fraction"] > MAX_SATURATION:
+                out["value"] = INFEASIBLE + record["saturated_fraction"]
+                out["why"] = "saturation"
+                return out
+            worst = value
+            for sample in task["robust"]:
+                v, _ = score(Setup.from_config(config_for(sample)))
+                worst = max(worst, v)
+            out["robust_worst"] = worst if task["robust"] else None
+            out.update(feasible=True, value=worst)
+        except RunStopped as exc:
+            out["value"] = INFEASIBLE + 50.0
+            out["why"] = "diverged"
+            out["error"] = " ".join(str(exc).split())
+        except Exception as exc:  # a failed trial is a result, not a crashed study
+            out["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        finally:
+            out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+class _Dispatcher:
+    """Evaluate batches of tasks in order: serially, on a LocalCluster, or on a scheduler."""
+
+    def __init__(self, workers: int | None, scheduler: str | None, serial: bool) -> None:
+        self.client = self.cluster = None
+        if serial:
+            return
+        from dask.distributed import Client, LocalCluster
+
+        if scheduler is None:
+            self.cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1,
+                                        processes=True, dashboard_address=None,
+                                        silence_logs=50)
+            self.client = Client(self.cluster)
+        else:
+            try:
+                self.client = Client(scheduler, timeout=10)
+            except (OSError, TimeoutError) as exc:
+                raise ConfigError("--scheduler", f"cannot reach the Dask scheduler at "
+                                  f"{scheduler!r} ({' '.join(str(exc).split())})") from None
+
+    def map(self, tasks: list[dict]) -> list[dict]:
+        if self.client is None:
+            return [evaluate_trial(t) for t in tasks]
+        return self.client.gather(self.client.map(evaluate_trial, tasks, pure=False))
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def tune(spec: str, overrides: Sequence[str] = (), controller: str = "npgmv",
+         trials: int = 100, objective: str = "rms", robust: int = 0, min_delay_margin: int = 0,
+         min_inertia_margin: float = 1.25, seed: int = 0, batch: int = 4,
+         workers: int | None = None, scheduler: str | None = None, serial: bool = False,
+         say: Callable[[str], None] | None = None,
+         progress: Callable[[int, int], None] | None = None) -> dict:
+    """Search the design of `controller` on the scenario; returns a JSON-ready dict: the best
+    feasible trial (None if none), every trial, and the trade-off front (best score for each
+    delay margin reached)."""
+    import optuna
+
+    from npgmv_robotics.app.config import load_flat, validate
+    from npgmv_robotics.app.scenario import Setup
+
+    if controller not in ("npgmv", "computed_torque"):
+        raise ConfigError("--controller", f"must be npgmv or computed_torque, got {controller!r}")
+    for name, value, low in (("--trials", trials, 1), ("--batch", batch, 1),
+                             ("--robust", robust, 0), ("--min-delay-margin", min_delay_margin, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
+    if objective not in ("rms", "worst"):
+        raise ConfigError("--objective", f"must be rms or worst, got {objective!r}")
+    if not (math.isfinite(min_inertia_margin) and min_inertia_margin >= 1.0):
+        raise ConfigError("--min-inertia-margin", f"must be >= 1, got {min_inertia_margin!r}")
+    flat, source = load_flat(spec, overrides)
+    Setup.from_config(validate(flat, source))  # a bad scenario is refused before any trial
+    samples = robust_samples(robust, seed)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(16, max(4, trials // 5)))
+    study = optuna.create_study(direction="minimize", sampler=sampler)
+    if controller == "npgmv":  # the scenario's own design is the first trial
+        c = validate(flat, source).sections["controller"]
+        kd = float(np.max(c["kd"])) if isinstance(c["kd"], list) else float(c["kd"])
+        kp = float(np.max(c["kp"])) if isinstance(c["kp"], list) else float(c["kp"])
+        if c["bandwidth_rad_s"] is None and 2.0 <= kd <= 500 and 1.0 <= kp / kd <= 500:
+            study.enqueue_trial({"controller.kd": kd, "kp_over_kd": kp / kd,
+                                 "controller.rho": min(max(c["rho"], 1e-4), 10.0),
+                                 "controller.horizon": min(c["horizon"], 20),
+                                 "controller.lam": min(c["lam"], 0.5),
+                                 "estimator.accel_noise_std": 10.0,
+                                 "filtered_derivative": False, "disturbance_model": False})
+    dispatcher = _Dispatcher(workers, scheduler, serial)
+    results: list[dict] = []
+    t0 = time.perf_counter()
+    try:
+        while len(results) < trials:
+            asked = [study.ask() for _ in range(min(batch, trials - len(results)))]
+            tasks = [{"number": t.number, "params": suggest(t, controller), "flat": flat,
+                      "source": str(source), "controller": controller, "objective": objective,
+                      "robust": samples, "min_delay_margin": min_delay_margin,
+                      "min_inertia_margin": min_inertia_margin} for t in asked]
+            for trial, result in zip(asked, dispatcher.map(tasks)):
+                study.tell(trial, result["value"])
+                results.append(result)
+            if progress:
+                progress(len(results), trials)
+    finally:
+        dispatcher.close()
+    feasible = [r for r in results if r["feasible"]]
+    best = min(feasible, key=lambda r: r["value"]) if feasible else None
+    front = []
+    for level in range(0, 4):
+        ok = [r for r in feasible if (r["margins"]["delay_margin"] or 0) >= level]
+        if ok:
+            b = min(ok, key=lambda r: r["value"])
+            front.append({"delay_margin": level, "value": b["value"], "number": b["number"],
+                          "params": b["params"]})
+    if say:
+        say(f"tune: {len(results)} trials in {time.perf_counter() - t0:.1f} s, "
+            f"{len(feasible)} feasible")
+    return {"scenario": spec, "overrides": list(overrides), "source": str(source),
+            "flat": flat, "controller": controller, "objective": objective,
+            "robust_samples": samples, "min_delay_margin": min_delay_margin,
+            "min_inertia_margin": min_inertia_margin, "seed": seed, "trials": results,
+            "best": best, "front": front, "wall_s": time.perf_counter() - t0}
+
+
+def _fmt_params(params: dict) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={v:.4g}" if isinstance(v, float) else
+                     f"{k.split('.')[-1]}={v}" for k, v in params.items())
+
+
+def format_result(result: dict) -> str:
+    lines = []
+    best = result["best"]
+    if best is None:
+        lines.append("no feasible design found: raise --trials, or relax --min-delay-margin / "
+                     "--min-inertia-margin")
+    else:
+        m = best["margins"]
+        lines.append(f"best ({result['controller']}, trial {best['number']}): score "
+                     f"{best['value']:.4g} rad, predicted delay margin {m['delay_margin']} "
+                     f"samples, inertia margin [{m['inertia_margin'][0]:.3g}, "
+                     f"{m['inertia_margin'][1]:.3g}], pole radius {m['pole_radius']:.4f}")
+        lines.append(f"  {_fmt_params(best['params'])}")
+    lines.append("trade-off: the best score among the feasible trials reaching each delay margin")
+    lines.append(f"{'delay margin':>12s} {'score [rad]':>12s}  design")
+    for f in result["front"]:
+        lines.append(f"{f['delay_margin']:>12d} {f['value']:12.4g}  {_fmt_params(f['params'])}")
+    ranked = sorted([r for r in result["trials"] if r["feasible"]], key=lambda r: r["value"])[:8]
+    if ranked:
+        lines.append("best trials:")
+        for r in ranked:
+            m = r["margins"]
+            lines.append(f"  #{r['number']:<4d} score {r['value']:.4g}  delay margin "
+                         f"{m['delay_margin']}  radius {m['pole_radius']:.4f}  "
+                         f"{_fmt_params(r['params'])}")
+    return "\n".join(lines)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise ConfigError("--out", f"cannot write {value!r} as TOML")
+
+
+def write_scenario(result: dict, path: str) -> None:
+    """The best design as a runnable scenario: the scenario's keys with the tuned values, file
+    paths made absolute where they would not resolve from the new file's folder, and a comment
+    saying what the design achieved."""
+    from npgmv_robotics.app.config import PROJECT_ROOT, apply_override
+
+    best = result["best"]
+    flat = dict(result["flat"])
+    for key, value in best["params"].items():
+        apply_override(flat, key, value)
+    flat["controller.type"] = result["controller"]
+    flat["name"] = Path(path).stem
+    flat["description"] = (f"{result['controller']} tuned from {result['scenario']} by "
+                           "npgmv-robotics tune (see the comment above)")
+    source, here = Path(result["source"]), Path(path).resolve().parent
+    for key in ("robot.urdf", "trajectory.file"):
+        if key in flat:
+            raw = Path(flat[key])
+            if not raw.is_absolute() and not (here / raw).is_file() \
+                    and not (PROJECT_ROOT / raw).is_file():
+                flat[key] = str((source.parent / raw).resolve())
+    m = best["margins"]
+    header = [f"# tuned by `npgmv-robotics tune {result['scenario']}` "
+              f"({result['controller']}, seed {result['seed']}, {len(result['trials'])} trials, "
+              f"objective {result['objective']})",
+              f"# nominal RMS error (largest joint) {best['nominal_rms_max_rad']:.3e} rad; "
+              f"predicted: pole radius {m['pole_radius']:.4f}, delay margin {m['delay_margin']} "
+              f"samples of unmodelled actuation delay, inertia margin (alpha on H^-1) "
+              f"[{m['inertia_margin'][0]:.3g}, {m['inertia_margin'][1]:.3g}]"]
+    if best.get("robust_worst") is not None:
+        header.append(f"# worst over {len(result['robust_samples'])} model errors (mass scale "
+                      f"0.8-1.2, payload 0-1 kg, 0-1 sample of delay): {best['robust_worst']:.3e}")
+    sections: dict[str, dict[str, Any]] = {}
+    for key, value in flat.items():
+        section, _, name = key.rpartition(".")
+        sections.setdefault(section, {})[name] = value
+    lines = [*header]
+    for name, value in sections.pop("", {}).items():
+        lines.append(f"{name} = {_toml_value(value)}")
+    for section, keys in sections.items():
+        lines += ["", f"[{section}]"]
+        lines += [f"{name} = {_toml_value(value)}" for name, value in keys.items()]
+    Path(path).write_text("\n".join(lines) + "\n")
