@@ -63,3 +63,26 @@ def test_shapes_and_values_are_checked_at_construction(kwargs, field):
 def test_zero_sample_time_is_refused():
     with pytest.raises(ConfigError, match="controller.ts"):
         double_integrator(2, 0.0)
+
+
+def test_filtered_pd_weighting_is_the_filtered_difference_equation():
+    """y_p = K_P y + d, d(t) = a d(t-1) + c (y(t) - y(t-1)), a = T_f/(Ts+T_f), c = K_D/(Ts+T_f),
+    stepped by hand; T_f = 0 is the plain PD weighting; the Nyquist gain is 2 K_D/(Ts + 2 T_f)."""
+    from npgmv_robotics.law.linear import filtered_pd_weighting
+
+    ts, tf, kp, kd = 0.002, 0.005, 300.0, 20.0
+    rng = np.random.default_rng(2)
+    y = rng.normal(size=(50, 1))
+    out, _ = filtered_pd_weighting([[kp]], [[kd]], ts, tf).run(y)
+    a, c = tf / (ts + tf), kd / (ts + tf)
+    d, prev, expected = 0.0, y[0, 0], []
+    for yt in y[:, 0]:
+        d = a * d + c * (yt - prev)
+        prev = yt
+        expected.append(kp * yt + d)
+    np.testing.assert_allclose(out[:, 0], expected, rtol=1e-12)
+    plain, _ = pd_weighting([[kp]], [[kd]], ts).run(y)
+    np.testing.assert_allclose(filtered_pd_weighting([[kp]], [[kd]], ts, 0.0).run(y)[0], plain)
+    alternating = np.array([[(-1.0) ** i] for i in range(400)])
+    tail = filtered_pd_weighting([[0.0]], [[kd]], ts, tf).run(alternating)[0][-1, 0]
+    assert abs(abs(tail) - 2 * kd / (ts + 2 * tf)) < 1e-6 * kd / ts
