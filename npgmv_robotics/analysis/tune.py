@@ -38,7 +38,17 @@ ROBUST_RANGES = {"plant.mass_scale": (0.8, 1.2), "plant.payload_kg": (0.0, 1.0),
 
 
 def suggest(trial, controller: str) -> dict[str, Any]:
-    """The trial's design as config overrides."""
+    """The trial's design as config overrides.
+
+    The Kalman filter's process noise `estimator.accel_noise_std` spans 1e-2 to 1e3 rad/s^2 (log):
+    with the measurement noise it sets the filter's bandwidth, and a slower filter is the main
+    knob for delay margin once rho is small (paper-two-link, the margin-2 design found with a
+    floor of 1: 0.03, 0.1, 0.3, 1.1, 3 rad/s^2 give delay margins of 7, 4, 3, 2, 1 samples at
+    RMS 6.5e-5, 3.0e-5, 1.6e-5, 8.4e-6, 5.6e-6 rad; the tuned margin-1 and margin-2 designs sat
+    at the old floor of 1). The input-disturbance model's `estimator.disturbance_std` spans 1e-3
+    to 1e2 for the same reason: beside a slow filter only a small one keeps the margin (on that
+    design 0.003-0.1 keep 1 sample and lower the RMS 1.2-12 times; 0.3 and above leave none).
+    """
     if controller == "computed_torque":
         return {"controller.kp": trial.suggest_float("controller.kp", 10.0, 1e5, log=True),
                 "controller.kd": trial.suggest_float("controller.kd", 1.0, 1e3, log=True)}
@@ -48,7 +58,7 @@ def suggest(trial, controller: str) -> dict[str, Any]:
            "controller.horizon": trial.suggest_int("controller.horizon", 0, 20),
            "controller.kd": kd, "controller.kp": kd * ratio,
            "controller.lam": trial.suggest_float("controller.lam", 0.0, 0.5),
-           "estimator.accel_noise_std": trial.suggest_float("estimator.accel_noise_std", 1.0,
+           "estimator.accel_noise_std": trial.suggest_float("estimator.accel_noise_std", 1e-2,
                                                             1e3, log=True)}
     if trial.suggest_categorical("filtered_derivative", [False, True]):
         out["controller.derivative_filter_s"] = trial.suggest_float(
@@ -57,7 +67,7 @@ def suggest(trial, controller: str) -> dict[str, Any]:
         out["controller.derivative_filter_s"] = 0.0
     if trial.suggest_categorical("disturbance_model", [False, True]):
         out["estimator.disturbance_std"] = trial.suggest_float("estimator.disturbance_std",
-                                                               0.1, 100.0, log=True)
+                                                               1e-3, 100.0, log=True)
     else:
         out["estimator.disturbance_std"] = 0.0
     return out
@@ -316,7 +326,7 @@ def _toml_value(value: Any) -> str:
     raise ConfigError("--out", f"cannot write {value!r} as TOML")
 
 
-def write_scenario(result: dict, path: str) -> None:
+def write_scenario(result: dict, path: str, final_path: str | None = None) -> None:
     """The best design as a runnable scenario: the scenario's keys with the tuned values, file
     paths made absolute where they would not resolve from the new file's folder, and a comment
     saying what the design achieved."""
@@ -327,10 +337,11 @@ def write_scenario(result: dict, path: str) -> None:
     for key, value in best["params"].items():
         apply_override(flat, key, value)
     flat["controller.type"] = result["controller"]
-    flat["name"] = Path(path).stem
+    final = Path(final_path or path)
+    flat["name"] = final.stem
     flat["description"] = (f"{result['controller']} tuned from {result['scenario']} by "
                            "npgmv-robotics tune (see the comment above)")
-    source, here = Path(result["source"]), Path(path).resolve().parent
+    source, here = Path(result["source"]), final.resolve().parent
     for key in ("robot.urdf", "trajectory.file"):
         if key in flat:
             raw = Path(flat[key])

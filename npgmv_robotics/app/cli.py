@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import signal
 import sys
+import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from npgmv_robotics.app.config import load_config, scenario_names
 from npgmv_robotics.errors import ConfigError, RunStopped
@@ -108,19 +112,36 @@ def _bench(args) -> int:
     return 0
 
 
+def _check_outputs(args) -> None:
+    """Every output path checked before the work that fills it."""
+    from npgmv_robotics.app.outputs import check_output, plot_formats
+
+    if getattr(args, "plot", None) is not None:
+        check_output(args.plot, "--plot", plot_formats())
+    if getattr(args, "html", None) is not None:
+        check_output(args.html, "--html", (".html", ".htm"))
+
+
 def _analyze(args) -> int:
     from npgmv_robotics.app.analyze import analyze, format_table, plot_margins
+    from npgmv_robotics.app.outputs import atomic_output, say_wrote
 
+    _check_outputs(args)
     setup = Setup.from_config(load_config(args.config, args.overrides))
     report = analyze(setup)
     if args.plot:
-        plot_margins(report, args.plot)
+        with atomic_output(args.plot, "--plot") as tmp:
+            plot_margins(report, tmp)
+        say_wrote(args.plot, args.json and not sys.stderr.isatty())
     print(json.dumps(report) if args.json else format_table(report))
     return 0
 
 
 def _progress(args, label: str):
-    return None if (args.quiet or args.json) else stderr_progress(label)
+    """Progress on stderr, unless --quiet, or --json with stderr not a terminal."""
+    if args.quiet or (args.json and not sys.stderr.isatty()):
+        return None
+    return stderr_progress(label)
 
 
 def _print_table(records: list[dict]) -> None:
@@ -134,9 +155,27 @@ def _print_table(records: list[dict]) -> None:
               f"{peak:16.1f} {r['step_time_us_median']:8.1f}/{r['step_time_us_p99']:<8.1f}")
 
 
+def _say_verdict(record: dict) -> None:
+    """One warning line for a run whose verdict is not ok."""
+    if record.get("status", "ok") != "ok":
+        label = record["controller"] + ("" if record["horizon"] is None else
+                                        f" N = {record['horizon']}")
+        print(f"npgmv-robotics: warning: {label}: {record['status']}: {record['cause']}",
+              file=sys.stderr, flush=True)
+
+
+def _stopped_record(kind: str, horizon, exc: BaseException) -> dict:
+    return {"controller": kind, "horizon": horizon, "status": "stopped",
+            "cause": " ".join(str(exc).split())}
+
+
 def _run(args) -> int:
+    from npgmv_robotics.app.analyze import check_closed_loop
+    from npgmv_robotics.app.budget import warn_if_long
+    from npgmv_robotics.app.outputs import atomic_output, say_wrote
     from npgmv_robotics.app.report import metrics, plot_run
 
+    _check_outputs(args)
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
     if args.html or args.meshcat:  # before the run: a missing mesh must not waste it
@@ -144,16 +183,29 @@ def _run(args) -> int:
     _warn_overload(setup)
     kind = config.get("controller.type")
     horizon = config.get("controller.horizon") if kind == "npgmv" else None
-    from npgmv_robotics.app.analyze import check_closed_loop
+    warn_if_long(config, setup.robot.nv, setup.reference.n_samples)
     check_closed_loop(setup, kind, horizon, config.get("controller.stability_check"))
-    result = setup.run(progress=_progress(args, kind))
-    record = metrics(result, setup.loop.tau_limit, horizon=horizon)
+    try:
+        result = setup.run(progress=_progress(args, kind))
+    except RunStopped as exc:
+        if args.json:
+            print(json.dumps(_stopped_record(kind, horizon, exc)))
+        raise
+    record = metrics(result, setup.loop.tau_limit, horizon=horizon,
+                     position_limits=setup.plant_robot.coordinate_limits())
+    _say_verdict(record)
+    quiet = args.quiet or (args.json and not sys.stderr.isatty())
     if args.plot:
-        plot_run(result, args.plot, title=f"{config.name} ({setup.robot.name}): {kind}"
-                 + ("" if horizon is None else f", N = {horizon}"))
+        with atomic_output(args.plot, "--plot") as tmp:
+            plot_run(result, tmp, title=f"{config.name} ({setup.robot.name}): {kind}"
+                     + ("" if horizon is None else f", N = {horizon}"))
+        say_wrote(args.plot, quiet)
     if args.html:
         from npgmv_robotics.app.viz import write_html
-        write_html(setup.plant_robot, result, args.html)
+
+        with atomic_output(args.html, "--html") as tmp:
+            write_html(setup.plant_robot, result, tmp)
+        say_wrote(args.html, quiet)
     url = None
     if args.meshcat:
         from npgmv_robotics.app.viz import play_meshcat
@@ -169,11 +221,16 @@ def _run(args) -> int:
 
 
 def _warn_overload(setup) -> None:
-    overload = setup.robot.gravity_overload()
-    if overload:
-        print(f"npgmv-robotics: warning: {setup.robot.name} cannot hold its reference pose "
-              f"against gravity within its effort limits ({'; '.join(overload)}); set "
-              "robot.gravity or plant.tau_limit", file=sys.stderr)
+    """The arm must hold its reference pose within its effort limits: the plant's arm (its
+    payload and mass scale included), which is what the actuators carry."""
+    for arm, what in ((setup.plant_robot, "with the plant's model error"),):
+        overload = arm.gravity_overload()
+        if overload:
+            extra = f" {what}" if arm is not setup.robot else ""
+            print(f"npgmv-robotics: warning: {setup.robot.name}{extra} cannot hold its "
+                  f"reference pose against gravity within its effort limits "
+                  f"({'; '.join(overload)}); set robot.gravity or plant.tau_limit",
+                  file=sys.stderr)
 
 
 def _keep_viewer_open() -> None:
@@ -192,29 +249,47 @@ def _keep_viewer_open() -> None:
 
 
 def _compare(args) -> int:
+    from npgmv_robotics.app.analyze import check_closed_loop
+    from npgmv_robotics.app.budget import check_design_sizes, warn_if_long
+    from npgmv_robotics.app.outputs import atomic_output, say_wrote
     from npgmv_robotics.app.report import metrics, plot_compare
 
     if any(n < 0 for n in args.horizons):
         raise ConfigError("--horizons", f"must be >= 0, got {args.horizons}")
+    if len(args.horizons) > 50:
+        raise ConfigError("--horizons", f"{len(args.horizons)} horizons; the limit is 50")
+    _check_outputs(args)
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
+    for n in args.horizons:  # every horizon within the budget before the first run
+        check_design_sizes(config, setup.robot.nv, n, key="--horizons")
+    warn_if_long(config, setup.robot.nv, setup.reference.n_samples, runs=1 + len(args.horizons))
     if args.html:
         setup.plant_robot.check_meshes()
     _warn_overload(setup)
-    from npgmv_robotics.app.analyze import check_closed_loop
     check = "off" if config.get("controller.stability_check") == "off" else "warn"
     check_closed_loop(setup, "pd", None, check)
     runs = [("PD", None, setup.run("pd", progress=_progress(args, "PD")))]
     for n in args.horizons:
         check_closed_loop(setup, "npgmv", n, check)
         runs.append((f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}"))))
-    records = [metrics(r, setup.loop.tau_limit, horizon=n) for _, n, r in runs]
+    limits = setup.plant_robot.coordinate_limits()
+    records = [metrics(r, setup.loop.tau_limit, horizon=n, position_limits=limits)
+               for _, n, r in runs]
+    for record in records:
+        _say_verdict(record)
+    quiet = args.quiet or (args.json and not sys.stderr.isatty())
     if args.plot:
-        plot_compare([(label, r) for label, _, r in runs], args.plot,
-                     title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N")
+        with atomic_output(args.plot, "--plot") as tmp:
+            plot_compare([(label, r) for label, _, r in runs], tmp,
+                         title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N")
+        say_wrote(args.plot, quiet)
     if args.html:  # the NPGMV run with the longest horizon
         from npgmv_robotics.app.viz import write_html
-        write_html(setup.plant_robot, runs[-1][2], args.html)
+
+        with atomic_output(args.html, "--html") as tmp:
+            write_html(setup.plant_robot, runs[-1][2], tmp)
+        say_wrote(args.html, quiet)
     if args.json:
         print(json.dumps(records))
     else:
@@ -223,35 +298,118 @@ def _compare(args) -> int:
 
 
 def _one_line_warnings() -> None:
-    """Warnings and notices as one line each on stderr (no source line, no file name)."""
+    """Warnings and notices as one line each on stderr (no source line, no file name), each
+    distinct message once."""
     from npgmv_robotics.errors import Notice
 
+    seen: set[str] = set()
+
     def show(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        if len(text) > 400:
+            text = text[:380] + f"... ({len(text)} chars)"
         kind = "" if issubclass(category, Notice) else "warning: "
-        print(f"npgmv-robotics: {kind}{' '.join(str(message).split())}",
-              file=sys.stderr if file is None else file, flush=True)
+        if (kind, text) in seen:
+            return
+        seen.add((kind, text))
+        print(f"npgmv-robotics: {kind}{text}", file=sys.stderr if file is None else file,
+              flush=True)
 
     warnings.showwarning = show
 
 
+class _Terminated(Exception):
+    """SIGTERM, turned into an exception so that the outputs' clean-up runs."""
+
+
+@contextlib.contextmanager
+def _c_stderr() -> Iterator[list[str]]:
+    """Capture what C libraries (urdfdom, LAPACK, MuJoCo, subprocesses) write to file
+    descriptor 2, while Python's own stderr keeps going to the terminal; the captured lines are
+    handed back (a list filled on exit). Only when stderr is the process's real stderr (not under
+    pytest's capsys)."""
+    captured: list[str] = []
+    try:
+        real = sys.stderr.fileno() == 2
+    except (AttributeError, OSError, ValueError):
+        real = False
+    if not real:
+        yield captured
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    python_stderr = sys.stderr
+    sys.stderr = open(os.dup(saved), "w", buffering=1, encoding="utf-8", errors="replace")
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield captured
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            sys.stderr.close()
+            sys.stderr = python_stderr
+            sink.seek(0)
+            text = sink.read().decode("utf-8", errors="replace")
+            captured.extend(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _summary(lines: list[str]) -> str:
+    first = lines[0] if len(lines[0]) <= 200 else lines[0][:190] + "..."
+    return first + (f" (and {len(lines) - 1} more lines)" if len(lines) > 1 else "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The one exception boundary: every error becomes one line on stderr, exit 2 (bad input or
+    a computation the input made impossible), 1 (a run stopped), 130 (Ctrl-C) or 143
+    (SIGTERM); what C libraries print is folded into that line."""
     args = _parser().parse_args(argv)
     _one_line_warnings()
-    try:
-        from npgmv_robotics.app.sweeps import sweep_command, tune_command
 
-        return {"run": _run, "compare": _compare, "robots": _robots, "bench": _bench,
-                "analyze": _analyze, "sweep": sweep_command,
-                "tune": tune_command}[args.command](args)
-    except ConfigError as exc:
-        print(f"npgmv-robotics: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:  # e.g. a --plot path that cannot be written
-        print(f"npgmv-robotics: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    except RunStopped as exc:
-        print(f"npgmv-robotics: run stopped: {exc}", file=sys.stderr)
-        return 1
+    def terminate(signum, frame):
+        raise _Terminated()
+
+    previous = None
+    with contextlib.suppress(ValueError):  # not in the main thread: no handler
+        previous = signal.signal(signal.SIGTERM, terminate)
+    code, message = 0, None
+    with _c_stderr() as c_lines:
+        try:
+            from npgmv_robotics.app.sweeps import sweep_command, tune_command
+
+            code = {"run": _run, "compare": _compare, "robots": _robots, "bench": _bench,
+                    "analyze": _analyze, "sweep": sweep_command,
+                    "tune": tune_command}[args.command](args)
+        except ConfigError as exc:
+            code, message = 2, f"error: {exc}"
+        except RunStopped as exc:
+            code, message = 1, f"run stopped: {exc}"
+        except KeyboardInterrupt:
+            code, message = 130, "interrupted"
+        except _Terminated:
+            code, message = 143, "interrupted (terminated)"
+        except OSError as exc:
+            name = exc.filename or getattr(args, "config", "")
+            code, message = 2, f"error: {name}: {exc.strerror or exc}"
+        except MemoryError:
+            code, message = 2, "error: out of memory (reduce controller.horizon or the run length)"
+        except Exception as exc:  # numerical failures, overflows, parser errors: one line
+            text = " ".join(str(exc).split()) or type(exc).__name__
+            if len(text) > 300:
+                text = text[:290] + "..."
+            code, message = 2, f"error: {type(exc).__name__}: {text}"
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+    if message is not None:
+        if c_lines:
+            message += f" ({_summary(c_lines)})"
+        print(f"npgmv-robotics: {message}", file=sys.stderr, flush=True)
+    elif c_lines:
+        print(f"npgmv-robotics: warning: a library said: {_summary(c_lines)}", file=sys.stderr,
+              flush=True)
+    return code
 
 
 if __name__ == "__main__":

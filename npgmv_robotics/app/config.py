@@ -26,61 +26,92 @@ MUJOCO_INTEGRATORS = ("rk4", "euler", "implicitfast")
 
 
 # --------------------------------------------------------------------------- value checkers
+MAX_SHOWN = 60  # characters of a value echoed back in a message
+
+
+def show(value: Any) -> str:
+    """repr(value), cut to MAX_SHOWN characters (a 10 MB value is not echoed whole)."""
+    text = repr(value)
+    return text if len(text) <= MAX_SHOWN else f"{text[:MAX_SHOWN - 15]}... ({len(text)} chars)"
+
+
 def _number(key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(key, f"must be a number, got {value!r}")
+        raise ConfigError(key, f"must be a number, got {show(value)}")
     if not math.isfinite(value):
-        raise ConfigError(key, f"must be finite, got {value!r}")
+        raise ConfigError(key, f"must be finite, got {show(value)}")
     return float(value)
 
 
-def positive(key: str, value: Any) -> float:
+def _bounded(key: str, x: float, value: Any, high: float | None) -> float:
+    if high is not None and x > high:
+        raise ConfigError(key, f"must be <= {high:g}, got {show(value)}")
+    return x
+
+
+def positive(key: str, value: Any, high: float | None = None) -> float:
     x = _number(key, value)
     if x <= 0:
-        raise ConfigError(key, f"must be > 0, got {value!r}")
-    return x
+        raise ConfigError(key, f"must be > 0, got {show(value)}")
+    return _bounded(key, x, value, high)
 
 
-def non_negative(key: str, value: Any) -> float:
+def non_negative(key: str, value: Any, high: float | None = None) -> float:
     x = _number(key, value)
     if x < 0:
-        raise ConfigError(key, f"must be >= 0, got {value!r}")
-    return x
+        raise ConfigError(key, f"must be >= 0, got {show(value)}")
+    return _bounded(key, x, value, high)
+
+
+def within(low: float, high: float, strict_low: bool = False) -> Callable[[str, Any], float]:
+    """A number in [low, high] ((low, high] with strict_low): the range where the numerics hold
+    (beyond it matrices overflow or designs are meaningless)."""
+    def check(key: str, value: Any) -> float:
+        x = _number(key, value)
+        if x < low or (strict_low and x == low) or x > high:
+            lo = "(" if strict_low else "["
+            raise ConfigError(key, f"must be in {lo}{low:g}, {high:g}], got {show(value)}")
+        return x
+    return check
 
 
 def fraction(key: str, value: Any) -> float:
     x = positive(key, value)
     if x > 1:
-        raise ConfigError(key, f"must be in (0, 1], got {value!r}")
+        raise ConfigError(key, f"must be in (0, 1], got {show(value)}")
     return x
 
 
 def flag(key: str, value: Any) -> bool:
     if not isinstance(value, bool):
-        raise ConfigError(key, f"must be true or false, got {value!r}")
+        raise ConfigError(key, f"must be true or false, got {show(value)}")
     return value
 
 
-def count(minimum: int) -> Callable[[str, Any], int]:
+def count(minimum: int, maximum: int | None = None) -> Callable[[str, Any], int]:
     def check(key: str, value: Any) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(key, f"must be an integer, got {value!r}")
+            raise ConfigError(key, f"must be an integer, got {show(value)}")
         if value < minimum:
-            raise ConfigError(key, f"must be >= {minimum}, got {value!r}")
+            raise ConfigError(key, f"must be >= {minimum}, got {show(value)}")
+        if maximum is not None and value > maximum:
+            raise ConfigError(key, f"must be <= {maximum}, got {show(value)}")
         return value
     return check
 
 
 def text(key: str, value: Any) -> str:
     if not isinstance(value, str) or not value:
-        raise ConfigError(key, f"must be a non-empty string, got {value!r}")
+        raise ConfigError(key, f"must be a non-empty string, got {show(value)}")
+    if len(value) > 4096:
+        raise ConfigError(key, f"is {len(value)} characters long; the limit is 4096")
     return value
 
 
 def one_of(options: Sequence[str]) -> Callable[[str, Any], str]:
     def check(key: str, value: Any) -> str:
         if value not in options:
-            raise ConfigError(key, f"must be one of {', '.join(options)}; got {value!r}")
+            raise ConfigError(key, f"must be one of {', '.join(options)}; got {show(value)}")
         return value
     return check
 
@@ -91,31 +122,47 @@ def per_joint(item: Callable[[str, Any], float]) -> Callable[[str, Any], float |
         if isinstance(value, list):
             if not value:
                 raise ConfigError(key, "must not be an empty list")
+            if len(value) > 1000:
+                raise ConfigError(key, f"has {len(value)} values; the limit is 1000")
             return [item(f"{key}[{i}]", v) for i, v in enumerate(value)]
         return item(key, value)
     return check
 
 
+MATRIX_LIMIT = 1e12  # |entries| of a weighting matrix
+MATRIX_SIZE = 1000   # rows or columns
+
+
 def matrix(key: str, value: Any) -> list[list[float]]:
-    """A matrix as a list of rows of finite numbers (shapes are checked where it is used)."""
+    """A matrix as a list of non-empty rows of finite numbers of size at most 1e12 (shapes are
+    checked where it is used)."""
     if not isinstance(value, list) or not value or not all(isinstance(r, list) for r in value):
-        raise ConfigError(key, f"must be a matrix: a list of rows, got {value!r}")
+        raise ConfigError(key, f"must be a matrix: a list of rows, got {show(value)}")
     if len({len(r) for r in value}) != 1:
         raise ConfigError(key, "rows have different lengths")
-    return [[_number(f"{key}[{i}][{j}]", v) for j, v in enumerate(r)] for i, r in enumerate(value)]
+    if not value[0]:
+        raise ConfigError(key, "rows are empty: give a matrix with at least one column")
+    if len(value) > MATRIX_SIZE or len(value[0]) > MATRIX_SIZE:
+        raise ConfigError(key, f"is {len(value)} x {len(value[0])}; the limit is "
+                          f"{MATRIX_SIZE} x {MATRIX_SIZE}")
+    check = within(-MATRIX_LIMIT, MATRIX_LIMIT)
+    return [[check(f"{key}[{i}][{j}]", v) for j, v in enumerate(r)] for i, r in enumerate(value)]
 
 
 def vector3(key: str, value: Any) -> list[float]:
     if not isinstance(value, list) or len(value) != 3:
-        raise ConfigError(key, f"must be a list of 3 numbers (m/s^2), got {value!r}")
-    return [_number(f"{key}[{i}]", v) for i, v in enumerate(value)]
+        raise ConfigError(key, f"must be a list of 3 numbers (m/s^2), got {show(value)}")
+    check = within(-1e3, 1e3)
+    return [check(f"{key}[{i}]", v) for i, v in enumerate(value)]
 
 
 def string_list(key: str, value: Any) -> list[str]:
     if isinstance(value, str):
         value = [value]
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ConfigError(key, f"must be a list of strings, got {value!r}")
+        raise ConfigError(key, f"must be a list of strings, got {show(value)}")
+    if len(value) > 1000:
+        raise ConfigError(key, f"has {len(value)} entries; the limit is 1000")
     return list(value)
 
 
@@ -126,26 +173,29 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
               "locked_joints": (string_list, None), "gravity": (vector3, None),
               # a link whose inertia is not physical: refuse it ("error") or only warn ("warn")
               "check_inertia": (one_of(("error", "warn")), "error")},
-    # without a file: the default reference (default_reference.py) with these three settings
-    "trajectory": {"file": (text, None), "settle_s": (non_negative, 0.5),
-                   "amplitude": (positive, 0.3), "velocity_scale": (fraction, 0.5),
-                   "dwell_s": (non_negative, 0.5)},
+    # without a file: the default reference (default_reference.py) with these three settings;
+    # long references are bounded by the run's budget (budget.py)
+    "trajectory": {"file": (text, None), "settle_s": (within(0, 1e6), 0.5),
+                   "amplitude": (within(0, 100, strict_low=True), 0.3),
+                   "velocity_scale": (fraction, 0.5), "dwell_s": (within(0, 1e6), 0.5)},
+    # the ranges keep the numerics sound: beyond them the design's matrices overflow
     "controller": {
         "type": (one_of(CONTROLLER_TYPES), "npgmv"),
-        "ts": (positive, 0.002),
+        "ts": (within(1e-6, 1.0, strict_low=False), 0.002),
         "horizon": (count(0), 10),
-        "rho": (positive, 1.0),
-        "lam": (non_negative, 0.0),
-        "kp": (per_joint(positive), 2000.0),
-        "kd": (per_joint(positive), 100.0),
-        "bandwidth_rad_s": (positive, None),
+        "rho": (within(1e-12, 1e12), 1.0),
+        "lam": (within(0, 1e6), 0.0),
+        "kp": (per_joint(within(1e-9, 1e9)), 2000.0),
+        "kd": (per_joint(within(1e-9, 1e7)), 100.0),
+        "bandwidth_rad_s": (within(1e-6, 1e5), None),
         # the derivative of the PD weighting low-pass filtered with this time constant (s)
-        "derivative_filter_s": (non_negative, 0.0),
-        "damping": (positive, 1.0),
+        "derivative_filter_s": (within(0, 100), 0.0),
+        # zeta of controller.bandwidth_rad_s (1 when not given)
+        "damping": (within(1e-6, 1e3), None),
         "fc_scaling": (one_of(FC_SCALINGS), "none"),
         "gravity_offset": (flag, True),
         "stability_check": (one_of(("error", "warn", "off")), "error"),
-        "antiwindup_gain": (non_negative, 0.0),
+        "antiwindup_gain": (within(0, 1e6), 0.0),
         "knows_tau_limit": (flag, True),
         "delay": (count(0), None),
         # W_1k includes the URDF's viscous joint damping: u0 = H^-1 (tau - C q_dot - g - B_v q_dot)
@@ -157,24 +207,25 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
         # the URDF's <dynamics damping friction> act in the plant (viscous_friction and
         # coulomb_friction below add to them)
         "urdf_friction": (flag, True),
-        "tau_limit": (per_joint(positive), None),
+        "tau_limit": (per_joint(within(1e-12, 1e12)), None),
         "delay": (count(0), 0),
         "substeps": (count(1), 2),
-        "meas_noise_std": (non_negative, 0.0),
-        "seed": (count(0), 0),
+        "meas_noise_std": (within(0, 10), 0.0),
+        "seed": (count(0, 2**63 - 1), 0),
         # model error, in the simulated plant only
-        "payload_kg": (non_negative, 0.0),
+        "payload_kg": (within(0, 1e5), 0.0),
         "payload_offset_m": (vector3, [0.0, 0.0, 0.0]),
-        "mass_scale": (positive, 1.0),
-        "viscous_friction": (per_joint(non_negative), 0.0),
-        "coulomb_friction": (per_joint(non_negative), 0.0),
+        "mass_scale": (within(1e-3, 1e3), 1.0),
+        "viscous_friction": (per_joint(within(0, 1e6)), 0.0),
+        "coulomb_friction": (per_joint(within(0, 1e6)), 0.0),
     },
     # P_c in state-space form (replaces the PD weighting built from kp, kd): w(t+1) = A w + B y,
     # y_p = C w + D y; A, B, C may be omitted for a static weighting y_p = D y
     "weighting": {"A": (matrix, None), "B": (matrix, None), "C": (matrix, None),
                   "D": (matrix, None)},
-    "estimator": {"meas_noise_std": (positive, 1e-5), "accel_noise_std": (positive, 10.0),
-                  "disturbance_std": (non_negative, 0.0)},
+    "estimator": {"meas_noise_std": (within(1e-12, 10), 1e-5),
+                  "accel_noise_std": (within(1e-9, 1e9), 10.0),
+                  "disturbance_std": (within(0, 1e9), 0.0)},
 }
 
 
@@ -211,14 +262,16 @@ def scenario_names() -> list[str]:
 def find_scenario(spec: str) -> Path:
     """A TOML path, or the name of a shipped scenario."""
     path = Path(spec).expanduser()
+    if path.is_dir():
+        raise ConfigError("config", f"{show(spec)} is a directory, not a scenario file")
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
-            raise ConfigError("config", f"file not found: {spec!r}")
+            raise ConfigError("config", f"file not found: {show(spec)}")
         return path
     shipped = SCENARIO_DIR / f"{spec}.toml"
     if shipped.is_file():
         return shipped
-    raise ConfigError("config", f"no scenario file or shipped scenario named {spec!r}; shipped: "
+    raise ConfigError("config", f"no scenario file or shipped scenario named {show(spec)}; shipped: "
                       f"{', '.join(scenario_names())}")
 
 
@@ -260,7 +313,8 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
         section, _, key = dotted.rpartition(".")
         if section not in SCHEMA or key not in SCHEMA[section]:
             known = ", ".join(SCHEMA[section]) if section in SCHEMA else "a known section"
-            raise ConfigError(dotted, f"unknown key (expected one of: {known})")
+            shown = dotted if len(dotted) <= MAX_SHOWN else show(dotted)
+            raise ConfigError(shown, f"unknown key (expected one of: {known})")
         checker, _ = SCHEMA[section][key]
         sections[section][key] = checker(dotted, value)
     robot = sections["robot"]
@@ -272,8 +326,16 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
         raise ConfigError("weighting.D", "required when a weighting is given in state-space form")
     if sum(w[k] is None for k in "ABC") not in (0, 3):
         raise ConfigError("weighting", "give all of A, B, C (a dynamic weighting) or none of them")
-    if sections["controller"]["delay"] is None:
-        sections["controller"]["delay"] = sections["plant"]["delay"]
+    c = sections["controller"]
+    if c["damping"] is not None and c["bandwidth_rad_s"] is None:
+        raise ConfigError("controller.damping", "is the damping ratio of "
+                          "controller.bandwidth_rad_s, which is not given (give both, or "
+                          "controller.kp and controller.kd)")
+    if c["damping"] is None:
+        c["damping"] = 1.0
+    c["delay_given"] = c["delay"] is not None
+    if c["delay"] is None:
+        c["delay"] = sections["plant"]["delay"]
     return Config(source=source, sections=sections)
 
 
@@ -283,12 +345,17 @@ def load_flat(spec: str, overrides: Sequence[str] = ()) -> tuple[dict[str, Any],
     path stands for the shipped `arm` scenario with that robot."""
     if spec.lower().endswith(".urdf"):
         urdf = Path(spec).expanduser()
+        if urdf.is_dir():
+            raise ConfigError("robot.urdf", f"{show(spec)} is a directory, not a URDF file")
         if not urdf.is_file():
-            raise ConfigError("robot.urdf", f"file not found: {spec!r}")
-        return load_flat("arm", [f"robot.urdf={str(urdf.resolve())!r}", *overrides])
+            raise ConfigError("robot.urdf", f"file not found: {show(spec)}")
+        flat, path = load_flat("arm", overrides)
+        if not any(parse_override(o)[0] in ("robot.urdf", "robot.model") for o in overrides):
+            apply_override(flat, "robot.urdf", str(urdf.resolve()))  # any character, no TOML
+        return flat, path
     path = find_scenario(spec)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8-sig"))  # UTF-8, a BOM accepted
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("config", f"{path}: TOML syntax error: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -38,10 +38,17 @@ METRIC_KEYS = (
     "sim_wall_s",
     "duration_s",
     "real_time_factor",
+    "status",
+    "cause",
 )
 
 # A command counts as saturated when |tau_cmd| >= tau_limit * (1 - SAT_RTOL).
 SAT_RTOL = 1e-9
+# The verdict of a run (`verdict`): "diverged" beyond this tracking error (rad or m) or outside
+# the position limits; "saturated" when the torque is at its limit more than this often.
+DIVERGED_ERROR = 0.1
+SATURATED_FRACTION = 0.2
+STATUSES = ("ok", "saturated", "diverged", "stopped")
 
 PD_COLOUR = "0.45"  # grey; the reference is dashed black
 DPI = 120
@@ -68,8 +75,32 @@ def _plain(value):
     return value
 
 
+def verdict(record: dict, result: SimulationResult,
+            position_limits: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[str, str | None]:
+    """(status, cause) of a finished run: "diverged" when the tracking error exceeds
+    DIVERGED_ERROR or a joint left its position limits, "saturated" when the torque was at its
+    limit in more than SATURATED_FRACTION of the samples, else "ok" (cause None)."""
+    q = np.asarray(result.q, float)
+    if position_limits is not None:
+        lo, hi = (np.asarray(x, float) for x in position_limits)
+        span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+        outside = (q < lo - 0.01 * span - 1e-6) | (q > hi + 0.01 * span + 1e-6)
+        if outside.any():
+            i, j = np.argwhere(outside)[0]
+            return "diverged", (f"joint {j + 1} left its position limits [{lo[j]:.3g}, "
+                                f"{hi[j]:.3g}] at t = {result.t[i]:.3f} s ({q[i, j]:.3g})")
+    if record["max_error_rad"] > DIVERGED_ERROR:
+        return "diverged", (f"tracking error up to {record['max_error_rad']:.3g} rad, beyond "
+                            f"{DIVERGED_ERROR:g}")
+    if record["saturated_fraction"] > SATURATED_FRACTION:
+        return "saturated", (f"the torque is at its limit in {record['saturated_fraction']:.0%} "
+                             "of the samples")
+    return "ok", None
+
+
 def metrics(result: SimulationResult, tau_limit: np.ndarray, horizon: int | None = None,
-            extra: dict | None = None) -> dict:
+            extra: dict | None = None,
+            position_limits: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Summary numbers of one run, as a JSON-serialisable dict of plain Python values.
 
     Keys (see METRIC_KEYS), plus those of `extra` (numpy values in it are converted):
@@ -78,7 +109,8 @@ def metrics(result: SimulationResult, tau_limit: np.ndarray, horizon: int | None
       (max |q_ref - q| over joints and samples); peak_torque_Nm (per joint, max |tau| applied);
       saturated_fraction (fraction of samples where any joint's |tau_cmd| >= tau_limit (1 - 1e-9));
       step_time_us_median, step_time_us_p99 (controller step wall time, µs); sim_wall_s;
-      duration_s (t[-1]); real_time_factor (duration_s / sim_wall_s; None if sim_wall_s <= 0).
+      duration_s (t[-1]); real_time_factor (duration_s / sim_wall_s; None if sim_wall_s <= 0);
+      status and cause (`verdict`, with the joints' position_limits when given).
 
     tau_limit: scalar or (nv,) symmetric torque limit (N·m or N), as in LoopOptions.
     """
@@ -113,6 +145,7 @@ def metrics(result: SimulationResult, tau_limit: np.ndarray, horizon: int | None
         "duration_s": duration,
         "real_time_factor": duration / wall if wall > 0 and math.isfinite(wall) else None,
     }
+    out["status"], out["cause"] = verdict(out, result, position_limits)
     if extra:
         clash = sorted(set(extra) & set(METRIC_KEYS))
         if clash:

@@ -9,6 +9,7 @@ import numpy as np
 from npgmv_robotics.arm.controller import ArmNPGMVController
 from npgmv_robotics.arm.plant_input import ManipulatorInput
 from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
+from npgmv_robotics.app.budget import check_design_sizes, max_reference_samples
 from npgmv_robotics.app.config import Config
 from npgmv_robotics.arm.default_reference import default_trajectory
 from npgmv_robotics.errors import ConfigError, notify
@@ -47,7 +48,7 @@ def load_robot(config: Config) -> Robot:
     return robot
 
 
-def load_reference(config: Config, robot: Robot) -> Reference:
+def load_reference(config: Config, robot: Robot, max_samples: int | None = None) -> Reference:
     """The trajectory file's reference, or the default one; in joint coordinates (nv), checked
     against the position limits by sampling (ruckig does not enforce them)."""
     tr = config.sections["trajectory"]
@@ -58,7 +59,10 @@ def load_reference(config: Config, robot: Robot) -> Reference:
         if spec.n_joints != robot.nv:
             raise ConfigError("trajectory.waypoints", f"have {spec.n_joints} joints, the robot "
                               f"has {robot.nv} joint coordinates ({', '.join(robot.joint_names_v)})")
-    reference = generate_reference(spec, config.get("controller.ts"), settle_s=tr["settle_s"])
+    if max_samples is None:
+        max_samples = max_reference_samples(config, robot.nv)
+    reference = generate_reference(spec, config.get("controller.ts"), settle_s=tr["settle_s"],
+                                   max_samples=max_samples)
     check_position_limits(reference, *robot.coordinate_limits(), robot.joint_names_v)
     return reference
 
@@ -97,7 +101,15 @@ def torque_scale(config: Config, robot: Robot) -> np.ndarray:
     x_ref[:n] = robot.coordinates(robot.reference_pose())
     W_inv, _ = ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), damping,
                                 config.get("controller.ts")).inverse_affine_at(x_ref)
-    return np.diag(np.diag(W_inv))
+    scale = np.diag(W_inv)
+    bad = np.flatnonzero(~np.isfinite(scale) | (scale <= 0))
+    if bad.size:
+        key = "robot.urdf" if config.get("robot.urdf") else "robot.model"
+        joint = robot.joint_names_v[int(bad[0])]
+        raise ConfigError(key, f"H(q) at the reference pose has a diagonal entry "
+                          f"{scale[bad[0]]:.3g} at joint {joint!r}: the link it moves has no "
+                          "usable inertia (check its <inertial>)")
+    return np.diag(scale)
 
 
 def build_controller(config: Config, robot: Robot, kind: str | None = None,
@@ -115,6 +127,10 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
         return ComputedTorqueController(robot, Kp, Kd, ts, damping=damping)
     est, w = config.sections["estimator"], config.sections["weighting"]
     if w["D"] is not None:
+        rows, cols = len(w["D"]), len(w["D"][0])
+        if (rows, cols) != (n, n):  # the arm's size first: then B and C are judged against it
+            raise ConfigError("weighting.D", f"must be {n} x {n} (one weighted error per joint "
+                              f"of {robot.name}), got {rows} x {cols}")
         Pc = Weighting(Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"],
                        Dw=w["D"])
     elif c["derivative_filter_s"] > 0:
@@ -215,6 +231,7 @@ class Setup:
     @classmethod
     def from_config(cls, config: Config) -> Setup:
         robot = load_robot(config)
+        check_design_sizes(config, robot.nv)  # before anything is allocated for them
         return cls(config, robot, load_reference(config, robot), loop_options(config, robot),
                    plant_robot=plant_robot(config, robot))
 

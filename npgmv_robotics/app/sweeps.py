@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 from collections.abc import Sequence
 
@@ -17,19 +16,9 @@ __all__ = ["add_sweep_parser", "add_tune_parser", "sweep_command", "tune_command
 
 
 def check_output_path(path: str | None, key: str, suffixes: Sequence[str]) -> None:
-    """Refuse, before any work, an output path with the wrong suffix or in a folder that does
-    not exist or cannot be written."""
-    if path is None:
-        return
-    if not path.endswith(tuple(suffixes)):
-        raise ConfigError(key, f"must end in {' or '.join(suffixes)}, got {path!r}")
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise ConfigError(key, f"folder {folder!r} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise ConfigError(key, f"folder {folder!r} is not writable")
-    if os.path.isdir(path):
-        raise ConfigError(key, f"{path!r} is a directory")
+    from npgmv_robotics.app.outputs import check_output
+
+    check_output(path, key, suffixes)
 
 
 def _dispatch(p) -> None:
@@ -172,8 +161,10 @@ def sweep_command(args) -> int:
                                                plan_grid, plan_monte_carlo, run_on_dask,
                                                run_serial, write_rows)
 
+    from npgmv_robotics.app.outputs import atomic_output, plot_formats
+
     check_output_path(args.out, "--out", (".parquet", ".csv"))
-    check_output_path(args.plot, "--plot", (".png",))
+    check_output_path(args.plot, "--plot", plot_formats())
     grid, vary = parse_grid(args.grid), parse_vary(args.vary)
     if args.plot and not grid:
         raise ConfigError("--plot", "needs at least one --grid key")
@@ -194,11 +185,13 @@ def sweep_command(args) -> int:
     if interrupted and say:
         say(f"sweep interrupted: {len(rows)} of {len(tasks)} runs finished, kept")
     if args.out:
-        write_rows(rows, args.out)
+        with atomic_output(args.out, "--out") as tmp:
+            write_rows(rows, tmp)
         if say:
             say(f"wrote {args.out} ({len(rows)} rows)")
     if args.plot:
-        plot_heatmap(rows, grid, args.plot)
+        with atomic_output(args.plot, "--plot") as tmp:
+            plot_heatmap(rows, grid, tmp)
         if say:
             say(f"wrote {args.plot}")
     keys = list(dict.fromkeys([*grid, *vary]))
@@ -220,8 +213,10 @@ def tune_command(args) -> int:
                   progress=_progress(args, "tune"))
     if args.out and result["best"] is not None:
         from npgmv_robotics.analysis.tune import write_scenario
+        from npgmv_robotics.app.outputs import atomic_output
 
-        write_scenario(result, args.out)
+        with atomic_output(args.out, "--out") as tmp:
+            write_scenario(result, tmp, final_path=args.out)
         if say:
             say(f"wrote {args.out}")
     print(json.dumps(result) if args.json else format_result(result))

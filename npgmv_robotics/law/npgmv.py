@@ -29,6 +29,9 @@ from npgmv_robotics.law.estimation import KStepPredictor
 from npgmv_robotics.law.linear import LinearSubsystem, as_matrix
 
 
+MAX_STACKED_SIZE = 20_000  # m (N+1): the dense design matrices are its square
+
+
 class PlantInput(Protocol):
     """The nonlinear input subsystem W_1k: u -> u0, as an affine map at a given linear state.
 
@@ -134,6 +137,10 @@ class NPGMV:
         self.linear = linear
         self.horizon = N = int(horizon)
         m, p = linear.n_inputs, linear.n_outputs
+        if (N + 1) * max(m, p) > MAX_STACKED_SIZE:
+            raise ConfigError("controller.horizon", f"N = {N} stacks {(N + 1) * max(m, p)} "
+                              f"values (N+1 blocks of {max(m, p)}); the limit is "
+                              f"{MAX_STACKED_SIZE}")
         self.n_inputs, self.n_outputs = m, p
         self.delay = linear.delay
         self.lead = relative_degree(linear)
@@ -169,9 +176,16 @@ class NPGMV:
             L = np.linalg.cholesky(YtY)
         except np.linalg.LinAlgError:
             L = None
-        if L is None or np.linalg.cond(YtY) > 1e14:
-            raise ConfigError("controller.lam", "V_N^T V_N + Lambda_N^2 (eq. 20) is singular: give "
-                              "lam > 0 or a model whose input reaches the weighted output")
+        rcond = 0.0
+        if L is not None and np.all(np.isfinite(L)):  # LAPACK's estimate from the factor: O(n^2)
+            rcond, info = lapack.dpocon(L, np.abs(YtY).sum(axis=0).max(), uplo="L")
+            rcond = rcond if info == 0 else 0.0
+        if rcond < 1e-14:
+            key = "controller.horizon" if np.all(lam_arr == 0) and N > 0 else "controller.lam"
+            raise ConfigError(key, f"V_N^T V_N + Lambda_N^2 (eq. 20) is numerically singular "
+                              f"(reciprocal condition {rcond:.2g} < 1e-14) at N = {N}: give "
+                              "controller.lam > 0, a shorter horizon, or a model whose input "
+                              "reaches the weighted output")
         self.Y = L.T
         # Theorem 3.1: P_CN = Y^-T V_N^T, F_CN^0 = -Y^-T Lambda_N^2; eq. (39): C_phi = P_CN C_N A_N
         self.P_CN = scipy.linalg.solve_triangular(L, V.T, lower=True)

@@ -183,7 +183,7 @@ def load_trajectory(path: str | Path) -> TrajectorySpec:
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_bytes().decode("utf-8-sig")
     except FileNotFoundError:
         raise ConfigError(f"{_PREFIX}.file", f"no such file: {p}") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -308,7 +308,8 @@ def _ruckig_segment(q0: np.ndarray, q1: np.ndarray, spec: TrajectorySpec, k: int
     return traj
 
 
-def generate_reference(spec: TrajectorySpec, ts: float, settle_s: float = 0.0) -> Reference:
+def generate_reference(spec: TrajectorySpec, ts: float, settle_s: float = 0.0,
+                       max_samples: int = _MAX_SAMPLES) -> Reference:
     """Sample the spec's trajectory at t = i * ts (s), holding the final waypoint for ``settle_s`` extra seconds.
 
     See the module docstring for the timeline. Ruckig errors become ConfigError("trajectory", one line);
@@ -339,8 +340,11 @@ def generate_reference(spec: TrajectorySpec, ts: float, settle_s: float = 0.0) -
     total = t
 
     steps = total / ts
-    if steps > _MAX_SAMPLES:
-        raise ConfigError(_PREFIX, f"reference would have {steps:.3g} samples (duration {total:.6g} s at ts={ts} s)")
+    if steps > min(max_samples, _MAX_SAMPLES):
+        raise ConfigError(_PREFIX, f"the reference would have {steps:.3g} samples (duration "
+                          f"{total:.6g} s at Ts = {ts:g} s); the limit is "
+                          f"{min(max_samples, _MAX_SAMPLES):.3g} samples (memory and time of a "
+                          "run): shorten it or raise controller.ts")
     # First grid time at or after the end (tolerating round-off), so the last sample holds the final waypoint.
     n_samples = int(math.ceil(steps - 1e-9)) + 1
     times = np.arange(n_samples) * ts

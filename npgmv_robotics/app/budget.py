@@ -1,0 +1,118 @@
+"""Bounds from a budget: every size a scenario implies (horizon, delays, substeps, reference
+samples) is checked against the memory and time it would take, before anything is allocated.
+
+The estimates are deliberately simple, and generous to the user:
+
+- the NPGMV design holds about 8 dense (m(N+1))² matrices (V_N, Y, P_CN, F_CN⁰, the structured
+  solve's triangular matrix, ...) and costs about (m(N+1))³ flops to factor, plus one Python
+  iteration per block pair (N+1)²; the online step about 2 (m(N+1))² flops;
+- the predictor holds k blocks n_x × m; the closed-loop analysis eigen-solves matrices of size
+  2m + d_p m + n_x + k m at each pose;
+- a run holds about 10 arrays of T × nv samples and costs T (4 substeps aba + a step).
+
+A size beyond the budget is refused in one line giving the estimate and the limit; a run
+estimated to take more than `WARN_RUN_S` is warned about.
+"""
+
+from __future__ import annotations
+
+import math
+
+from npgmv_robotics.errors import ConfigError, notify
+
+__all__ = ["MEMORY_LIMIT_BYTES", "TIME_LIMIT_S", "WARN_RUN_S", "check_design_sizes",
+           "max_reference_samples", "estimate_run_s", "warn_if_long"]
+
+MEMORY_LIMIT_BYTES = 2 * 1024**3   # what one run may allocate
+TIME_LIMIT_S = 6 * 3600.0          # what one run may take
+WARN_RUN_S = 60.0
+MAX_BUILD_S = 60.0                 # the controller's offline design
+_FLOPS = 1e9                       # a conservative dense-algebra rate on one core
+_ABA_S = 3e-6                      # one pinocchio.aba call on a 7-DOF arm, Python included
+_MAX_ANALYSIS_SIZE = 2000          # closed-loop matrices the margins analysis eigen-solves
+
+
+def _gib(b: float) -> str:
+    return f"{b / 1024**3:.3g} GiB"
+
+
+def _duration(s: float) -> str:
+    return f"{s:.3g} s" if s < 120 else f"{s / 60:.3g} min" if s < 7200 else f"{s / 3600:.3g} h"
+
+
+def check_design_sizes(config, nv: int, horizon: int | None = None,
+                       key: str = "controller.horizon") -> None:
+    """Refuse a horizon or delays whose design would not fit the budget (before any allocation)."""
+    c, p = config.sections["controller"], config.sections["plant"]
+    N = c["horizon"] if horizon is None else horizon
+    size = nv * (N + 1)
+    memory = 8.0 * size * size * 8
+    build_s = _build_s(size, N)
+    if memory > MEMORY_LIMIT_BYTES or build_s > MAX_BUILD_S:
+        raise ConfigError(key, f"N = {N} with {nv} joints needs about {_gib(memory)} and "
+                          f"{_duration(build_s)} to build (matrices of size {size}); the limit "
+                          f"is {_gib(MEMORY_LIMIT_BYTES)} and {_duration(MAX_BUILD_S)}: choose "
+                          f"N <= {max_horizon(nv)}")
+    n_x = nv * 4
+    analysis = 2 * nv + p["delay"] * nv + n_x + c["delay"] * nv
+    if analysis > _MAX_ANALYSIS_SIZE:
+        room = max(0, (_MAX_ANALYSIS_SIZE - 2 * nv - n_x) // nv)
+        if c.get("delay_given", True) or c["delay"] != p["delay"]:
+            name, d = ("plant.delay", p["delay"]) if p["delay"] >= c["delay"] else \
+                ("controller.delay", c["delay"])
+            advice = f"plant.delay + controller.delay at most {room} samples"
+        else:  # controller.delay follows plant.delay
+            name, d = "plant.delay", p["delay"]
+            advice = (f"at most {room // 2} samples (controller.delay follows it), or set "
+                      "controller.delay")
+        raise ConfigError(name, f"{d} samples with {nv} joints makes a closed loop of "
+                          f"{analysis} states to analyse; the limit is {_MAX_ANALYSIS_SIZE}: "
+                          f"choose {advice}")
+    if p["substeps"] > 100_000:
+        raise ConfigError("plant.substeps", f"{p['substeps']} integration steps per sample; the "
+                          "limit is 100000")
+
+
+def _build_s(size: int, N: int) -> float:
+    # Cholesky, two triangular solves with many right sides, products: a few size^3; and the
+    # Python loops over block pairs
+    return 3.0 * size**3 / _FLOPS + (N + 1) ** 2 * 2e-6
+
+
+def max_horizon(nv: int) -> int:
+    """The largest N whose design fits the budget."""
+    N = max(0, int(math.sqrt(MEMORY_LIMIT_BYTES / 64)) // nv - 1)
+    while N > 0 and _build_s(nv * (N + 1), N) > MAX_BUILD_S:
+        N = int(N * 0.95)
+    return N
+
+
+def _sample_cost_s(config, nv: int) -> float:
+    c, p = config.sections["controller"], config.sections["plant"]
+    size = nv * (c["horizon"] + 1)
+    step = 40e-6 + 4 * size * size / _FLOPS
+    plant = p["substeps"] * 4 * _ABA_S * max(1.0, nv / 7)
+    return step + plant
+
+
+def max_reference_samples(config, nv: int) -> int:
+    """The most reference samples a run may have: its arrays within the memory limit and its
+    estimated time within the time limit."""
+    by_memory = MEMORY_LIMIT_BYTES / (10 * 8 * max(nv, 1))
+    by_time = TIME_LIMIT_S / _sample_cost_s(config, nv)
+    return int(min(by_memory, by_time))
+
+
+def estimate_run_s(config, nv: int, n_samples: int) -> float:
+    """Seconds for one run: the design and the samples."""
+    N = config.get("controller.horizon")
+    return _build_s(nv * (N + 1), N) + n_samples * _sample_cost_s(config, nv)
+
+
+def warn_if_long(config, nv: int, n_samples: int, runs: int = 1) -> float:
+    """Notify when the runs are estimated to take more than WARN_RUN_S; returns the estimate."""
+    estimate = runs * estimate_run_s(config, nv, n_samples)
+    if estimate > WARN_RUN_S:
+        notify(f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "
+               f"{n_samples} samples, {config.get('plant.substeps')} substeps each)")
+    return estimate
