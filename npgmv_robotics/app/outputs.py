@@ -32,10 +32,10 @@ def check_output(path: str | None, key: str, suffixes: Sequence[str]) -> None:
         return
     if not path.strip():
         raise ConfigError(key, "is empty: give a file name")
-    if not path.lower().endswith(tuple(suffixes)):
-        raise ConfigError(key, f"{path!r} must end in {', '.join(suffixes)}")
     if os.path.isdir(path):
         raise ConfigError(key, f"{path!r} is a directory")
+    if not path.lower().endswith(tuple(suffixes)):
+        raise ConfigError(key, f"{path!r} must end in {', '.join(suffixes)}")
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise ConfigError(key, f"folder {folder!r} does not exist")

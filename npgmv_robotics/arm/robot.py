@@ -286,9 +286,17 @@ class Robot:
                                f"robot.locked_joints to choose): {', '.join(locked_joints)}")
         locked_joints = list(locked_joints)
         for joint in locked_joints:
+            if joint == model.names[0]:
+                raise ConfigError("robot.locked_joints", f"{joint!r} is Pinocchio's root (the "
+                                  f"fixed world), not a joint of {name}: remove it")
             if not model.existJointName(joint):
+                joints = ", ".join(list(model.names)[1:])
+                if len(joints) > 300:
+                    joints = joints[:290] + "..."
                 raise ConfigError("robot.locked_joints", f"no joint named {joint!r} in "
-                                  f"{name}; its joints: {', '.join(list(model.names)[1:])}")
+                                  f"{name}; its joints: {joints}")
+        if len(set(locked_joints)) != len(locked_joints):
+            raise ConfigError("robot.locked_joints", "names a joint twice")
         for follower, leader in mimic.items():
             if follower not in locked_joints:
                 notices.append(f"{name}: mimic joint {follower!r} (it follows {leader!r}) is "
