@@ -1,3 +1,57 @@
-"""npgmv_robotics: the Nonlinear Predictive GMV controller of Grimble & Majecki on Pinocchio arms."""
+"""npgmv_robotics: the Nonlinear Predictive GMV controller of Grimble & Majecki on Pinocchio arms.
 
-__version__ = "0.1.0"
+The names a user needs, by role (docs/api.md has a loop of about 15 lines):
+
+- the arm: `Robot` (Pinocchio model, limits, checks);
+- controllers (`reset()`, `step(q, preview) -> tau`): `ArmNPGMVController`, `PDController`,
+  `ComputedTorqueController`; the generic law `NPGMV` and `LinearSubsystem`;
+- references: `TrajectorySpec`, `load_trajectory`, `default_trajectory`, `generate_reference`,
+  `Reference`, `Preview`;
+- plants (`reset`, `measure`, `apply`, `state`): `Plant`, `RK4Plant`, `MuJoCoPlant` (needs the
+  mujoco extra);
+- the loop: `simulate`, `LoopOptions`, `SimulationResult`, `metrics`;
+- scenarios: `load_config`, `Setup`;
+- errors: `ConfigError` (bad input, one line naming the field), `RunStopped`.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.2.0"
+
+# name -> module; imported on first use, so that `import npgmv_robotics.law.npgmv` (or the loop)
+# stays free of Pinocchio and of the application layer
+_EXPORTS = {
+    "load_config": "npgmv_robotics.app.config", "metrics": "npgmv_robotics.app.report",
+    "Setup": "npgmv_robotics.app.scenario",
+    "ComputedTorqueController": "npgmv_robotics.arm.baselines",
+    "PDController": "npgmv_robotics.arm.baselines",
+    "ArmNPGMVController": "npgmv_robotics.arm.controller",
+    "default_trajectory": "npgmv_robotics.arm.default_reference",
+    "Robot": "npgmv_robotics.arm.robot", "ConfigError": "npgmv_robotics.errors",
+    "RunStopped": "npgmv_robotics.errors", "LinearSubsystem": "npgmv_robotics.law.linear",
+    "NPGMV": "npgmv_robotics.law.npgmv", "Controller": "npgmv_robotics.loop.interfaces",
+    "Preview": "npgmv_robotics.loop.interfaces", "Reference": "npgmv_robotics.loop.reference",
+    "TrajectorySpec": "npgmv_robotics.loop.reference",
+    "generate_reference": "npgmv_robotics.loop.reference",
+    "load_trajectory": "npgmv_robotics.loop.reference",
+    "LoopOptions": "npgmv_robotics.loop.simulate",
+    "SimulationResult": "npgmv_robotics.loop.simulate",
+    "simulate": "npgmv_robotics.loop.simulate", "Plant": "npgmv_robotics.plants.base",
+    "RK4Plant": "npgmv_robotics.plants.rk4", "MuJoCoPlant": "npgmv_robotics.plants.mujoco",
+}
+__all__ = [*_EXPORTS, "__version__"]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'npgmv_robotics' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -21,3 +21,36 @@ def test_plants_example_drives_npgmv_against_a_user_plant(capsys):
     assert rms.shape == (6,) and np.all(rms < 0.01)
     assert result.tau.shape == (namespace["setup"].reference.n_samples, 6)
     assert "RMS tracking error per joint [rad]" in capsys.readouterr().out
+
+
+def test_api_example_runs_npgmv_in_15_lines(capsys):
+    code = python_blocks("api.md")[0]
+    assert len([line for line in code.strip().splitlines() if line.strip()]) <= 16
+    namespace: dict = {}
+    exec(compile(code, "docs/api.md", "exec"), namespace)
+    record = namespace["record"]
+    assert record["status"] == "ok" and len(record["rms_error_rad"]) == 6
+    assert max(record["rms_error_rad"]) < 0.01
+    assert capsys.readouterr().out.startswith("ok [")
+
+
+def test_gains_are_scalars_vectors_or_matrices():
+    import npgmv_robotics as npg
+
+    robot = npg.Robot.load("ur5")
+    q = robot.coordinates(robot.reference_pose())
+    taus = []
+    for kp in (2000.0, np.full(6, 2000.0), 2000.0 * np.eye(6)):
+        c = npg.ArmNPGMVController(robot, 0.002, Kp=kp, Kd=100.0, horizon=3)
+        preview = npg.Preview(0, 0.0, np.tile(q + 0.01, (c.preview_samples + 1, 1)),
+                              np.zeros(6), np.zeros(6))
+        taus.append(c.step(q, preview))
+    np.testing.assert_allclose(taus[0], taus[1])
+    np.testing.assert_allclose(taus[0], taus[2])
+    import pytest
+
+    with pytest.raises(npg.ConfigError, match="Kp: must be a scalar, 6 per-joint values"):
+        npg.ArmNPGMVController(robot, 0.002, Kp=np.ones(5), Kd=100.0, horizon=3)
+    with pytest.raises(npg.ConfigError, match=r"preview.q \(5, 6\) in joint coordinates"):
+        c = npg.ArmNPGMVController(robot, 0.002, Kp=1.0, Kd=1.0, horizon=3)
+        c.step(q, npg.Preview(0, 0.0, np.zeros((4, 7)), np.zeros(6), np.zeros(6)))

@@ -22,6 +22,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="npgmv-robotics",
         description="Nonlinear Predictive GMV control (Grimble & Majecki) on Pinocchio arms.")
+    from npgmv_robotics import __version__
+
+    parser.add_argument("--version", action="version", version=f"npgmv-robotics {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
@@ -39,11 +42,15 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate one controller on a scenario")
     common(run)
     run.add_argument("--meshcat", action="store_true", help="play the motion in a live meshcat "
-                     "viewer (prints its URL)")
+                     "viewer after the run (prints its URL); on a terminal the viewer stays open "
+                     "until Enter, otherwise the process waits for the playback to end (about "
+                     "the run's duration) and exits, closing the viewer")
     compare = sub.add_parser("compare", help="PD and NPGMV at several horizons, same reference")
     common(compare)
     compare.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 5, 10, 20],
                          metavar="N", help="prediction horizons N (default: 0 1 5 10 20)")
+    compare.add_argument("--html-run", metavar="pd|N", help="the run --html animates: pd or a "
+                         "horizon N (default: the longest horizon); said on stderr")
     bench = sub.add_parser("bench", help="step time and tracking against PD, computed torque "
                            "and crocoddyl NMPC, side by side in one run")
     bench.add_argument("--quick", action="store_true", help="a short smoke run")
@@ -144,15 +151,43 @@ def _progress(args, label: str):
     return stderr_progress(label)
 
 
-def _print_table(records: list[dict]) -> None:
-    print(f"{'controller':>16s} {'N':>3s} {'rms error per joint [rad]':>34s} {'max err':>9s} "
-          f"{'peak tau [N·m]':>16s} {'step us (med/p99)':>18s}")
+def _print_table(records: list[dict], robot=None) -> None:
+    """A summary line per run, then per joint (with its unit: rad and N·m, or m and N for a
+    prismatic joint) the RMS error and the peak torque of every run, aligned for any number of
+    joints."""
+    labels = [r["controller"] + ("" if r["horizon"] is None else f" N={r['horizon']}")
+              for r in records]
+    width = max(12, *(len(x) + 1 for x in labels))
+    print(f"{'run':>{width}s} {'RMS max':>9s} {'max err':>9s} {'saturated':>9s} "
+          f"{'step us med/p99':>16s}  status")
+    for label, r in zip(labels, records):
+        step = f"{r['step_time_us_median']:.1f}/{r['step_time_us_p99']:.1f}"
+        status = r["status"] + ("" if r["status"] == "ok" else f" ({r['cause']})")
+        print(f"{label:>{width}s} {max(r['rms_error_rad']):9.2e} {r['max_error_rad']:9.2e} "
+              f"{r['saturated_fraction']:9.1%} {step:>16s}  {status}")
+    n = len(records[0]["rms_error_rad"])
+    names = robot.joint_names_v if robot is not None else [f"joint{j + 1}" for j in range(n)]
+    kinds = robot.joint_kinds() if robot is not None else ["revolute"] * n
+    units = [("m", "N") if k == "prismatic" else ("rad", "N·m") for k in kinds]
+    joint_w = max(len("peak torque per joint"), max(len(x) for x in names) + 7) + 1
+    for title, key, which in (("RMS error", "rms_error_rad", 0), ("peak torque",
+                                                                  "peak_torque_Nm", 1)):
+        print(f"{title + ' per joint':<{joint_w}s}" + "".join(f"{x:>{width}s}" for x in labels))
+        for j in range(n):
+            name = f"{names[j]} [{units[j][which]}]"
+            fmt = "{:>%d.2e}" % width if which == 0 else "{:>%d.1f}" % width
+            print(f"{name:<{joint_w}s}" + "".join(fmt.format(r[key][j]) for r in records))
+
+
+def _say_slow_steps(records: list[dict], ts: float) -> None:
+    """A warning when the controller's median step exceeds the sample time: it could not run
+    in real time at this Ts."""
     for r in records:
-        rms = " ".join(f"{x:.2e}" for x in r["rms_error_rad"])
-        peak = max(r["peak_torque_Nm"])
-        n = "-" if r["horizon"] is None else str(r["horizon"])
-        print(f"{r['controller']:>16s} {n:>3s} {rms:>34s} {r['max_error_rad']:9.2e} "
-              f"{peak:16.1f} {r['step_time_us_median']:8.1f}/{r['step_time_us_p99']:<8.1f}")
+        if r["step_time_us_median"] * 1e-6 > ts:
+            label = r["controller"] + ("" if r["horizon"] is None else f" N = {r['horizon']}")
+            print(f"npgmv-robotics: warning: {label}: the median step takes "
+                  f"{r['step_time_us_median']:.0f} us, more than Ts = {ts * 1e6:.0f} us: it "
+                  "could not run in real time", file=sys.stderr, flush=True)
 
 
 def _say_verdict(record: dict) -> None:
@@ -211,10 +246,11 @@ def _run(args) -> int:
         from npgmv_robotics.app.viz import play_meshcat
         url = play_meshcat(setup.plant_robot, result)
         print(f"meshcat viewer: {url}", file=sys.stderr, flush=True)
+    _say_slow_steps([record], setup.reference.ts)
     if args.json:
         print(json.dumps(record))
     else:
-        _print_table([record])
+        _print_table([record], setup.robot)
     if url is not None:
         _keep_viewer_open()
     return 0
@@ -248,6 +284,24 @@ def _keep_viewer_open() -> None:
     close_meshcat()
 
 
+def _html_run(args) -> str:
+    """The label of the run `compare --html` animates: --html-run pd or a horizon given with
+    --horizons, default the longest horizon."""
+    choice = args.html_run
+    if choice is None:
+        return f"N = {max(args.horizons)}"
+    if choice.lower() == "pd":
+        return "PD"
+    try:
+        n = int(choice)
+    except ValueError:
+        raise ConfigError("--html-run", f"must be pd or one of the horizons {args.horizons}, got "
+                          f"{choice!r}") from None
+    if n not in args.horizons:
+        raise ConfigError("--html-run", f"N = {n} is not among --horizons {args.horizons}")
+    return f"N = {n}"
+
+
 def _compare(args) -> int:
     from npgmv_robotics.app.analyze import check_closed_loop
     from npgmv_robotics.app.budget import check_design_sizes, warn_if_long
@@ -259,6 +313,7 @@ def _compare(args) -> int:
     if len(args.horizons) > 50:
         raise ConfigError("--horizons", f"{len(args.horizons)} horizons; the limit is 50")
     _check_outputs(args)
+    html_label = _html_run(args)
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
     for n in args.horizons:  # every horizon within the budget before the first run
@@ -284,16 +339,19 @@ def _compare(args) -> int:
             plot_compare([(label, r) for label, _, r in runs], tmp,
                          title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N")
         say_wrote(args.plot, quiet)
-    if args.html:  # the NPGMV run with the longest horizon
+    if args.html:  # the run --html-run names (default: the NPGMV run of the longest horizon)
         from npgmv_robotics.app.viz import write_html
 
+        label, _, chosen = next(r for r in runs if r[0] == html_label)
         with atomic_output(args.html, "--html") as tmp:
-            write_html(setup.plant_robot, runs[-1][2], tmp)
-        say_wrote(args.html, quiet)
+            write_html(setup.plant_robot, chosen, tmp)
+        say_wrote(f"{args.html} (the animation of {'PD' if label == 'PD' else 'NPGMV ' + label})",
+                  quiet)
+    _say_slow_steps(records, setup.reference.ts)
     if args.json:
         print(json.dumps(records))
     else:
-        _print_table(records)
+        _print_table(records, setup.robot)
     return 0
 
 

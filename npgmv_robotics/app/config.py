@@ -8,6 +8,7 @@ Relative paths resolve against the scenario's folder, then the project's root fo
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from collections.abc import Callable, Sequence
@@ -271,7 +272,10 @@ def find_scenario(spec: str) -> Path:
     shipped = SCENARIO_DIR / f"{spec}.toml"
     if shipped.is_file():
         return shipped
-    raise ConfigError("config", f"no scenario file or shipped scenario named {show(spec)}; shipped: "
+    from npgmv_robotics.arm.robot import KNOWN_MODELS
+
+    raise ConfigError("config", f"no scenario file, shipped scenario or arm named {show(spec)}; "
+                      f"arms: {', '.join(KNOWN_MODELS)}; shipped: "
                       f"{', '.join(scenario_names())}")
 
 
@@ -353,6 +357,10 @@ def load_flat(spec: str, overrides: Sequence[str] = ()) -> tuple[dict[str, Any],
         if not any(parse_override(o)[0] in ("robot.urdf", "robot.model") for o in overrides):
             apply_override(flat, "robot.urdf", str(urdf.resolve()))  # any character, no TOML
         return flat, path
+    if not Path(spec).suffix and not (SCENARIO_DIR / f"{spec}.toml").is_file() \
+            and not Path(spec).exists() and _is_model_name(spec):
+        # an example-robot-data arm by name: the shipped `arm` scenario with that robot
+        return load_flat("arm", [f"robot.model={json.dumps(spec)}", *overrides])
     path = find_scenario(spec)
     try:
         data = tomllib.loads(path.read_bytes().decode("utf-8-sig"))  # UTF-8, a BOM accepted
@@ -365,6 +373,12 @@ def load_flat(spec: str, overrides: Sequence[str] = ()) -> tuple[dict[str, Any],
         key, value = parse_override(item)
         apply_override(flat, key, value)
     return flat, path.resolve()
+
+
+def _is_model_name(spec: str) -> bool:
+    from npgmv_robotics.arm.robot import KNOWN_MODELS
+
+    return spec in KNOWN_MODELS
 
 
 def apply_override(flat: dict[str, Any], key: str, value: Any) -> None:

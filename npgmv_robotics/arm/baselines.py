@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.law.linear import as_gain
 from npgmv_robotics.loop.interfaces import LinearController, Preview
 
 
@@ -18,8 +20,13 @@ class PDController:
     name = "pd"
     preview_samples = 0
 
-    def __init__(self, Kp: np.ndarray, Kd: np.ndarray, ts: float) -> None:
-        self.Kp, self.Kd, self.ts = np.asarray(Kp, float), np.asarray(Kd, float), ts
+    def __init__(self, Kp, Kd, ts: float, n: int | None = None) -> None:
+        """Kp, Kd: scalars (with n, the number of joints), per-joint vectors or matrices."""
+        size = n if n is not None else np.asarray(Kp).shape[0] if np.ndim(Kp) else (
+            np.asarray(Kd).shape[0] if np.ndim(Kd) else None)
+        if size is None:
+            raise ConfigError("Kp", "scalar gains need n, the number of joints")
+        self.Kp, self.Kd, self.ts = as_gain(Kp, size, "Kp"), as_gain(Kd, size, "Kd"), ts
         self._e_prev: np.ndarray | None = None
 
     def reset(self) -> None:

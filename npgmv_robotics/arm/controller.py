@@ -20,7 +20,8 @@ import scipy.linalg
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
 from npgmv_robotics.loop.interfaces import LinearController, Preview
-from npgmv_robotics.law.linear import LinearSubsystem, Weighting, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.linear import (LinearSubsystem, Weighting, as_gain, augment_weighting,
+                                       double_integrator, pd_weighting)
 from npgmv_robotics.law.npgmv import NPGMV
 from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
 
@@ -70,6 +71,7 @@ class ArmNPGMVController:
                  disturbance_std: float = 0.0, stability_check: str = "error",
                  antiwindup_gain: float = 0.0, damping: np.ndarray | None = None) -> None:
         n = robot.nv
+        Kp, Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
         if not np.isfinite(rho) or rho <= 0:
             raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
         self.robot, self.ts, self.n = robot, ts, n
@@ -166,6 +168,19 @@ class ArmNPGMVController:
         return self._rp_ring[head:head + N1]
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        """One sample of the law (Theorem 4.1): the Kalman measurement update with q_measured
+        (nv joint coordinates), the weighted references advanced by one sample (the preview's
+        newest, preview.q[-1]: windows must be consecutive), u(t) from condition (40) with
+        W_1k frozen at x^(t+k|t), and the filter's time update with the u0 believed applied.
+        Returns the joint torques (nv,), N·m or N."""
+        if not self._started:
+            q_measured = np.asarray(q_measured, dtype=float)
+            if q_measured.shape != (self.n,) or np.shape(preview.q) != (self.preview_samples + 1,
+                                                                          self.n):
+                raise ConfigError("preview", f"expected q_measured ({self.n},) and preview.q "
+                                  f"({self.preview_samples + 1}, {self.n}) in joint "
+                                  f"coordinates (nv), got {q_measured.shape} and "
+                                  f"{np.shape(preview.q)}")
         delayed = self._past_u0[0] if self.delay else self._zeros
         if not self._started:
             self._start(q_measured, preview)

@@ -384,7 +384,8 @@ class Robot:
         if name not in known:
             raise ConfigError(
                 "robot.model",
-                f"unknown example-robot-data model {name!r}; known: {', '.join(sorted(known))}",
+                f"unknown example-robot-data model {name!r}; the arms it knows: "
+                f"{', '.join(KNOWN_MODELS)} (npgmv-robotics robots lists them)",
             )
         loader = known[MODEL_ALIASES.get(name, name)]
         if not loader.urdf_filename:

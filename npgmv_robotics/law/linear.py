@@ -149,6 +149,22 @@ class Weighting:
             return np.zeros(self.n_states)
 
 
+def as_gain(K, n: int, name: str) -> np.ndarray:
+    """A gain as an (n, n) matrix: a scalar (the same for every joint), a vector of n per-joint
+    values (a diagonal), or an (n, n) matrix; finite, one error line naming `name` otherwise."""
+    K = np.asarray(K, dtype=float)
+    if K.ndim == 0:
+        K = float(K) * np.eye(n)
+    elif K.ndim == 1 and K.shape == (n,):
+        K = np.diag(K)
+    elif K.shape != (n, n):
+        raise ConfigError(name, f"must be a scalar, {n} per-joint values or an {n} x {n} matrix, "
+                          f"got shape {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise ConfigError(name, "contains NaN or infinite entries")
+    return K
+
+
 def pd_weighting(Kp, Kd, ts: float) -> Weighting:
     """P_c(z^-1) = K_P + K_D (1 - z^-1)/Ts, the discrete PD of the paper's example (section V).
 

@@ -12,7 +12,9 @@ import numpy as np
 class Preview:
     """The reference as a controller sees it at step i (time t = i Ts).
 
-    q: (L+1, nq) desired positions at t, t+Ts, ..., t+L Ts (held after the reference ends);
+    q: (L+1, nv) desired joint coordinates (`Robot.coordinates`: joint angles in rad, prismatic
+    displacements in m, a continuous joint's angle; never Pinocchio's nq-sized configuration)
+    at t, t+Ts, ..., t+L Ts (held after the reference ends);
     v, a: (nv,) desired velocity (rad/s) and acceleration (rad/s^2) at t.
     """
 
@@ -45,6 +47,9 @@ class Controller(Protocol):
     name: str
     preview_samples: int  # L: how many samples beyond t the controller looks at
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Forget the past: the next step is the first of a run."""
 
-    def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray: ...
+    def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        """One control step: the measured joint coordinates (nv,) and the reference preview in,
+        the joint torques (nv,) (N·m or N) out."""
