@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
                      "viewer after the run (prints its URL); on a terminal the viewer stays open "
                      "until Enter, otherwise the process waits for the playback to end (about "
                      "the run's duration) and exits, closing the viewer")
+    run.add_argument("--realtime", action="store_true", help="pace the loop to wall-clock time, "
+                     "one sample every Ts (a dry run of a robot driver), and print its timing on "
+                     "stderr: period and compute time (median, p99, max), deadline misses")
     compare = sub.add_parser("compare", help="PD and NPGMV at several horizons, same reference")
     common(compare)
     compare.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 5, 10, 20],
@@ -220,8 +223,17 @@ def _run(args) -> int:
     horizon = config.get("controller.horizon") if kind == "npgmv" else None
     warn_if_long(config, setup.robot.nv, setup.reference.n_samples)
     check_closed_loop(setup, kind, horizon, config.get("controller.stability_check"))
+    timing = None
     try:
-        result = setup.run(progress=_progress(args, kind))
+        if args.realtime:  # no progress bar: printing inside the loop is jitter
+            from npgmv_robotics.app.scenario import build_controller
+            from npgmv_robotics.loop.realtime import run_realtime
+
+            result, timing = run_realtime(setup.plant, build_controller(config, setup.robot),
+                                          setup.reference, setup.loop)
+            print(f"npgmv-robotics: {timing.format()}", file=sys.stderr, flush=True)
+        else:
+            result = setup.run(progress=_progress(args, kind))
     except RunStopped as exc:
         if args.json:
             print(json.dumps(_stopped_record(kind, horizon, exc)))
@@ -229,6 +241,8 @@ def _run(args) -> int:
     record = metrics(result, setup.loop.tau_limit, horizon=horizon,
                      position_limits=setup.plant_robot.coordinate_limits())
     _say_verdict(record)
+    if timing is not None:
+        record["realtime"] = timing.as_dict()
     quiet = args.quiet or (args.json and not sys.stderr.isatty())
     if args.plot:
         with atomic_output(args.plot, "--plot") as tmp:

@@ -59,6 +59,73 @@ class SimulationResult:
     wall_s: float
 
 
+class ClosedLoop:
+    """The body of `simulate`'s loop, one sample at a time: `command(i)` does everything up to
+    `plant.apply` (measure, noise, the checks, the Preview, the timed controller step, saturation,
+    delay, recording) and returns the torque to apply; `result(n, wall_s)` the first n samples.
+
+    `simulate` is this loop run back to back; `npgmv_robotics.loop.realtime.run_realtime` runs
+    it at a fixed rate."""
+
+    def __init__(self, plant, controller: Controller, reference: Reference,
+                 options: LoopOptions, q0: np.ndarray | None) -> None:
+        ts, T = reference.ts, reference.n_samples
+        nv = reference.q.shape[1]
+        delay = options.actuation_delay
+        if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
+            raise ConfigError("plant.delay", f"must be an integer >= 0, got {delay!r}")
+        self.plant, self.controller, self.reference = plant, controller, reference
+        self.ts, self.nv = ts, nv
+        self.rng = np.random.default_rng(options.seed)
+        plant.reset(np.array(reference.q[0] if q0 is None else q0, dtype=float), np.zeros(nv))
+        self.limit = np.broadcast_to(np.asarray(options.tau_limit, float), (nv,))
+        self.pending = [np.zeros(nv)] * delay  # commands still in the actuator
+        self.noise = options.meas_noise_std
+        self.L = controller.preview_samples
+        self.q, self.v = np.empty((T, nv)), np.empty((T, nv))
+        self.tau, self.cmd, self.times = np.empty((T, nv)), np.empty((T, nv)), np.empty(T)
+        self.step_start = self.step_end = 0.0  # perf_counter around the last controller step
+        controller.reset()
+
+    def command(self, i: int) -> np.ndarray:
+        plant, controller, reference = self.plant, self.controller, self.reference
+        ts, nv, noise = self.ts, self.nv, self.noise
+        theta = plant.measure()
+        if i == 0 and np.shape(theta) != (nv,):
+            raise ConfigError("plant", f"measure() returned shape {np.shape(theta)}, the "
+                              f"reference has {nv} joint coordinates")
+        meas = theta + self.rng.normal(0.0, noise, nv) if noise else theta
+        if not np.all(np.isfinite(meas)):
+            raise SimulationError(f"non-finite measurement at t = {i * ts:.4f} s; the run was "
+                                  "stopped")
+        _, v_d, a_d = reference.sample(i)
+        preview = Preview(i, i * ts, reference.window(i, self.L), v_d, a_d)
+        t0 = time.perf_counter()
+        tau_cmd = controller.step(meas, preview)
+        t1 = time.perf_counter()
+        self.times[i] = t1 - t0
+        self.step_start, self.step_end = t0, t1
+        if not np.all(np.isfinite(tau_cmd)):
+            raise SimulationError(f"{controller.name}: non-finite torque at t = {i * ts:.4f} s; "
+                                  "the run was stopped")
+        tau = np.clip(tau_cmd, -self.limit, self.limit)
+        if self.pending:
+            self.pending.append(tau)
+            tau = self.pending.pop(0)
+        self.q[i], self.v[i] = plant.state()
+        self.tau[i], self.cmd[i] = tau, tau_cmd
+        return tau
+
+    def result(self, n: int, wall_s: float) -> SimulationResult:
+        r = self.reference
+        if n == r.n_samples:  # the arrays themselves, as simulate returns them
+            return SimulationResult(self.controller.name, self.ts, r.times, self.q, self.v, r.q,
+                                    self.tau, self.cmd, self.times, wall_s)
+        return SimulationResult(self.controller.name, self.ts, r.times[:n], self.q[:n],
+                                self.v[:n], r.q[:n], self.tau[:n], self.cmd[:n],
+                                self.times[:n], wall_s)
+
+
 def simulate(plant, controller: Controller, reference: Reference,
              options: LoopOptions = LoopOptions(), q0: np.ndarray | None = None,
              progress: Callable[[int, int], None] | None = None) -> SimulationResult:
@@ -68,50 +135,14 @@ def simulate(plant, controller: Controller, reference: Reference,
     The reference and the measurements are in joint coordinates (nv); the plant starts at q0
     (default: the reference's first sample), at rest.
     """
+    loop = ClosedLoop(plant, controller, reference, options, q0)
     ts, T = reference.ts, reference.n_samples
-    nv = reference.q.shape[1]
-    delay = options.actuation_delay
-    if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-        raise ConfigError("plant.delay", f"must be an integer >= 0, got {delay!r}")
-    rng = np.random.default_rng(options.seed)
-    plant.reset(np.array(reference.q[0] if q0 is None else q0, dtype=float), np.zeros(nv))
-    limit = np.broadcast_to(np.asarray(options.tau_limit, float), (nv,))
-    pending = [np.zeros(nv)] * delay  # commands still in the actuator
-    noise = options.meas_noise_std
-    L = controller.preview_samples
-    out_q, out_v = np.empty((T, nv)), np.empty((T, nv))
-    out_tau, out_cmd, times = np.empty((T, nv)), np.empty((T, nv)), np.empty(T)
-    controller.reset()
     wall0 = time.perf_counter()
     for i in range(T):
-        theta = plant.measure()
-        if i == 0 and np.shape(theta) != (nv,):
-            raise ConfigError("plant", f"measure() returned shape {np.shape(theta)}, the "
-                              f"reference has {nv} joint coordinates")
-        meas = theta + rng.normal(0.0, noise, nv) if noise else theta
-        if not np.all(np.isfinite(meas)):
-            raise SimulationError(f"non-finite measurement at t = {i * ts:.4f} s; the run was "
-                                  "stopped")
-        q_d, v_d, a_d = reference.sample(i)
-        preview = Preview(i, i * ts, reference.window(i, L), v_d, a_d)
-        t0 = time.perf_counter()
-        tau_cmd = controller.step(meas, preview)
-        times[i] = time.perf_counter() - t0
-        if not np.all(np.isfinite(tau_cmd)):
-            raise SimulationError(f"{controller.name}: non-finite torque at t = {i * ts:.4f} s; "
-                                  "the run was stopped")
-        tau = np.clip(tau_cmd, -limit, limit)
-        if pending:
-            pending.append(tau)
-            tau = pending.pop(0)
-        out_q[i], out_v[i] = plant.state()
-        out_tau[i], out_cmd[i] = tau, tau_cmd
-        plant.apply(tau, ts)
+        plant.apply(loop.command(i), ts)
         if progress is not None:
             progress(i + 1, T)
-    wall = time.perf_counter() - wall0
-    return SimulationResult(controller.name, ts, reference.times, out_q, out_v, reference.q,
-                            out_tau, out_cmd, times, wall)
+    return loop.result(T, time.perf_counter() - wall0)
 
 
 def stderr_progress(label: str) -> Callable[[int, int], None]:
