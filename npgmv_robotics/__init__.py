@@ -38,6 +38,8 @@ _EXPORTS = {
     "SimulationResult": "npgmv_robotics.loop.simulate",
     "simulate": "npgmv_robotics.loop.simulate", "Plant": "npgmv_robotics.plants.base",
     "RK4Plant": "npgmv_robotics.plants.rk4", "MuJoCoPlant": "npgmv_robotics.plants.mujoco",
+    "OnlineReference": "npgmv_robotics.loop.online_reference",
+    "timed_targets_reference": "npgmv_robotics.loop.online_reference",
 }
 __all__ = [*_EXPORTS, "__version__"]
 

@@ -167,6 +167,15 @@ def string_list(key: str, value: Any) -> list[str]:
     return list(value)
 
 
+def targets(key: str, value: Any) -> list[dict[str, Any]]:
+    """trajectory.targets: timed retargets, a list of {t_s = ..., q = [...]} tables (optional
+    v = [...]) or of [t_s, [q...]] lists; returned as plain data. The joint count and the
+    limits are checked when the reference is built (npgmv_robotics/loop/online_reference.py)."""
+    from npgmv_robotics.loop.online_reference import targets_setting  # ruckig only when used
+
+    return targets_setting(key, value)
+
+
 # section -> key -> (checker, default); a default of None means "absent unless given"
 SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     "": {"name": (text, None), "description": (text, None)},
@@ -178,7 +187,11 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     # long references are bounded by the run's budget (budget.py)
     "trajectory": {"file": (text, None), "settle_s": (within(0, 1e6), 0.5),
                    "amplitude": (within(0, 100, strict_low=True), 0.3),
-                   "velocity_scale": (fraction, 0.5), "dwell_s": (within(0, 1e6), 0.5)},
+                   "velocity_scale": (fraction, 0.5), "dwell_s": (within(0, 1e6), 0.5),
+                   # timed retargets of an online reference (ruckig's per-cycle update) that
+                   # starts at the first waypoint of trajectory.file (or the default reference's
+                   # start) with its limits; settle_s is held after the last target is reached
+                   "targets": (targets, None)},
     # the ranges keep the numerics sound: beyond them the design's matrices overflow
     "controller": {
         "type": (one_of(CONTROLLER_TYPES), "npgmv"),

@@ -14,6 +14,8 @@ from npgmv_robotics.app.config import Config
 from npgmv_robotics.arm.default_reference import default_trajectory
 from npgmv_robotics.errors import ConfigError, notify
 from npgmv_robotics.law.linear import Weighting, filtered_pd_weighting
+from npgmv_robotics.loop.online_reference import (OnlineReference, parse_targets,
+                                                  timed_targets_reference)
 from npgmv_robotics.loop.reference import Reference, check_position_limits, generate_reference, load_trajectory
 from npgmv_robotics.arm.robot import Robot, usable_limit
 from npgmv_robotics.loop.simulate import LoopOptions, SimulationResult, simulate
@@ -48,7 +50,8 @@ def load_robot(config: Config) -> Robot:
     return robot
 
 
-def load_reference(config: Config, robot: Robot, max_samples: int | None = None) -> Reference:
+def load_reference(config: Config, robot: Robot, max_samples: int | None = None
+                   ) -> Reference | OnlineReference:
     """The trajectory file's reference, or the default one; in joint coordinates (nv), checked
     against the position limits by sampling (ruckig does not enforce them)."""
     tr = config.sections["trajectory"]
@@ -61,6 +64,19 @@ def load_reference(config: Config, robot: Robot, max_samples: int | None = None)
                               f"has {robot.nv} joint coordinates ({', '.join(robot.joint_names_v)})")
     if max_samples is None:
         max_samples = max_reference_samples(config, robot.nv)
+    if tr["targets"] is not None:
+        limits, names = robot.coordinate_limits(), robot.joint_names_v
+        targets = parse_targets(tr["targets"], robot.nv, "trajectory.targets",
+                                position_limits=limits, joint_names=names,
+                                max_velocity=spec.max_velocity)
+        if tr["file"] is not None:
+            notify(f"trajectory.targets: the reference starts at the first waypoint of "
+                   f"{tr['file']} and uses its limits; its other waypoints are not used")
+        online = timed_targets_reference(spec, targets, config.get("controller.ts"),
+                                         position_limits=limits, joint_names=names,
+                                         settle_s=tr["settle_s"], max_samples=max_samples)
+        check_position_limits(online, *limits, names)  # its forecast: every scheduled sample
+        return online
     reference = generate_reference(spec, config.get("controller.ts"), settle_s=tr["settle_s"],
                                    max_samples=max_samples)
     check_position_limits(reference, *robot.coordinate_limits(), robot.joint_names_v)
@@ -217,7 +233,7 @@ class Setup:
 
     config: Config
     robot: Robot        # the model the controllers use
-    reference: Reference
+    reference: Reference | OnlineReference
     loop: LoopOptions
     plant: Plant | None = None        # None: built from the config (plant.engine)
     plant_robot: Robot | None = None  # the simulated arm (None: `robot`; differs under plant.*)
