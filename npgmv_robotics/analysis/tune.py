@@ -46,8 +46,9 @@ def suggest(trial, controller: str) -> dict[str, Any]:
     floor of 1: 0.03, 0.1, 0.3, 1.1, 3 rad/s^2 give delay margins of 7, 4, 3, 2, 1 samples at
     RMS 6.5e-5, 3.0e-5, 1.6e-5, 8.4e-6, 5.6e-6 rad; the tuned margin-1 and margin-2 designs sat
     at the old floor of 1). The input-disturbance model's `estimator.disturbance_std` spans 1e-3
-    to 1e2 for the same reason: beside a slow filter only a small one keeps the margin (on that
-    design 0.003-0.1 keep 1 sample and lower the RMS 1.2-12 times; 0.3 and above leave none).
+    to 1e2 for the same reason: beside a slow filter only a small one keeps the margin (on the
+    shipped paper-two-link-tuned, 0.003-0.1 keep 1 sample and lower the RMS 1.3-11 times; 0.3
+    and above leave none).
     """
     if controller == "computed_torque":
         return {"controller.kp": trial.suggest_float("controller.kp", 10.0, 1e5, log=True),
@@ -107,6 +108,9 @@ def evaluate_trial(task: dict) -> dict:
         flat = dict(task["flat"])
         for key, value in {**task["params"], **extra}.items():
             apply_override(flat, key, value)
+        if "plant.delay" in extra and "controller.delay" not in task["flat"]:
+            # a sampled delay is unmodelled: the controller keeps the delay it models
+            flat["controller.delay"] = task["controller_delay"]
         flat["controller.type"] = kind
         flat["controller.stability_check"] = "off"
         return validate(flat, source)
@@ -227,7 +231,8 @@ def tune(spec: str, overrides: Sequence[str] = (), controller: str = "npgmv",
     if not (math.isfinite(min_inertia_margin) and min_inertia_margin >= 1.0):
         raise ConfigError("--min-inertia-margin", f"must be >= 1, got {min_inertia_margin!r}")
     flat, source = load_flat(spec, overrides)
-    Setup.from_config(validate(flat, source))  # a bad scenario is refused before any trial
+    base_config = validate(flat, source)
+    Setup.from_config(base_config)  # a bad scenario is refused before any trial
     samples = robust_samples(robust, seed)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(16, max(4, trials // 5)))
@@ -252,6 +257,7 @@ def tune(spec: str, overrides: Sequence[str] = (), controller: str = "npgmv",
             tasks = [{"number": t.number, "params": suggest(t, controller), "flat": flat,
                       "source": str(source), "controller": controller, "objective": objective,
                       "robust": samples, "min_delay_margin": min_delay_margin,
+                      "controller_delay": base_config.get("controller.delay"),
                       "min_inertia_margin": min_inertia_margin} for t in asked]
             for trial, result in zip(asked, dispatcher.map(tasks)):
                 study.tell(trial, result["value"])

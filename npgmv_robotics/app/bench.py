@@ -57,12 +57,16 @@ BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 
 
-# NPGMV tuned for tracking by the paper's procedure: from the PD-based weighting, lower rho,
-# choose N; the weighting's proportional gain is raised too (its zero K_D/(K_P Ts + K_D) sets how
-# fast residual errors die out once rho is small), and the input-disturbance model is on. The
-# same settings ship as the scenarios paper-two-link-tuned and panda-tuned.
-TUNED_OVERRIDES: tuple[str, ...] = ("controller.kp=50000.0", "controller.rho=0.001",
-                                    "estimator.disturbance_std=10.0")
+# NPGMV tuned for tracking with a delay margin of 2 samples by `npgmv-robotics tune paper-two-link
+# --min-delay-margin 2` (docs/tuning.md): the paper's procedure (a low rho, a stiff PD weighting)
+# with a slow Kalman filter, which buys the margin. The same settings ship as the scenarios
+# paper-two-link-tuned and panda-tuned (on the Panda and UR5, fc_scaling = "inertia" makes them
+# act as accelerations and the design carries over); the bench sets the horizon itself.
+TUNED_OVERRIDES: tuple[str, ...] = ("controller.rho=0.000206", "controller.lam=0.23",
+                                    "controller.kp=181000.0", "controller.kd=465.0",
+                                    "controller.derivative_filter_s=0.0",
+                                    "estimator.accel_noise_std=0.284",
+                                    "estimator.disturbance_std=0.0")
 
 
 def _one_line(exc: BaseException) -> str:
