@@ -336,7 +336,7 @@ def write_scenario(result: dict, path: str, final_path: str | None = None) -> No
     """The best design as a runnable scenario: the scenario's keys with the tuned values, file
     paths made absolute where they would not resolve from the new file's folder, and a comment
     saying what the design achieved."""
-    from npgmv_robotics.app.config import PROJECT_ROOT, apply_override
+    from npgmv_robotics.app.config import DATA_DIR, PROJECT_ROOT, apply_override
 
     best = result["best"]
     flat = dict(result["flat"])
@@ -352,7 +352,7 @@ def write_scenario(result: dict, path: str, final_path: str | None = None) -> No
         if key in flat:
             raw = Path(flat[key])
             if not raw.is_absolute() and not (here / raw).is_file() \
-                    and not (PROJECT_ROOT / raw).is_file():
+                    and not (DATA_DIR / raw).is_file() and not (PROJECT_ROOT / raw).is_file():
                 flat[key] = str((source.parent / raw).resolve())
     m = best["margins"]
     header = [f"# tuned by `npgmv-robotics tune {result['scenario']}` "

@@ -8,6 +8,7 @@ Relative paths resolve against the scenario's folder, then the project's root fo
 
 from __future__ import annotations
 
+import importlib.resources
 import json
 import math
 import tomllib
@@ -20,6 +21,9 @@ from npgmv_robotics.errors import ConfigError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
+# the shipped urdf/ and trajectories/, as package data (importlib.resources): found from a wheel
+# installed anywhere as from the source tree (where npgmv_robotics/data links to them)
+DATA_DIR = Path(str(importlib.resources.files("npgmv_robotics") / "data"))
 CONTROLLER_TYPES = ("npgmv", "pd", "computed_torque")
 FC_SCALINGS = ("none", "inertia")
 PLANT_ENGINES = ("rk4", "mujoco")
@@ -260,10 +264,13 @@ class Config:
         return self.sections[""]["name"] or self.source.stem
 
     def resolve_path(self, key: str) -> Path:
-        """The file named by `key`, relative to the scenario's folder or the project root."""
+        """The file named by `key`: as given if absolute, else relative to the scenario's
+        folder, the package's shipped data (urdf/, trajectories/), the project root, or the
+        working directory."""
         raw = Path(self.get(key)).expanduser()
         for candidate in ([raw] if raw.is_absolute() else
-                          [self.source.parent / raw, PROJECT_ROOT / raw, Path.cwd() / raw]):
+                          [self.source.parent / raw, DATA_DIR / raw, PROJECT_ROOT / raw,
+                           Path.cwd() / raw]):
             if candidate.is_file():
                 return candidate
         raise ConfigError(key, f"file not found: {str(raw)!r}")
