@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -11,8 +12,9 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.app import report
 from npgmv_robotics.app.report import METRIC_KEYS, metrics, plot_compare, plot_run
+from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.loop.simulate import SimulationResult
 
 T, TS = 500, 0.002
@@ -149,3 +151,58 @@ def test_plot_compare(tmp_path):
     assert_png_not_blank(out)
     with pytest.raises(ConfigError):
         plot_compare([], tmp_path / "empty.png")
+
+
+def compare_runs(horizons=(0, 1, 5, 10, 20)):
+    """PD and NPGMV runs as `compare` labels them (its default horizons: 7 legend entries with
+    the reference); N = 0 lies exactly on PD, as it can in a real comparison."""
+    pd_run = make_result(offset=0.05, noise_seed=2, name="pd")[0]
+    runs = [("PD", pd_run), ("N = 0", dataclasses.replace(pd_run, controller="npgmv"))]
+    for k, n in enumerate(horizons[1:]):
+        runs.append((f"N = {n}", make_result(offset=0.04 / (k + 2), noise_seed=3 + k,
+                                             name="npgmv")[0]))
+    return runs
+
+
+@pytest.mark.parametrize("horizons", [(0, 1, 5, 10, 20), (0, 1, 2, 5, 10, 20, 50, 100, 200)])
+def test_plot_compare_draws_pd_apart_and_the_legend_on_one_row(horizons):
+    import matplotlib.pyplot as plt
+
+    runs = compare_runs(horizons)
+    fig = report._compare_figure(runs, "synthetic comparison")
+    try:
+        data_axes = [ax for ax in fig.axes if ax.get_lines()]
+        assert len(data_axes) == 3 * 2  # 3 rows, 2 joints
+        for ax in data_axes:
+            lines = {line.get_label(): line for line in ax.get_lines()}
+            pd_line, n0 = lines["PD"], lines["N = 0"]
+            # PD: grey, dashed (N = 0 is solid), thicker, and drawn over every NPGMV run
+            assert pd_line.get_linestyle() == "--" and n0.get_linestyle() == "-"
+            assert pd_line.get_color() == report.PD_COLOUR != n0.get_color()
+            assert pd_line.get_linewidth() > n0.get_linewidth()
+            npgmv = [line for label, line in lines.items() if label.startswith("N = ")]
+            assert all(pd_line.get_zorder() > line.get_zorder() for line in npgmv)
+            ref = lines.get("reference $q_d$")
+            if ref is not None:  # the reference: dashed black, thinner, other dashes
+                assert ref.get_color() == "k" and ref.get_linestyle() == "--"
+                assert ref.get_linewidth() < pd_line.get_linewidth()
+                assert ref._dash_pattern != pd_line._dash_pattern
+            # the two coincide: PD's gaps let N = 0 show through
+            assert np.array_equal(pd_line.get_ydata(), n0.get_ydata())
+        # one legend, every run and the reference in it, on one row inside the figure
+        assert len(fig.legends) == 1
+        legend = fig.legends[0]
+        names = [t.get_text() for t in legend.get_texts()]
+        assert names == [label for label, _ in runs] + ["reference $q_d$"]
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        boxes = [t.get_window_extent(renderer) for t in legend.get_texts()]
+        centres = [0.5 * (b.y0 + b.y1) for b in boxes]
+        assert max(centres) - min(centres) < 1.0, centres  # one row
+        assert all(b.x1 > a.x1 for a, b in itertools.pairwise(boxes))  # left to right
+        frame = legend.get_window_extent(renderer)
+        assert frame.x0 >= 0 and frame.x1 <= fig.bbox.width, (frame, fig.bbox)
+        # the legend lies below every panel (it hides no curve)
+        assert frame.y1 <= min(ax.get_window_extent(renderer).y0 for ax in data_axes) + 1.0
+    finally:
+        plt.close(fig)

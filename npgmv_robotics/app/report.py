@@ -51,6 +51,12 @@ SATURATED_FRACTION = 0.2
 STATUSES = ("ok", "saturated", "diverged", "stopped")
 
 PD_COLOUR = "0.45"  # grey; the reference is dashed black
+#: How PD runs are drawn in plot_compare: grey, long dashes, on top of the NPGMV runs (N = 0 often
+#: lies under it), so that both show. The reference, dashed black and thinner, goes on top of all.
+PD_STYLE = {"color": PD_COLOUR, "ls": (0, (6, 3)), "lw": 2.0, "zorder": 3}
+RUN_STYLE = {"ls": "-", "lw": 1.3, "zorder": 2}
+REFERENCE_STYLE = {"color": "k", "ls": "--", "lw": 1.1, "zorder": 4}
+LEGEND_FONT_SIZES = (9.0, 8.5, 8.0, 7.5, 7.0, 6.5, 6.0)  # tried in turn to fit the legend's row
 DPI = 120
 
 
@@ -196,12 +202,16 @@ def plot_run(result: SimulationResult, path: str | Path, title: str = "") -> Pat
     return path
 
 
+def _is_pd(label: str) -> bool:
+    return label.strip().upper().startswith("PD")
+
+
 def _run_colours(labels: Sequence[str]) -> list:
     """Grey for PD-like labels; the other runs take tab10 colours (grey, index 7, skipped)."""
     palette = [c for i, c in enumerate(plt.get_cmap("tab10").colors) if i != 7]
     colours, k = [], 0
     for label in labels:
-        if label.strip().upper().startswith("PD"):
+        if _is_pd(label):
             colours.append(PD_COLOUR)
         else:
             colours.append(palette[k % len(palette)])
@@ -209,17 +219,27 @@ def _run_colours(labels: Sequence[str]) -> list:
     return colours
 
 
-def plot_compare(results: list[tuple[str, SimulationResult]], path: str | Path,
-                 title: str = "") -> Path:
-    """Several labelled runs ("PD", "N = 10", ...) of the same reference in one PNG (dpi 120), one
-    column per joint: row 1 the joint angles with the reference drawn once, dashed black (the
-    paper's Fig. 6); row 2 the applied torques (Fig. 7); row 3 the tracking error q_ref - q, which
-    tells apart runs whose angle curves overlap; its axis turns symlog when one run's peak error is
-    more than 10x another's. PD-labelled runs are grey; one legend below the grid. Returns the
-    path written."""
+def _one_row_legend(fig, handles, names):
+    """One legend for the whole figure, below the grid, every entry on one row: the largest font
+    of LEGEND_FONT_SIZES at which the row fits the figure's width, else the smallest one with the
+    figure widened to fit."""
+    renderer = fig.canvas.get_renderer()
+    options = {"loc": "outside lower center", "ncol": len(names), "frameon": False,
+               "handlelength": 3.0, "columnspacing": 1.5}
+    for size in LEGEND_FONT_SIZES:
+        legend = fig.legend(handles, names, fontsize=size, **options)
+        width = legend.get_window_extent(renderer).width
+        if width <= 0.97 * fig.bbox.width:
+            return legend
+        legend.remove()
+    fig.set_figwidth(fig.get_figwidth() * width / (0.95 * fig.bbox.width))
+    return fig.legend(handles, names, fontsize=LEGEND_FONT_SIZES[-1], **options)
+
+
+def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = ""):
+    """The figure of :func:`plot_compare` (left open: the caller saves and closes it)."""
     if not results:
         raise ConfigError("results", "nothing to compare (empty list)")
-    path = Path(path)
     labels = [label for label, _ in results]
     first = results[0][1]
     nq = np.asarray(first.q).shape[1]
@@ -236,11 +256,11 @@ def plot_compare(results: list[tuple[str, SimulationResult]], path: str | Path,
         ax_q, ax_tau, ax_e = axes[:, j]
         for (label, res), err, colour in zip(results, errors, colours):
             t = np.asarray(res.t, float)
-            lw = 1.8 if colour == PD_COLOUR else 1.3
-            ax_q.plot(t, res.q[:, j], color=colour, lw=lw, label=label)
-            ax_tau.plot(t, res.tau[:, j], color=colour, lw=lw, label=label)
-            ax_e.plot(t, err[:, j], color=colour, lw=lw, label=label)
-        ax_q.plot(t0, first.q_ref[:, j], color="k", ls="--", lw=1.1, label="reference $q_d$")
+            style = PD_STYLE if _is_pd(label) else {**RUN_STYLE, "color": colour}
+            ax_q.plot(t, res.q[:, j], label=label, **style)
+            ax_tau.plot(t, res.tau[:, j], label=label, **style)
+            ax_e.plot(t, err[:, j], label=label, **style)
+        ax_q.plot(t0, first.q_ref[:, j], label="reference $q_d$", **REFERENCE_STYLE)
         ax_e.axhline(0.0, color="k", lw=0.6)
         ax_q.set_title(f"joint {j + 1}: angle $q_{{{j + 1}}}$ (Fig. 6)")
         ax_tau.set_title(f"joint {j + 1}: torque $\\tau_{{{j + 1}}}$ (Fig. 7)")
@@ -263,9 +283,24 @@ def plot_compare(results: list[tuple[str, SimulationResult]], path: str | Path,
     # One legend for the whole figure, below the grid (the suptitle takes the top), so that it
     # hides no curve; the colours are the same in every panel.
     handles, names = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="outside lower center", ncol=min(len(names), 6), fontsize=9,
-               frameon=False)
+    _one_row_legend(fig, handles, names)
     fig.suptitle(title or "Position control for varying N: angles, torques, tracking error")
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    return fig
+
+
+def plot_compare(results: list[tuple[str, SimulationResult]], path: str | Path,
+                 title: str = "") -> Path:
+    """Several labelled runs ("PD", "N = 10", ...) of the same reference in one PNG (dpi 120), one
+    column per joint: row 1 the joint angles with the reference drawn once, dashed black, on top
+    (the paper's Fig. 6); row 2 the applied torques (Fig. 7); row 3 the tracking error q_ref - q,
+    which tells apart runs whose angle curves overlap; its axis turns symlog when one run's peak
+    error is more than 10x another's. PD-labelled runs are grey, long-dashed and drawn over the
+    NPGMV runs (``PD_STYLE``: N = 0 often coincides with PD, and both stay visible); one legend
+    below the grid, on one row. Returns the path written."""
+    fig = _compare_figure(results, title)
+    path = Path(path)
+    try:
+        fig.savefig(path, dpi=DPI)
+    finally:
+        plt.close(fig)
     return path

@@ -2,11 +2,17 @@
 
 Both draw the same scene through Pinocchio's ``MeshcatVisualizer``:
 
-- the arm, moving as the simulated plant moved (``result.q``);
-- the reference ``result.q_ref`` as a translucent ghost arm (a second visualizer on a copy of the
-  same geometry, under another meshcat path, in one colour of opacity ``GHOST_RGBA[3]``);
+- the arm, moving as the simulated plant moved (``result.q``), in its meshes' own materials (steel
+  grey, ``FALLBACK_RGBA``, when drawn from collision meshes, which carry none);
+- the reference ``result.q_ref`` as a ghost arm in one colour of its own, ``GHOST_RGBA``
+  (translucent green, like the reference path), on every part whatever the meshes' materials; it
+  is pushed back in depth, so that where the arm follows the reference exactly the arm is drawn
+  (no z-fighting speckles) and the green shows wherever the reference leads or leaves the arm;
 - the end-effector paths as lines: the one flown (``PATH_COLOUR``) and the reference's
-  (``REF_PATH_COLOUR``), for the frame :func:`end_effector_frame` picks.
+  (``REF_PATH_COLOUR``), for the frame :func:`end_effector_frame` picks;
+- a camera that frames the whole run from above and in front (:func:`camera_placement`: the
+  bounding box of every mesh and joint of arm and ghost over the run gives the target and the
+  distance).
 
 Scene paths: ``/meshcat/robot`` (arm), ``/meshcat/reference`` (ghost) and
 ``/meshcat/paths/{actual,reference}``.
@@ -14,18 +20,23 @@ Scene paths: ``/meshcat/robot`` (arm), ``/meshcat/reference`` (ghost) and
 :func:`play_meshcat` streams the motion to a live viewer from a background thread and returns the
 URL at once; :func:`write_html` writes a page that needs no server and no network (meshcat's
 ``static_html()`` with an ``Animation``, played once in the page and scrubbable from its
-"Animations" panel); :func:`pose_html` writes a still of one sample.
+"Animations" panel); :func:`pose_html` writes a still of one sample. In a page each mesh is
+inlined once: the ghost's meshes are sent as empty placeholders and take the arm's three.js
+geometry in the page (the live viewer gets both copies).
 
 meshcat 0.3.2 specifics handled here (see DESIGN.md):
 
 - there is no ``set_cam_pos`` and no camera target: the camera node's ``position`` property is set
   (``/Cameras/default/rotated/<object>``, y-up coordinates), and because the camera always looks
   at the world origin, the scene (``/meshcat``, ``/Grid``, ``/Axes``) is translated so that the
-  motion's centre sits at the origin;
+  target sits at the origin;
 - the static page replays its drawing commands through independent ``fetch()`` promises, and its
   scene tree is walked root first, so the animation (stored at the root) can be applied before the
   meshes it animates exist: :func:`write_html` rewrites the page so that the commands run in
   order, the animation last;
+- ``static_html()`` serialises every ``set_object`` on its own, each parsed by its own three.js
+  ObjectLoader (a geometry UUID shared between two commands is not deduplicated): the page's
+  runner gives each ghost mesh the arm mesh's geometry object once the commands have run;
 - ``Visualizer.close()`` fails (``ViewerWindow`` has no ``close``): the server subprocess is
   killed here instead;
 - some Collada (.dae) visual meshes draw only in part (the UR5 shoulder, upper arm and wrists):
@@ -49,6 +60,7 @@ import threading
 import time
 import warnings
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +71,7 @@ from npgmv_robotics.loop.simulate import SimulationResult
 __all__ = [
     "COLLISION_FALLBACK",
     "GHOST_RGBA",
+    "camera_placement",
     "close_meshcat",
     "dae_draws_in_part",
     "end_effector_frame",
@@ -69,10 +82,10 @@ __all__ = [
     "write_html",
 ]
 
-#: Colour (RGBA) of the reference ghost arm.
-GHOST_RGBA = (0.30, 0.65, 1.0, 0.3)
+#: Colour (RGBA) of the reference ghost arm: translucent green, on every part.
+GHOST_RGBA = (0.10, 0.80, 0.25, 0.45)
 #: Colour of the arm when it is drawn from its collision meshes (they carry no material).
-FALLBACK_RGBA = (0.72, 0.74, 0.78, 1.0)
+FALLBACK_RGBA = (0.50, 0.53, 0.58, 1.0)
 #: End-effector path actually flown, and the reference's.
 PATH_COLOUR = 0xD62728
 REF_PATH_COLOUR = 0x2CA02C
@@ -110,6 +123,12 @@ _EE_SUBSTRINGS = ("tcp", "end_effector", "eef", "gripper_frame", "ee_link", "too
 
 _DEFAULT_FOV_DEG = 75.0  # meshcat's default PerspectiveCamera (vertical field of view)
 _ASPECT = 4 / 3  # width / height assumed when framing the camera
+#: The camera (see :func:`camera_placement`): degrees above the horizontal it looks down from
+#: (for a flat motion, and otherwise), and degrees it is turned clockwise (seen from above) from
+#: the arm's front, for a three-quarter view.
+CAMERA_FLAT_ELEVATION_DEG = 55.0
+CAMERA_ELEVATION_DEG = 30.0
+CAMERA_SIDE_DEG = 60.0
 
 
 # ---------------------------------------------------------------------------------- choices
@@ -129,6 +148,52 @@ def end_effector_frame(model: pin.Model) -> int:
             return hits[-1]
     bodies = [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY]
     return bodies[-1] if bodies else len(model.frames) - 1
+
+
+def camera_placement(points, pad: float = 0.02, aspect: float = _ASPECT,
+                     fov_deg: float = _DEFAULT_FOV_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """Where the camera looks from, to see every one of `points` (world frame, the arm's base at
+    the origin; each grown by `pad` metres): returns (target, position), both in the world frame.
+
+    - The target is the centre of the points' bounding box.
+    - The camera looks from the front, the side the motion lies on as seen from the base (the
+      base's +x when the motion is centred over the base), turned ``CAMERA_SIDE_DEG`` clockwise
+      (seen from above) for a three-quarter view.
+    - It looks down from ``CAMERA_ELEVATION_DEG`` above the horizontal
+      (``CAMERA_FLAT_ELEVATION_DEG`` when the motion is flat: its height under 0.3 of its width),
+      raised by 5-degree steps until the camera is above the box's top (up to 85 degrees).
+    - Its distance is the least at which every point fits the vertical field of view `fov_deg`
+      (meshcat's default camera) and the horizontal one of a window of `aspect` (width / height),
+      with 15 % to spare.
+    """
+    points = np.asarray(points, float).reshape(-1, 3)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    target = 0.5 * (lo + hi)
+    extent = hi - lo
+    width = max(float(extent[0]), float(extent[1]))
+    reach = target[:2]
+    heading = (math.atan2(reach[1], reach[0]) if math.hypot(*reach) > 0.1 * width else 0.0)
+    azimuth = heading - math.radians(CAMERA_SIDE_DEG)
+    flat = extent[2] < 0.3 * width
+    tan_v = math.tan(math.radians(fov_deg / 2)) * 0.85
+    tan_h = tan_v * aspect
+    rel = points - target
+    start = CAMERA_FLAT_ELEVATION_DEG if flat else CAMERA_ELEVATION_DEG
+    for elevation_deg in np.arange(start, 85.0 + 1e-9, 5.0):
+        elevation = math.radians(elevation_deg)
+        back = np.array([math.cos(elevation) * math.cos(azimuth),
+                         math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+        right = np.cross([0.0, 0.0, 1.0], back)
+        right /= np.linalg.norm(right)
+        up = np.cross(back, right)
+        # A point at depth (d - rel.back) is in view when its lateral offsets fit the half-angles.
+        need = np.concatenate([rel @ back + (np.abs(rel @ right) + pad) / tan_h,
+                               rel @ back + (np.abs(rel @ up) + pad) / tan_v])
+        distance = max(float(need.max()), 0.3)
+        position = target + distance * back
+        if position[2] >= hi[2] + pad:
+            break
+    return target, position
 
 
 _PRIMITIVES = ("triangles", "polylist", "polygons", "tristrips", "trifans")
@@ -218,34 +283,86 @@ def _stl_geometry(path: str):
     return mg.StlMeshGeometry.from_stream(io.BytesIO(data))
 
 
+def _shared_geometry():
+    """Placeholder for a ghost mesh whose geometry is the arm's (see :func:`_ordered_html`): an
+    empty three.js BufferGeometry, a few bytes in the page instead of a second copy of the mesh."""
+    import meshcat.geometry as mg
+
+    class SharedGeometry(mg.Geometry):
+        def lower(self, object_data):
+            return {"uuid": self.uuid, "type": "BufferGeometry", "data": {"attributes": {}}}
+
+    return SharedGeometry()
+
+
+def _ghost_material():
+    """The ghost's material: ``GHOST_RGBA`` (translucent green), whatever the meshes' own
+    materials, pushed back in depth (polygon offset) so that where the ghost and the arm coincide
+    the arm is drawn, without z-fighting speckles; the ghost shows where the reference leaves the
+    arm."""
+    import meshcat.geometry as mg
+
+    r, g, b, a = GHOST_RGBA
+    return mg.MeshPhongMaterial(
+        color=int(r * 255) * 65536 + int(g * 255) * 256 + int(b * 255), opacity=float(a),
+        transparent=True, polygonOffset=True, polygonOffsetFactor=1.0, polygonOffsetUnits=4.0)
+
+
 def _pin_meshcat():
     """Two MeshcatVisualizer subclasses: `Arm` (Pinocchio's loaders, STL normals repaired) and
-    `OneColour` (for the ghost)."""
+    `Ghost` (one material for every part)."""
     from pinocchio.visualize import MeshcatVisualizer
 
     class Arm(MeshcatVisualizer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            #: Names of the geometry objects whose mesh file was loaded (the ghost shares them).
+            self.loaded_meshes: set[str] = set()
+
         def loadMeshFromFile(self, geometry_object):
             if Path(geometry_object.meshPath).suffix.lower() == ".stl":
-                return _stl_geometry(geometry_object.meshPath)
-            return super().loadMeshFromFile(geometry_object)
+                obj = _stl_geometry(geometry_object.meshPath)
+            else:
+                obj = super().loadMeshFromFile(geometry_object)
+            if obj is not None:
+                self.loaded_meshes.add(geometry_object.name)
+            return obj
 
-    class OneColour(Arm):
-        """Loads mesh files as bare geometry, so that the colour (and opacity) given to
-        ``loadViewerModel`` applies to every mesh; Pinocchio's own Collada loader keeps the file's
-        materials and ignores it."""
+    class Ghost(Arm):
+        """Every part drawn with :func:`_ghost_material`: mesh files load as bare geometry
+        (Pinocchio's own Collada loader keeps the file's materials) and every geometry is sent as
+        a mesh of that material. With `share` (a set of geometry names), those meshes are sent as
+        :func:`_shared_geometry` placeholders, to take the arm's geometry in the page."""
+
+        def __init__(self, *args, share=frozenset(), **kwargs):
+            super().__init__(*args, **kwargs)
+            self.share = set(share)
+            self.material = _ghost_material()
+
+        def _dressed(self, geometry):
+            import meshcat.geometry as mg
+
+            return None if geometry is None else mg.Mesh(geometry, self.material)
+
+        def loadPrimitive(self, geometry_object):
+            return self._dressed(super().loadPrimitive(geometry_object))
 
         def loadMeshFromFile(self, geometry_object):
             import meshcat.geometry as mg
 
+            if geometry_object.name in self.share:
+                return self._dressed(_shared_geometry())
             path = geometry_object.meshPath
             suffix = Path(path).suffix.lower()
             if suffix == ".dae":
-                return mg.DaeMeshGeometry.from_file(path)
-            if suffix == ".obj":
-                return mg.ObjMeshGeometry.from_file(path)
-            return super().loadMeshFromFile(geometry_object)
+                obj = mg.DaeMeshGeometry.from_file(path)
+            elif suffix == ".obj":
+                obj = mg.ObjMeshGeometry.from_file(path)
+            else:
+                obj = super().loadMeshFromFile(geometry_object)
+            return self._dressed(obj)
 
-    return Arm, OneColour
+    return Arm, Ghost
 
 
 def _configurations(robot, rows, name: str) -> np.ndarray:
@@ -270,13 +387,18 @@ def _configurations(robot, rows, name: str) -> np.ndarray:
 
 
 class _Scene:
-    """The arm, its ghost, the end-effector paths and the camera, loaded into one meshcat viewer."""
+    """The arm, its ghost, the end-effector paths and the camera, loaded into one meshcat viewer.
+
+    `ghost` False leaves the ghost out (the arm alone). With `share_geometry` (the static page)
+    the ghost's mesh files are sent as placeholders, and ``shared`` lists the (ghost node, arm
+    node) paths whose geometry the page is to share."""
 
     def __init__(self, viewer, robot, result: SimulationResult, use_collision: bool | None,
-                 ee_frame: int | str | None = None) -> None:
+                 ee_frame: int | str | None = None, *, ghost: bool = True,
+                 share_geometry: bool = False) -> None:
         import meshcat.geometry as mg
 
-        Arm, OneColour = _pin_meshcat()
+        Arm, Ghost = _pin_meshcat()
         model = robot.model
         q = _configurations(robot, result.q, "result.q")
         q_ref = _configurations(robot, result.q_ref, "result.q_ref")
@@ -290,6 +412,7 @@ class _Scene:
         self.viewer = viewer
         self.t = np.asarray(result.t, float)
         self.q, self.q_ref = q, q_ref
+        self.shared: list[tuple[str, str]] = []
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # unsupported geometry: skipped with a warning each
@@ -297,9 +420,19 @@ class _Scene:
             self.arm.initViewer(viewer=viewer)
             self.arm.loadViewerModel(
                 rootNodeName="robot", visual_color=list(FALLBACK_RGBA) if self.collision else None)
-            self.ghost = OneColour(model, None, geometry.copy())
-            self.ghost.initViewer(viewer=viewer)
-            self.ghost.loadViewerModel(rootNodeName="reference", visual_color=list(GHOST_RGBA))
+            self.ghost = None
+            if ghost:
+                share = self.arm.loaded_meshes if share_geometry else ()
+                self.ghost = Ghost(model, None, geometry.copy(), share=share)
+                self.ghost.initViewer(viewer=viewer)
+                self.ghost.loadViewerModel(rootNodeName="reference",
+                                           visual_color=list(GHOST_RGBA))
+                visual = pin.GeometryType.VISUAL
+                for g in geometry.geometryObjects:
+                    if g.name in share:
+                        self.shared.append(
+                            (viewer[self.ghost.getViewerNodeName(g, visual)].path.lower(),
+                             viewer[self.arm.getViewerNodeName(g, visual)].path.lower()))
 
         if isinstance(ee_frame, str):
             if not model.existFrame(ee_frame):
@@ -351,38 +484,18 @@ class _Scene:
             pts.append(np.array([M.translation for M in vis.data.oMi]))
         return np.vstack(pts)
 
-    def _frame_camera(self, points: np.ndarray, pad: float = 0.02) -> None:
-        """Centre the motion at the origin (meshcat's camera looks there) and back the camera off
-        just far enough to see all of `points` (each grown by `pad`), looking from the front right
-        and above (from higher up for a flat motion); and set a light background."""
-        lo, hi = points.min(axis=0), points.max(axis=0)
-        centre = 0.5 * (lo + hi)
-        extent = hi - lo
-        self.offset = -centre
+    def _frame_camera(self, points: np.ndarray) -> None:
+        """Centre the motion at the origin (meshcat's camera looks there), place the camera as
+        :func:`camera_placement` says for `points`, and set a light background."""
+        target, position = camera_placement(points)
+        self.target, self.camera = target, position
+        self.offset = -target
         shift = np.eye(4)
         shift[:3, 3] = self.offset
         self.viewer.set_transform(shift)  # /meshcat: arm, ghost, paths
         self.viewer["/Axes"].set_transform(shift)  # (their objects sit at "<object>" below)
         self.viewer["/Grid"].set_transform(shift)
-
-        flat = extent[2] < 0.3 * max(extent[0], extent[1])
-        elevation = math.radians(55.0 if flat else 20.0)
-        azimuth = math.radians(-60.0)
-        back = np.array([math.cos(elevation) * math.cos(azimuth),
-                         math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
-        right = np.cross([0.0, 0.0, 1.0], back)
-        right /= np.linalg.norm(right)
-        up = np.cross(back, right)
-        rel = points - centre
-        tan_v = math.tan(math.radians(_DEFAULT_FOV_DEG / 2)) * 0.85
-        tan_h = tan_v * _ASPECT
-        # A point at depth (d - rel.back) is in view when its lateral offsets fit the half-angles.
-        need = np.concatenate([
-            rel @ back + (np.abs(rel @ right) + pad) / tan_h,
-            rel @ back + (np.abs(rel @ up) + pad) / tan_v,
-        ])
-        distance = max(float(need.max()), 0.3)
-        x, y, z = distance * back
+        x, y, z = position - target
         # The camera node is y-up: world (x, y, z) is (x, z, -y) there.
         self.viewer["/Cameras/default/rotated/<object>"].set_property("position", [x, z, -y])
         self.viewer["/Background"].set_property("top_color", list(BACKGROUND_TOP))
@@ -391,7 +504,8 @@ class _Scene:
     # -- poses
     def display(self, i: int) -> None:
         self.arm.display(self.q[i])
-        self.ghost.display(self.q_ref[i])
+        if self.ghost is not None:
+            self.ghost.display(self.q_ref[i])
 
     def frame_indices(self, fps: float) -> np.ndarray:
         """Sample indices at `fps` over result.t (the last sample at or before each frame time)."""
@@ -410,6 +524,8 @@ class _Scene:
         for k, i in enumerate(self.frame_indices(fps)):
             frame = anim.at_frame(self.viewer, k)
             for vis, qi in ((self.arm, self.q[i]), (self.ghost, self.q_ref[i])):
+                if vis is None:
+                    continue
                 pin.forwardKinematics(vis.model, vis.data, qi)
                 pin.updateGeometryPlacements(vis.model, vis.data, vis.visual_model, vis.visual_data)
                 for g, M in zip(vis.visual_model.geometryObjects, vis.visual_data.oMg):
@@ -592,17 +708,40 @@ _ORDERED_RUNNER = """
         for (var i = 0; i < s.length; i++) out[i] = s.charCodeAt(i);
         return out;
     }
-    for (var i = 0; i < npgmv_commands.length; i++) {
+    function lookup(path) {  // the scene node at `path`, or null (find() would create it)
+        var node = viewer.scene_tree, parts = path.split("/");
+        for (var k = 0; k < parts.length && node; k++) {
+            if (parts[k].length > 0) node = node.children[parts[k]];
+        }
+        return node || null;
+    }
+    var i;
+    for (i = 0; i < npgmv_commands.length; i++) {
         viewer.handle_command_bytearray(bytes(npgmv_commands[i]));
     }
+    for (i = 0; i < npgmv_shared.length; i++) {  // [ghost node, arm node]: one geometry for both
+        var ghost = lookup(npgmv_shared[i][0] + "/<object>");
+        var arm = lookup(npgmv_shared[i][1] + "/<object>");
+        if (ghost && arm && arm.object.geometry && ghost.object.isMesh) {
+            ghost.object.geometry = arm.object.geometry;
+        }
+    }
+    for (i = 0; i < npgmv_animations.length; i++) {
+        viewer.handle_command_bytearray(bytes(npgmv_animations[i]));
+    }
+    viewer.set_dirty();
 })();
 """
 
 
-def _ordered_html(html: str) -> str:
+def _ordered_html(html: str, shared: Sequence[tuple[str, str]] = ()) -> str:
     """meshcat's static page with its drawing commands replayed synchronously, in order, and the
     animation commands last (meshcat's own page starts one fetch() per command and lets them
-    finish in any order, after the tree walk put the animation first)."""
+    finish in any order, after the tree walk put the animation first). In between, each ghost
+    mesh of `shared` (ghost node path, arm node path) takes the arm mesh's three.js geometry, so
+    that a mesh is inlined once."""
+    import json
+
     import umsgpack
 
     blobs = _FETCH.findall(html)
@@ -615,19 +754,24 @@ def _ordered_html(html: str) -> str:
         except Exception:
             return False
 
-    ordered = [b for b in blobs if not is_animation(b)] + [b for b in blobs if is_animation(b)]
-    listing = "var npgmv_commands = [\n" + ",\n".join(f'"{b}"' for b in ordered) + "\n];\n"
+    animation = [is_animation(b) for b in blobs]
+    listing = "".join(
+        f"var {name} = [\n" + ",\n".join(f'"{b}"' for b, a in zip(blobs, animation) if a == last)
+        + "\n];\n" for name, last in (("npgmv_commands", False), ("npgmv_animations", True)))
+    listing += f"var npgmv_shared = {json.dumps([list(pair) for pair in shared])};\n"
     first = _FETCH.search(html)
     rest = _FETCH.sub("", html[first.end():])
     return html[:first.start()] + listing + _ORDERED_RUNNER + rest
 
 
 def _static_page(robot, result: SimulationResult, fps: float, use_collision: bool | None,
-                 ee_frame, animate: bool, pose_index: int | None = None) -> str:
+                 ee_frame, animate: bool, pose_index: int | None = None,
+                 ghost: bool = True) -> str:
     _require_meshes(robot)  # before a meshcat-server is started
     viewer = _new_visualizer()
     try:
-        scene = _Scene(viewer, robot, result, use_collision, ee_frame)
+        scene = _Scene(viewer, robot, result, use_collision, ee_frame, ghost=ghost,
+                       share_geometry=True)
         if animate:
             _set_animation_last(viewer, scene.animation(fps), play=True)
         elif pose_index is not None:
@@ -635,33 +779,37 @@ def _static_page(robot, result: SimulationResult, fps: float, use_collision: boo
         html = viewer.static_html()
     finally:
         _shutdown(viewer)
-    return _ordered_html(html)
+    return _ordered_html(html, scene.shared)
 
 
 def write_html(robot, result: SimulationResult, path, fps: float = 30, *,
-               use_collision: bool | None = None, ee_frame: int | str | None = None) -> Path:
+               use_collision: bool | None = None, ee_frame: int | str | None = None,
+               ghost: bool = True) -> Path:
     """Write a self-contained HTML animation of the run to `path` and return it as a Path.
 
-    The page (meshcat's ``static_html()``; the meshes are inlined, twice, so 1 MB for the paper's
-    arm and 3-60 MB for example-robot-data arms) needs no server and no network. It shows the arm,
-    the translucent reference arm and both end-effector paths; the motion, downsampled to `fps`
-    frames per second of ``result.t``, plays once when the page opens and can be replayed or
-    scrubbed from the viewer's "Animations" panel. Raises ConfigError (one line, ``robot.urdf:
-    mesh not found: ...; set robot.package_dirs``) when the URDF's meshes cannot be found.
+    The page (meshcat's ``static_html()``; each mesh inlined once, the ghost drawing the arm's
+    geometry, so about 1 MB for the paper's arm and 2-30 MB for example-robot-data arms) needs no
+    server and no network. It shows the arm, the translucent green reference arm (`ghost` False
+    leaves it out) and both end-effector paths; the motion, downsampled to `fps` frames per second
+    of ``result.t``, plays once when the page opens and can be replayed or scrubbed from the
+    viewer's "Animations" panel. Raises ConfigError (one line, ``robot.urdf: mesh not found: ...;
+    set robot.package_dirs``) when the URDF's meshes cannot be found.
     """
-    html = _static_page(robot, result, fps, use_collision, ee_frame, animate=True)
+    html = _static_page(robot, result, fps, use_collision, ee_frame, animate=True, ghost=ghost)
     out = Path(path)
     out.write_text(html, encoding="utf-8")
     return out
 
 
 def pose_html(robot, result: SimulationResult, path, index: int = -1, *,
-              use_collision: bool | None = None, ee_frame: int | str | None = None) -> Path:
-    """Write a static HTML snapshot (no animation) of the scene with the arm and ghost at sample
-    `index` of the run."""
+              use_collision: bool | None = None, ee_frame: int | str | None = None,
+              ghost: bool = True) -> Path:
+    """Write a static HTML snapshot (no animation) of the scene with the arm and ghost (unless
+    `ghost` is False) at sample `index` of the run."""
     n = len(result.t)
     index = index % n
-    html = _static_page(robot, result, 30, use_collision, ee_frame, animate=False, pose_index=index)
+    html = _static_page(robot, result, 30, use_collision, ee_frame, animate=False,
+                        pose_index=index, ghost=ghost)
     out = Path(path)
     out.write_text(html, encoding="utf-8")
     return out
