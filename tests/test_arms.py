@@ -15,9 +15,9 @@ import pytest
 
 from npgmv_robotics.app.cli import main
 from npgmv_robotics.app.config import load_config
-from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.arm.robot import Robot
 from npgmv_robotics.app.scenario import Setup
+from npgmv_robotics.arm.robot import Robot
+from npgmv_robotics.errors import ConfigError
 
 ROBOT_ROOT = load_config("paper-two-link").resolve_path("robot.urdf").parent
 
@@ -85,22 +85,25 @@ def test_bravo7_cannot_hold_itself_in_air():
 def test_continuous_joints_cross_pi_without_a_jump():
     """kinova's joint 4 starts at ~pi and the reference moves it past pi: the joint coordinates
     stay continuous and map to the same configurations as the angles."""
-    setup = Setup.from_config(load_config("arm", ["robot.model=kinova",
-                                                   "trajectory.settle_s=0.0"]))
+    setup = Setup.from_config(load_config("arm", ["robot.model=kinova", "trajectory.settle_s=0.0"]))
     robot = setup.robot
     assert robot.nq == 9 and robot.nv == 6
     assert setup.reference.q[:, 3].max() > np.pi  # the reference goes past pi
     result = setup.run()
     assert np.abs(np.diff(result.q, axis=0)).max() < 0.01  # no 2 pi wrap
     q = robot.configuration(result.q[-1])
-    np.testing.assert_allclose(q[4:6], [np.cos(result.q[-1, 3]), np.sin(result.q[-1, 3])],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        q[4:6], [np.cos(result.q[-1, 3]), np.sin(result.q[-1, 3])], atol=1e-12
+    )
     assert rms(result).max() < 0.01
 
 
 def test_gravity_arm_holds_a_pose_and_pd_does_not():
-    setup = Setup.from_config(load_config("arm", ["robot.model=panda", "trajectory.amplitude=0.01",
-                                                   "trajectory.settle_s=1.0"]))
+    setup = Setup.from_config(
+        load_config(
+            "arm", ["robot.model=panda", "trajectory.amplitude=0.01", "trajectory.settle_s=1.0"]
+        )
+    )
     npgmv, pd = setup.run(), setup.run("pd")
     assert np.abs(npgmv.q_ref[-1] - npgmv.q[-1]).max() < 1e-6
     assert np.abs(pd.q_ref[-1] - pd.q[-1]).max() > 1e-4  # PD needs an error to carry gravity
@@ -116,8 +119,10 @@ def test_cli_runs_any_model_with_defaults(model, capsys):
 def test_robots_lists_sizes_after_locking(capsys):
     assert main(["robots", "--json"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
-    assert rows["panda"]["nq"] == 7 and rows["panda"]["locked"] == ["panda_finger_joint1",
-                                                                     "panda_finger_joint2"]
+    assert rows["panda"]["nq"] == 7 and rows["panda"]["locked"] == [
+        "panda_finger_joint1",
+        "panda_finger_joint2",
+    ]
     assert rows["kinova"]["nq"] == 9 and rows["kinova"]["nv"] == 6
     assert rows["so101"]["nq"] == 5  # fixed base (no free flyer), gripper locked
     assert not rows["double_pendulum"]["limits_complete"]
@@ -127,8 +132,10 @@ def test_robots_lists_sizes_after_locking(capsys):
 
 def test_a_reference_leaving_the_position_limits_is_refused_naming_the_joint(tmp_path):
     traj = tmp_path / "far.toml"
-    traj.write_text("waypoints = [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 3.5, 0.0, 0.0, 0.0]]\n"
-                    "max_velocity = 1.0\nmax_acceleration = 5.0\nmax_jerk = 50.0\n")
+    traj.write_text(
+        "waypoints = [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 3.5, 0.0, 0.0, 0.0]]\n"
+        "max_velocity = 1.0\nmax_acceleration = 5.0\nmax_jerk = 50.0\n"
+    )
     with pytest.raises(ConfigError, match="elbow_joint"):
         Setup.from_config(load_config("arm", ["robot.model=ur5", f"trajectory.file={traj}"]))
 
@@ -140,7 +147,19 @@ def test_a_urdf_path_runs_with_the_arm_defaults(capsys):
 
 
 def test_an_arm_that_cannot_hold_itself_is_warned_about(capsys):
-    assert main(["run", "arm", "--set", "robot.model=bravo7_no_ee", "--set",
-                 "trajectory.settle_s=0.0", "--json"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "arm",
+                "--set",
+                "robot.model=bravo7_no_ee",
+                "--set",
+                "trajectory.settle_s=0.0",
+                "--json",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "warning: bravo7_no_ee cannot hold its reference pose" in err and "joint2" in err

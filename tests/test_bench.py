@@ -15,21 +15,35 @@ from npgmv_robotics.arm.robot import Robot
 @pytest.fixture(scope="module")
 def tiny():
     messages = []
-    report = bench.run_bench(robots=["two_link"], horizons=[2], steps=60, aba_calls=500,
-                             progress=messages.append)
+    report = bench.run_bench(
+        robots=["two_link"], horizons=[2], steps=60, aba_calls=500, progress=messages.append
+    )
     return report, messages
 
 
 def test_report_structure(tiny):
     report, messages = tiny
-    assert set(report) >= {"quick", "ts", "horizons", "machine", "versions", "robots", "nmpc",
-                           "rows", "wall_s"}
+    assert set(report) >= {
+        "quick",
+        "ts",
+        "horizons",
+        "machine",
+        "versions",
+        "robots",
+        "nmpc",
+        "rows",
+        "wall_s",
+    }
     assert report["horizons"] == [2] and report["ts"] == 0.002
     robot = report["robots"]["two_link"]
     assert robot["nv"] == 2 and robot["n_steps"] == 60 and robot["aba_us"] > 0
     kinds = [(r["controller"], r["horizon"], r["iterations"]) for r in report["rows"]]
-    assert kinds[:4] == [("pd", None, None), ("computed_torque", None, None), ("npgmv", 2, None),
-                         ("npgmv_tuned", 2, None)]
+    assert kinds[:4] == [
+        ("pd", None, None),
+        ("computed_torque", None, None),
+        ("npgmv", 2, None),
+        ("npgmv_tuned", 2, None),
+    ]
     if report["nmpc"]["included"]:
         assert kinds[4:] == [("nmpc", 2, 1), ("nmpc", 2, bench.NMPC_CONVERGED_ITERATIONS)]
         assert all(r["mean_iterations"] >= 1 for r in report["rows"][4:])
@@ -55,10 +69,12 @@ def test_plants_side_by_side(tiny):
             continue
         assert row["samples"] == 60 and row["substeps"] == 2
         assert 0 < row["sample_us_median"] <= row["sample_us_p99"]
-        assert row["sample_median_aba"] == pytest.approx(row["sample_us_median"] / aba_us,
-                                                         rel=1e-12)
+        assert row["sample_median_aba"] == pytest.approx(
+            row["sample_us_median"] / aba_us, rel=1e-12
+        )
         assert row["real_time_factor"] == pytest.approx(
-            report["ts"] / (row["sample_us_median"] * 1e-6), rel=1e-12)
+            report["ts"] / (row["sample_us_median"] * 1e-6), rel=1e-12
+        )
     assert any("rk4 plant:" in m for m in messages)
     table = bench.format_table(report)
     assert "plants: the cost of one simulated sample" in table and "mujoco" in table
@@ -70,8 +86,13 @@ def test_times_are_positive_and_ratios_to_aba(tiny):
     for row in report["rows"]:
         assert row["error"] is None, row
         assert row["n_steps"] == 60
-        for key in ("step_us_median", "step_us_p99", "step_median_aba", "step_p99_aba",
-                    "real_time_factor"):
+        for key in (
+            "step_us_median",
+            "step_us_p99",
+            "step_median_aba",
+            "step_p99_aba",
+            "real_time_factor",
+        ):
             assert math.isfinite(row[key]) and row[key] > 0, (row["label"], key)
         assert row["step_us_p99"] >= row["step_us_median"]
         assert row["step_median_aba"] == pytest.approx(row["step_us_median"] / aba_us, rel=1e-12)
@@ -93,8 +114,11 @@ def test_table(tiny):
 def test_table_says_why_nmpc_rows_were_skipped(tiny):
     report, _ = tiny
     report = json.loads(json.dumps(report))
-    report["nmpc"] = {"included": False, "skipped": {"two_link": "crocoddyl is not importable"},
-                      "converged_max_iterations": 50}
+    report["nmpc"] = {
+        "included": False,
+        "skipped": {"two_link": "crocoddyl is not importable"},
+        "converged_max_iterations": 50,
+    }
     report["rows"] = [r for r in report["rows"] if r["controller"] != "nmpc"]
     assert "NMPC rows skipped: crocoddyl is not importable" in bench.format_table(report)
 
@@ -103,8 +127,12 @@ def test_quick_settings():
     report = bench.run_bench(quick=True, robots=["two_link"], nmpc=False, aba_calls=200)
     assert report["quick"] and report["horizons"] == list(bench.QUICK_HORIZONS)
     assert report["robots"]["two_link"]["n_steps"] == bench.QUICK_STEPS
-    assert [r["horizon"] for r in report["rows"]] == [None, None, *bench.QUICK_HORIZONS,
-                                                      *bench.QUICK_HORIZONS]
+    assert [r["horizon"] for r in report["rows"]] == [
+        None,
+        None,
+        *bench.QUICK_HORIZONS,
+        *bench.QUICK_HORIZONS,
+    ]
     assert report["nmpc"]["skipped"] == {"two_link": "not requested"}
 
 
@@ -123,8 +151,9 @@ def test_panda_is_benched_with_its_fingers_locked():
 
 
 def test_time_aba():
-    robot = Robot.from_urdf(bench.__file__.rsplit("/npgmv_robotics/", 1)[0]
-                            + "/urdf/two_link_planar.urdf")
+    robot = Robot.from_urdf(
+        bench.__file__.rsplit("/npgmv_robotics/", 1)[0] + "/urdf/two_link_planar.urdf"
+    )
     t = bench.time_aba(robot, calls=300)
     assert 0 < t < 1e-3
     assert np.isfinite(t)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.app.config import load_config, parse_override, scenario_names
-from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.app.scenario import Setup, build_controller
+from npgmv_robotics.errors import ConfigError
 
 
 def test_shipped_scenario_has_the_papers_design():
@@ -31,23 +31,26 @@ def test_controller_delay_follows_the_plant_unless_given():
     assert cfg.get("controller.delay") == 1
 
 
-@pytest.mark.parametrize("override, key", [
-    ("controller.horizn=3", "controller.horizn"),
-    ("plant.colour=1", "plant.colour"),
-    ("controller.horizon=-1", "controller.horizon"),
-    ("controller.horizon=2.5", "controller.horizon"),
-    ("controller.ts=0", "controller.ts"),
-    ("controller.ts=-0.001", "controller.ts"),
-    ("controller.rho=nan", "controller.rho"),
-    ("controller.kp=inf", "controller.kp"),
-    ("controller.kd=[1.0, 'a']", r"controller.kd\[1\]"),
-    ("plant.delay=-2", "plant.delay"),
-    ("plant.tau_limit=0", "plant.tau_limit"),
-    ("controller.type=lqr", "controller.type"),
-    ("robot.urdf=/no/such/arm.urdf", "robot.urdf"),
-    ("trajectory.file=missing.toml", "trajectory.file"),
-    ("controller.kp=[1.0, 2.0, 3.0]", "controller.kp"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("controller.horizn=3", "controller.horizn"),
+        ("plant.colour=1", "plant.colour"),
+        ("controller.horizon=-1", "controller.horizon"),
+        ("controller.horizon=2.5", "controller.horizon"),
+        ("controller.ts=0", "controller.ts"),
+        ("controller.ts=-0.001", "controller.ts"),
+        ("controller.rho=nan", "controller.rho"),
+        ("controller.kp=inf", "controller.kp"),
+        ("controller.kd=[1.0, 'a']", r"controller.kd\[1\]"),
+        ("plant.delay=-2", "plant.delay"),
+        ("plant.tau_limit=0", "plant.tau_limit"),
+        ("controller.type=lqr", "controller.type"),
+        ("robot.urdf=/no/such/arm.urdf", "robot.urdf"),
+        ("trajectory.file=missing.toml", "trajectory.file"),
+        ("controller.kp=[1.0, 2.0, 3.0]", "controller.kp"),
+    ],
+)
 def test_each_bad_field_is_named(override, key):
     with pytest.raises(ConfigError, match=key):
         cfg = load_config("paper-two-link", [override])
@@ -78,9 +81,11 @@ def test_user_scenario_resolves_paths_next_to_it(tmp_path):
     (tmp_path / "arm.urdf").write_text((root / "urdf" / "two_link_planar.urdf").read_text())
     (tmp_path / "ref.toml").write_text(
         "waypoints = [[0.0, 0.0], [0.2, -0.1]]\nmax_velocity = 1.0\nmax_acceleration = 5.0\n"
-        "max_jerk = 50.0\n")
-    (tmp_path / "mine.toml").write_text('[robot]\nurdf = "arm.urdf"\n[trajectory]\n'
-                                        'file = "ref.toml"\n[controller]\nhorizon = 3\n')
+        "max_jerk = 50.0\n"
+    )
+    (tmp_path / "mine.toml").write_text(
+        '[robot]\nurdf = "arm.urdf"\n[trajectory]\nfile = "ref.toml"\n[controller]\nhorizon = 3\n'
+    )
     setup = Setup.from_config(load_config(str(tmp_path / "mine.toml")))
     assert setup.reference.q.shape[1] == 2
     np.testing.assert_allclose(setup.loop.tau_limit, 1e4)  # from the URDF's effort limits
@@ -88,20 +93,26 @@ def test_user_scenario_resolves_paths_next_to_it(tmp_path):
 
 def test_weighting_in_state_space_form_equals_the_pd_weighting_from_gains():
     ts, kp, kd = 0.002, 2000.0, 100.0
-    ss = ["weighting.A=[[0.0, 0.0], [0.0, 0.0]]", "weighting.B=[[1.0, 0.0], [0.0, 1.0]]",
-          f"weighting.C=[[{-kd / ts}, 0.0], [0.0, {-kd / ts}]]",
-          f"weighting.D=[[{kp + kd / ts}, 0.0], [0.0, {kp + kd / ts}]]"]
+    ss = [
+        "weighting.A=[[0.0, 0.0], [0.0, 0.0]]",
+        "weighting.B=[[1.0, 0.0], [0.0, 1.0]]",
+        f"weighting.C=[[{-kd / ts}, 0.0], [0.0, {-kd / ts}]]",
+        f"weighting.D=[[{kp + kd / ts}, 0.0], [0.0, {kp + kd / ts}]]",
+    ]
     short = ["trajectory.settle_s=0.0", "controller.horizon=3"]
     a = Setup.from_config(load_config("paper-two-link", short)).run()
     b = Setup.from_config(load_config("paper-two-link", short + ss)).run()
     np.testing.assert_allclose(b.tau, a.tau, rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.parametrize("override, key", [
-    ("weighting.D=[[1.0, 2.0, 3.0]]", "weighting.D"),
-    ("weighting.A=[[0.0]]", "weighting"),
-    ("weighting.D=[[1.0, 0.0], [0.0]]", "weighting.D"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("weighting.D=[[1.0, 2.0, 3.0]]", "weighting.D"),
+        ("weighting.A=[[0.0]]", "weighting"),
+        ("weighting.D=[[1.0, 0.0], [0.0]]", "weighting.D"),
+    ],
+)
 def test_bad_state_space_weighting_is_named(override, key):
     with pytest.raises(ConfigError, match=key):
         cfg = load_config("paper-two-link", [override])

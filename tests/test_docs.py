@@ -42,8 +42,9 @@ def test_gains_are_scalars_vectors_or_matrices():
     taus = []
     for kp in (2000.0, np.full(6, 2000.0), 2000.0 * np.eye(6)):
         c = npg.ArmNPGMVController(robot, 0.002, Kp=kp, Kd=100.0, horizon=3)
-        preview = npg.Preview(0, 0.0, np.tile(q + 0.01, (c.preview_samples + 1, 1)),
-                              np.zeros(6), np.zeros(6))
+        preview = npg.Preview(
+            0, 0.0, np.tile(q + 0.01, (c.preview_samples + 1, 1)), np.zeros(6), np.zeros(6)
+        )
         taus.append(c.step(q, preview))
     np.testing.assert_allclose(taus[0], taus[1])
     np.testing.assert_allclose(taus[0], taus[2])

@@ -5,7 +5,12 @@ import pytest
 
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.law.estimation import KStepPredictor, SteadyStateKalmanFilter
-from npgmv_robotics.law.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.linear import (
+    LinearSubsystem,
+    augment_weighting,
+    double_integrator,
+    pd_weighting,
+)
 
 
 @pytest.mark.parametrize("k", [0, 1, 4])
@@ -24,8 +29,10 @@ def test_predictor_equals_stepping_the_model_k_times(k):
 
 def test_kalman_estimate_beats_the_raw_measurement():
     ts, n, sigma = 0.002, 2, 1e-3
-    sys = augment_weighting(double_integrator(n, ts, accel_noise_std=5.0),
-                            pd_weighting(2000 * np.eye(n), 100 * np.eye(n), ts))
+    sys = augment_weighting(
+        double_integrator(n, ts, accel_noise_std=5.0),
+        pd_weighting(2000 * np.eye(n), 100 * np.eye(n), ts),
+    )
     kf = SteadyStateKalmanFilter(sys, sigma)
     eig = np.abs(np.linalg.eigvals(sys.A - sys.A @ kf.gain @ sys.C_meas))
     assert eig.max() < 1.0  # the estimation error decays

@@ -14,31 +14,54 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_the_wheel_runs_the_papers_example_from_another_folder(tmp_path):
     wheels = tmp_path / "wheels"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
-                    "-q", "-w", str(wheels), str(REPO)], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(REPO)],
+        check=True,
+        capture_output=True,
+    )
     (wheel,) = wheels.glob("npgmv_robotics-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    for shipped in ("npgmv_robotics/data/urdf/two_link_planar.urdf",
-                    "npgmv_robotics/data/trajectories/paper_two_link.toml",
-                    "npgmv_robotics/app/scenarios/paper-two-link.toml"):
+    for shipped in (
+        "npgmv_robotics/data/urdf/two_link_planar.urdf",
+        "npgmv_robotics/data/trajectories/paper_two_link.toml",
+        "npgmv_robotics/app/scenarios/paper-two-link.toml",
+    ):
         assert shipped in names
     venv = tmp_path / "venv"
     # the dependencies (pin, ruckig, ...) come from this interpreter's site-packages; the
     # package itself only from the wheel
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)],
-                   check=True)
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
     python = venv / "bin" / "python"
-    subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
+        check=True,
+        capture_output=True,
+    )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    where = subprocess.run([str(python), "-c", "import npgmv_robotics; "
-                            "print(npgmv_robotics.__file__)"], cwd=elsewhere, check=True,
-                           capture_output=True, text=True).stdout.strip()
+    where = subprocess.run(
+        [str(python), "-c", "import npgmv_robotics; print(npgmv_robotics.__file__)"],
+        cwd=elsewhere,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
     assert where.startswith(str(venv)), where
-    proc = subprocess.run([str(venv / "bin" / "npgmv-robotics"), "compare", "paper-two-link",
-                           "--horizons", "0", "10", "--json", "--quiet"], cwd=elsewhere,
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            str(venv / "bin" / "npgmv-robotics"),
+            "compare",
+            "paper-two-link",
+            "--horizons",
+            "0",
+            "10",
+            "--json",
+            "--quiet",
+        ],
+        cwd=elsewhere,
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     records = json.loads(proc.stdout)
     assert [r["horizon"] for r in records] == [None, 0, 10]

@@ -5,7 +5,12 @@ import pytest
 import scipy.signal
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.law.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.linear import (
+    LinearSubsystem,
+    augment_weighting,
+    double_integrator,
+    pd_weighting,
+)
 
 
 def test_double_integrator_is_the_zoh_discretisation():
@@ -46,15 +51,18 @@ def test_augmented_output_equals_weighting_applied_to_the_plant_output():
     np.testing.assert_allclose(np.array(yps), Pc.filter(np.array(ys)), atol=1e-9)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(A=np.eye(2), B=np.ones((3, 1)), C=np.ones((1, 2))), "linear.B"),
-    (dict(A=np.ones((2, 3)), B=np.ones((2, 1)), C=np.ones((1, 2))), "linear.A"),
-    (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 3))), "linear.C"),
-    (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), E=np.ones((2, 1))), "linear.E"),
-    (dict(A=[[1.0, np.nan], [0, 1]], B=np.ones((2, 1)), C=np.ones((1, 2))), "linear.A"),
-    (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), delay=-1), "linear.delay"),
-    (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), D=np.ones((3, 1))), "linear.D"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(A=np.eye(2), B=np.ones((3, 1)), C=np.ones((1, 2))), "linear.B"),
+        (dict(A=np.ones((2, 3)), B=np.ones((2, 1)), C=np.ones((1, 2))), "linear.A"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 3))), "linear.C"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), E=np.ones((2, 1))), "linear.E"),
+        (dict(A=[[1.0, np.nan], [0, 1]], B=np.ones((2, 1)), C=np.ones((1, 2))), "linear.A"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), delay=-1), "linear.delay"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), D=np.ones((3, 1))), "linear.D"),
+    ],
+)
 def test_shapes_and_values_are_checked_at_construction(kwargs, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         LinearSubsystem(**kwargs)

@@ -32,19 +32,36 @@ ARMS = {
 }
 # (controller, N, rho, unmodelled delay in samples, plant mass scale)
 DESIGNS = [
-    ("pd", None, None, 0, 1.0), ("pd", None, None, 1, 1.0), ("pd", None, None, 2, 0.5),
+    ("pd", None, None, 0, 1.0),
+    ("pd", None, None, 1, 1.0),
+    ("pd", None, None, 2, 0.5),
     ("pd", None, None, 0, 2.0),
-    ("npgmv", 0, 1.0, 0, 1.0), ("npgmv", 1, 1.0, 1, 1.0), ("npgmv", 5, 1.0, 2, 1.0),
-    ("npgmv", 10, 1.0, 3, 1.0), ("npgmv", 10, 0.1, 0, 0.5), ("npgmv", 10, 0.01, 1, 2.0),
-    ("npgmv", 5, 0.001, 0, 1.0), ("npgmv", 1, 0.001, 1, 1.0), ("npgmv", 10, 1.0, 8, 1.0),
-    ("npgmv", 0, 0.1, 4, 0.7), ("npgmv", 5, 0.01, 0, 1.5), ("npgmv", 10, 0.001, 0, 2.0),
+    ("npgmv", 0, 1.0, 0, 1.0),
+    ("npgmv", 1, 1.0, 1, 1.0),
+    ("npgmv", 5, 1.0, 2, 1.0),
+    ("npgmv", 10, 1.0, 3, 1.0),
+    ("npgmv", 10, 0.1, 0, 0.5),
+    ("npgmv", 10, 0.01, 1, 2.0),
+    ("npgmv", 5, 0.001, 0, 1.0),
+    ("npgmv", 1, 0.001, 1, 1.0),
+    ("npgmv", 10, 1.0, 8, 1.0),
+    ("npgmv", 0, 0.1, 4, 0.7),
+    ("npgmv", 5, 0.01, 0, 1.5),
+    ("npgmv", 10, 0.001, 0, 2.0),
 ]
 
 
 def design_config(arm: str, kind: str, N, rho, delay: int, mass: float, extra=()):
     scenario, overrides = ARMS[arm]
-    over = [*overrides, *extra, f"controller.type={kind}", f"plant.delay={delay}", "controller.delay=0",
-            f"plant.mass_scale={mass}", "controller.stability_check=off"]
+    over = [
+        *overrides,
+        *extra,
+        f"controller.type={kind}",
+        f"plant.delay={delay}",
+        "controller.delay=0",
+        f"plant.mass_scale={mass}",
+        "controller.stability_check=off",
+    ]
     if kind == "npgmv":
         over += [f"controller.horizon={N}", f"controller.rho={rho}"]
     return load_config(scenario, over)
@@ -72,8 +89,9 @@ def simulated_bounded(setup: Setup) -> tuple[bool, str]:
     swing = float(np.max(q.max(axis=0) - q.min(axis=0)))
     limit = np.broadcast_to(setup.loop.tau_limit, result.tau.shape[1:])
     saturated = np.mean(np.abs(result.tau_cmd[-tail:]) >= limit * (1 - 1e-9))
-    return bool(swing < 0.01 and saturated < 0.2), (f"final swing {swing:.3g} rad, "
-                                                     f"{saturated:.0%} saturated")
+    return bool(swing < 0.01 and saturated < 0.2), (
+        f"final swing {swing:.3g} rad, {saturated:.0%} saturated"
+    )
 
 
 def test_predicted_stability_matches_simulation_on_48_designs():
@@ -87,8 +105,9 @@ def test_predicted_stability_matches_simulation_on_48_designs():
                 bounded, how = simulated_bounded(setup)
                 rows.append((arm, design, radius, bounded))
                 if (radius < 1.0) != bounded:
-                    mismatches.append(f"{arm} {design}: predicted radius {radius:.4f}, "
-                                      f"simulation {how}")
+                    mismatches.append(
+                        f"{arm} {design}: predicted radius {radius:.4f}, simulation {how}"
+                    )
     for line in mismatches:
         print("mismatch:", line)
     stable = sum(r[2] < 1.0 for r in rows)
@@ -112,13 +131,16 @@ def simulated_delay_margin(arm: str, design, extra, max_delay: int = 12) -> int:
 LOW_BANDWIDTH = ("controller.kp=200.0", "controller.kd=30.0")
 
 
-@pytest.mark.parametrize("arm, design, extra", [
-    ("two_link", ("npgmv", 10, 1.0, 0, 1.0), ()),
-    ("two_link", ("npgmv", 10, 1.0, 0, 1.0), LOW_BANDWIDTH),
-    ("two_link", ("computed_torque", None, None, 0, 1.0), ()),
-    ("panda", ("npgmv", 10, 1.0, 0, 1.0), ()),
-    ("light_tip", ("npgmv", 5, 1.0, 0, 1.0), LOW_BANDWIDTH),
-])
+@pytest.mark.parametrize(
+    "arm, design, extra",
+    [
+        ("two_link", ("npgmv", 10, 1.0, 0, 1.0), ()),
+        ("two_link", ("npgmv", 10, 1.0, 0, 1.0), LOW_BANDWIDTH),
+        ("two_link", ("computed_torque", None, None, 0, 1.0), ()),
+        ("panda", ("npgmv", 10, 1.0, 0, 1.0), ()),
+        ("light_tip", ("npgmv", 5, 1.0, 0, 1.0), LOW_BANDWIDTH),
+    ],
+)
 def test_delay_margin_within_one_sample_of_simulation(arm, design, extra):
     setup = Setup.from_config(design_config(arm, *design, extra))
     poses = poses_to_analyse(setup.plant_robot, setup.reference, corners=0)
@@ -126,8 +148,9 @@ def test_delay_margin_within_one_sample_of_simulation(arm, design, extra):
         warnings.simplefilter("ignore")
         row = analyze(setup, (design[0],), poses=poses)["controllers"][0]
         found = simulated_delay_margin(arm, design, extra)
-    print(f"{arm} {design} {extra}: predicted delay margin {row['delay_margin']}, "
-          f"simulated {found}")
+    print(
+        f"{arm} {design} {extra}: predicted delay margin {row['delay_margin']}, simulated {found}"
+    )
     assert row["delay_margin"] is not None and abs(row["delay_margin"] - found) <= 1
 
 
@@ -170,14 +193,23 @@ def test_analyze_paper_two_link_json_reports_all_three_controllers(capsys, tmp_p
 
 
 def test_run_refuses_a_design_predicted_unstable_in_one_line(capsys):
-    args = ["run", "paper-two-link", "--set", "plant.delay=2", "--set", "controller.delay=0",
-            "--json"]
+    args = [
+        "run",
+        "paper-two-link",
+        "--set",
+        "plant.delay=2",
+        "--set",
+        "controller.delay=0",
+        "--json",
+    ]
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "predicted unstable" in err[0] and "joint" in err[0]
     assert main(args + ["--set", "controller.stability_check=warn"]) == 0
     captured = capsys.readouterr()
-    assert "predicted unstable" in captured.err and json.loads(captured.out)["controller"] == "npgmv"
+    assert (
+        "predicted unstable" in captured.err and json.loads(captured.out)["controller"] == "npgmv"
+    )
 
 
 def test_run_refuses_pd_on_the_light_tip_arm_naming_the_tip_joints(capsys):
@@ -185,8 +217,9 @@ def test_run_refuses_pd_on_the_light_tip_arm_naming_the_tip_joints(capsys):
     assert main(["run", urdf, "--set", "controller.type=pd", "--json"]) == 2
     err = capsys.readouterr().err
     assert "pd: the closed loop is predicted unstable" in err and "j5" in err
-    setup = Setup.from_config(load_config(urdf, ["controller.type=pd",
-                                                 "controller.stability_check=off"]))
+    setup = Setup.from_config(
+        load_config(urdf, ["controller.type=pd", "controller.stability_check=off"])
+    )
     assert not simulated_bounded(setup)[0]  # and it is
 
 
@@ -212,6 +245,7 @@ def test_the_linearised_npgmv_step_is_the_step():
     controller.step(q_star, preview)
     tau_rest = controller.step(q_star, Preview(1, 0.002, preview.q, preview.v, preview.a))
     x0 = np.zeros(lin.A.shape[0])  # the controller state after one sample at rest: the pose
-    np.testing.assert_allclose(tau - tau_rest, lin.C @ x0 + lin.D @ dq,
-                               rtol=1e-4, atol=1e-6 * np.abs(lin.D @ dq).max())
+    np.testing.assert_allclose(
+        tau - tau_rest, lin.C @ x0 + lin.D @ dq, rtol=1e-4, atol=1e-6 * np.abs(lin.D @ dq).max()
+    )
     np.testing.assert_allclose(tau_rest, tau_star, rtol=1e-9, atol=1e-9)

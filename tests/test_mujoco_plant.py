@@ -34,20 +34,42 @@ def make(robot, **options) -> tuple[MuJoCoPlant, list[str]]:
 
 @pytest.fixture(scope="module")
 def arms() -> dict[str, Robot]:
-    return {"two_link": Robot.from_urdf(TWO_LINK), "panda": Robot.from_example_robot_data("panda"),
-            "ur5": Robot.from_example_robot_data("ur5")}
+    return {
+        "two_link": Robot.from_urdf(TWO_LINK),
+        "panda": Robot.from_example_robot_data("panda"),
+        "ur5": Robot.from_example_robot_data("ur5"),
+    }
 
 
-def one_link(tmp_path: Path, inertia=(0.1, 0.1, 0.1), damping=0.0, friction=0.0,
-             end_mass: bool = True, meshes: bool = False, name: str = "one_link") -> Robot:
+def one_link(
+    tmp_path: Path,
+    inertia=(0.1, 0.1, 0.1),
+    damping=0.0,
+    friction=0.0,
+    end_mass: bool = True,
+    meshes: bool = False,
+    name: str = "one_link",
+) -> Robot:
     """A link spinning about z with its centre of mass on the axis (no gravity torque), izz the
     joint inertia; built straight from Pinocchio's parser (no loading checks)."""
     ixx, iyy, izz = inertia
-    mesh = ('<visual><geometry><mesh filename="package://gone/meshes/link.stl"/></geometry>'
+    mesh = (
+        (
+            '<visual><geometry><mesh filename="package://gone/meshes/link.stl"/></geometry>'
             '</visual><collision><geometry><mesh filename="missing.dae"/></geometry>'
-            '</collision>') if meshes else ""
-    inertial = (f'<inertial><origin xyz="0 0 0"/><mass value="1"/><inertia ixx="{ixx}" '
-                f'iyy="{iyy}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial>') if end_mass else ""
+            "</collision>"
+        )
+        if meshes
+        else ""
+    )
+    inertial = (
+        (
+            f'<inertial><origin xyz="0 0 0"/><mass value="1"/><inertia ixx="{ixx}" '
+            f'iyy="{iyy}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial>'
+        )
+        if end_mass
+        else ""
+    )
     path = tmp_path / f"{name}.urdf"
     path.write_text(f"""<robot name="{name}">
   <link name="base"/>
@@ -68,8 +90,11 @@ def rk4_reference(robot: Robot, theta0, v0, taus, ts=TS, substeps=2):
     """Classical RK4 on pinocchio.aba (on the configuration manifold), no friction: the joint
     coordinates after each sample (continuous joints unwrapped by accumulating increments)."""
     model, data = robot.model, robot.model.createData()
-    q, v, theta = robot.configuration(np.asarray(theta0, float)), np.array(v0, float), \
-        np.array(theta0, float)
+    q, v, theta = (
+        robot.configuration(np.asarray(theta0, float)),
+        np.array(v0, float),
+        np.array(theta0, float),
+    )
     h, out = ts / substeps, []
     for tau in taus:
         q_start = q
@@ -129,7 +154,7 @@ def test_rigid_arm_trajectory_matches_rk4_on_pinocchio(arms, name):
     taus = torque_sequence(robot)
     reference = rk4_reference(robot, theta0, v0, taus)
     measured = run(plant, theta0, v0, taus)
-    assert np.abs(measured - theta0).max() > 0.05            # it really moved
+    assert np.abs(measured - theta0).max() > 0.05  # it really moved
     assert np.abs(measured - reference).max() <= 1e-8
     assert plant.t == pytest.approx(0.5)
     q, v = plant.state()
@@ -167,8 +192,9 @@ def test_start_up_check_with_model_error(arms):
     H_mj, H = mujoco_mass_matrix(plant, theta), nominal.mass_matrix(nominal.reference_pose())
     assert np.abs(H_mj - H).max() > 0.1 * np.abs(H).max()
     total = plant.mj_model.body_subtreemass[0]
-    assert total == pytest.approx(1.2 * sum(i.mass for i in nominal.model.inertias) + 2.0,
-                                  rel=0.05)  # + the unscaled fixed root link
+    assert total == pytest.approx(
+        1.2 * sum(i.mass for i in nominal.model.inertias) + 2.0, rel=0.05
+    )  # + the unscaled fixed root link
 
 
 def test_locked_joints_are_honoured(arms):
@@ -178,9 +204,10 @@ def test_locked_joints_are_honoured(arms):
     # a locked joint at a non-zero value (revolute and continuous), composed into the origin
     kinova = Robot.from_example_robot_data("kinova")
     theta = np.random.default_rng(4).uniform(-2, 2, kinova.nv)
-    locked = ["j2s6s200_joint_4", "j2s6s200_joint_3"]   # continuous, revolute
-    robot = Robot.from_urdf(kinova.urdf_path, locked_joints=locked,
-                            reference_pose=kinova.configuration(theta))
+    locked = ["j2s6s200_joint_4", "j2s6s200_joint_3"]  # continuous, revolute
+    robot = Robot.from_urdf(
+        kinova.urdf_path, locked_joints=locked, reference_pose=kinova.configuration(theta)
+    )
     assert robot.nv == 4
     plant, _ = make(robot)
     assert plant.mj_model.nv == 4
@@ -200,15 +227,16 @@ def test_continuous_joint_passes_pi_without_a_jump():
     measured = run(plant, theta0, v0, taus)
     assert measured[-1, 0] > np.pi + 0.3 and measured[-1, 1] < -np.pi - 0.3
     steps = np.abs(np.diff(np.vstack([theta0, measured]), axis=0))
-    assert steps.max() < 0.05                                  # no 2 pi jump
+    assert steps.max() < 0.05  # no 2 pi jump
     assert np.abs(measured - rk4_reference(robot, theta0, v0, taus)).max() <= 1e-8
 
 
 # ------------------------------------------------------------------ 5: friction
 
 
-@pytest.mark.parametrize("integrator, rtol", [("rk4", 1e-8), ("implicitfast", 2e-2),
-                                              ("euler", 2e-2)])
+@pytest.mark.parametrize(
+    "integrator, rtol", [("rk4", 1e-8), ("implicitfast", 2e-2), ("euler", 2e-2)]
+)
 def test_damping_decays_like_exp_minus_b_over_i(tmp_path, integrator, rtol):
     I, b = 0.1, 0.5
     robot = one_link(tmp_path, inertia=(I, I, I), damping=b)
@@ -223,7 +251,7 @@ def test_damping_decays_like_exp_minus_b_over_i(tmp_path, integrator, rtol):
         v.append(plant.state()[1][0])
     expected = np.exp(-b / I * np.array(t))
     np.testing.assert_allclose(v, expected, rtol=rtol)
-    assert not any("substeps" in n for n in notices)           # b/I = 5 1/s: not stiff
+    assert not any("substeps" in n for n in notices)  # b/I = 5 1/s: not stiff
 
     # urdf_friction=False removes it; viscous_friction adds on top of the URDF's
     free, _ = make(robot, integrator=integrator, urdf_friction=False)
@@ -255,9 +283,9 @@ def test_coulomb_friction_is_frictionloss(tmp_path):
 
 
 def test_rk4_raises_substeps_for_stiff_damping_and_stays_stable(tmp_path):
-    I, b = 1e-4, 1.0                                           # b/I = 1e4 1/s, as in the issue
+    I, b = 1e-4, 1.0  # b/I = 1e4 1/s, as in the issue
     robot = one_link(tmp_path, inertia=(I, I, I), damping=b)
-    plant, _ = make(robot)                                      # rk4, 2 substeps
+    plant, _ = make(robot)  # rk4, 2 substeps
     assert plant.h_max * b / I == pytest.approx(2.785 / 2.5)
     plant.reset([0.0], [1.0])
     with pytest.warns(Notice, match=r"joint j .*b/I = 1e\+04 1/s.*18 substeps per 2 ms"):
@@ -265,7 +293,7 @@ def test_rk4_raises_substeps_for_stiff_damping_and_stays_stable(tmp_path):
     q, v = plant.state()
     assert 0 <= v[0] < 1e-8 and q[0] == pytest.approx(I / b, rel=1e-3)  # v0 I/b travelled
     with warnings.catch_warnings():
-        warnings.simplefilter("error")                          # said once only
+        warnings.simplefilter("error")  # said once only
         for _ in range(50):
             plant.apply([0.1], TS)
     assert plant.state()[1][0] == pytest.approx(0.1 / b, rel=1e-9)  # terminal speed tau/b
@@ -303,9 +331,9 @@ def test_absurd_torque_stops_the_run_quietly(tmp_path, monkeypatch, capfd):
     assert text.startswith("mujoco plant: unstable at t = 0.0040 s: ")
     assert "QACC" in text and "(joint j)" in text and "\n" not in text
     out, err = capfd.readouterr()
-    assert "WARNING" not in out + err                           # MuJoCo printed nothing,
-    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()           # and wrote no log file
-    plant.reset([0.0], [0.0])                                   # a reset starts afresh
+    assert "WARNING" not in out + err  # MuJoCo printed nothing,
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()  # and wrote no log file
+    plant.reset([0.0], [0.0])  # a reset starts afresh
     plant.apply([1.0], TS)
     assert plant.state()[1][0] == pytest.approx(1.0 / 0.1 * TS)
 
@@ -327,7 +355,7 @@ def test_compiler_warnings_become_one_notice(tmp_path, monkeypatch, capfd):
 
     original = module.mujoco_urdf
 
-    def with_empty_limit(robot, **options):   # an empty range makes MuJoCo's compiler warn
+    def with_empty_limit(robot, **options):  # an empty range makes MuJoCo's compiler warn
         xml, inertias = original(robot, **options)
         return xml.replace("<limit ", '<limit lower="0" upper="0" ', 1), inertias
 
@@ -335,20 +363,24 @@ def test_compiler_warnings_become_one_notice(tmp_path, monkeypatch, capfd):
     monkeypatch.chdir(tmp_path)
     before = mujoco.get_mju_user_warning()
     plant, notices = make(one_link(tmp_path))
-    assert any(n.startswith("mujoco plant: MuJoCo warned while compiling one_link: joint 'j' "
-                            "has equal lower and upper limits") for n in notices)
+    assert any(
+        n.startswith(
+            "mujoco plant: MuJoCo warned while compiling one_link: joint 'j' "
+            "has equal lower and upper limits"
+        )
+        for n in notices
+    )
     assert mujoco.get_mju_user_warning() is before
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     assert "WARNING" not in "".join(capfd.readouterr())
 
 
 def test_balanced_inertia_is_reported_as_model_error(tmp_path):
-    robot = one_link(tmp_path, inertia=(0.01, 0.01, 0.1))     # 0.01 + 0.01 < 0.1
+    robot = one_link(tmp_path, inertia=(0.01, 0.01, 0.1))  # 0.01 + 0.01 < 0.1
     plant, notices = make(robot)
     assert plant.balanced_links == ["l"]
-    assert any("link(s) l " in n and "balanceinertia" in n and "model error" in n
-               for n in notices)
-    assert plant.model_check["mass_matrix"] > 0.1               # izz was changed
+    assert any("link(s) l " in n and "balanceinertia" in n and "model error" in n for n in notices)
+    assert plant.model_check["mass_matrix"] > 0.1  # izz was changed
     assert any("differ at 4 states" in n for n in notices)
 
 
@@ -362,8 +394,10 @@ def test_mimic_joint_follows_pinocchio(tmp_path):
     """MuJoCo's importer couples a <mimic> joint by a soft equality constraint: independent in
     Pinocchio, it is independent here; coupled rigidly by Pinocchio, it is refused."""
     path = tmp_path / "mimic.urdf"
-    inertial = ('<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" '
-                'ixz="0" iyz="0"/></inertial>')
+    inertial = (
+        '<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" '
+        'ixz="0" iyz="0"/></inertial>'
+    )
     path.write_text(f"""<robot name="mimic"><link name="base"/>
   <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
     <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>

@@ -10,11 +10,11 @@ import pinocchio as pin
 import pytest
 
 from npgmv_robotics.arm import nmpc
+from npgmv_robotics.arm.nmpc import CrocoddylNMPC, check_forward_dynamics
+from npgmv_robotics.arm.robot import Robot
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.loop.interfaces import Preview
-from npgmv_robotics.arm.nmpc import CrocoddylNMPC, check_forward_dynamics
 from npgmv_robotics.loop.reference import generate_reference, load_trajectory
-from npgmv_robotics.arm.robot import Robot
 from npgmv_robotics.loop.simulate import LoopOptions, simulate
 from npgmv_robotics.plants.rk4 import RK4Plant
 
@@ -45,6 +45,7 @@ def aba_of(model):
 
 # ------------------------------------------------------------- the check, without crocoddyl
 
+
 def test_check_accepts_pinocchio_aba(two_link, arm_in_gravity):
     for arm in (two_link, arm_in_gravity):
         assert check_forward_dynamics(aba_of(arm.model), arm) == 0.0
@@ -55,12 +56,14 @@ def test_check_refuses_forward_dynamics_that_lose_gravity(arm_in_gravity):
     no_gravity = arm_in_gravity.model.copy()
     no_gravity.gravity.linear[:] = 0.0
     with pytest.raises(ConfigError) as info:
-        check_forward_dynamics(aba_of(no_gravity), arm_in_gravity,
-                               what="crocoddyl 9.9 with pinocchio 9.9")
+        check_forward_dynamics(
+            aba_of(no_gravity), arm_in_gravity, what="crocoddyl 9.9 with pinocchio 9.9"
+        )
     err = info.value
     assert err.field == "nmpc"
-    assert err.message.startswith("crocoddyl 9.9 with pinocchio 9.9 computes wrong forward "
-                                  "dynamics (max error ")
+    assert err.message.startswith(
+        "crocoddyl 9.9 with pinocchio 9.9 computes wrong forward dynamics (max error "
+    )
     assert "install the nmpc extra: pip install -e '.[nmpc]'" in err.message
 
 
@@ -106,14 +109,18 @@ def test_constructor_refuses_wrong_crocoddyl_dynamics(two_link, monkeypatch):
     with pytest.raises(ConfigError) as info:
         CrocoddylNMPC(two_link, 0.002, 5)
     assert info.value.message.startswith(
-        f"crocoddyl 3.2.1 with pinocchio {pin.__version__} computes wrong forward dynamics")
+        f"crocoddyl 3.2.1 with pinocchio {pin.__version__} computes wrong forward dynamics"
+    )
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    ({"horizon": 0}, "controller.horizon"),
-    ({"max_iterations": 0}, "nmpc.max_iterations"),
-    ({"integrator": "rk2"}, "nmpc.integrator"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"horizon": 0}, "controller.horizon"),
+        ({"max_iterations": 0}, "nmpc.max_iterations"),
+        ({"integrator": "rk2"}, "nmpc.integrator"),
+    ],
+)
 def test_bad_settings_are_config_errors(two_link, kwargs, field):
     args = {"horizon": 5, **kwargs}
     with pytest.raises(ConfigError) as info:
@@ -122,6 +129,7 @@ def test_bad_settings_are_config_errors(two_link, kwargs, field):
 
 
 # ------------------------------------------------------------------- with crocoddyl
+
 
 def _working_crocoddyl_or_skip(robot):
     if nmpc.crocoddyl_version() is None:
@@ -168,10 +176,14 @@ def test_interface_and_warm_start(croc):
 
 
 def test_tracks_paper_two_link(croc):
-    ref = generate_reference(load_trajectory(ROOT / "trajectories" / "paper_two_link.toml"),
-                             0.002, settle_s=0.0)
-    result = simulate(RK4Plant(croc), CrocoddylNMPC(croc, 0.002, 10, max_iterations=1,
-                                                    check=False),
-                      ref, LoopOptions(tau_limit=np.full(2, 1e4)))
+    ref = generate_reference(
+        load_trajectory(ROOT / "trajectories" / "paper_two_link.toml"), 0.002, settle_s=0.0
+    )
+    result = simulate(
+        RK4Plant(croc),
+        CrocoddylNMPC(croc, 0.002, 10, max_iterations=1, check=False),
+        ref,
+        LoopOptions(tau_limit=np.full(2, 1e4)),
+    )
     rms = np.sqrt(np.mean((result.q_ref - result.q) ** 2, axis=0))
     assert np.all(rms < 1e-4), rms  # PD: about 2e-2, 7e-3 rad

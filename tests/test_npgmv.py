@@ -5,7 +5,12 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.law.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.linear import (
+    LinearSubsystem,
+    augment_weighting,
+    double_integrator,
+    pd_weighting,
+)
 from npgmv_robotics.law.npgmv import NPGMV
 
 
@@ -66,8 +71,9 @@ def test_gpc_equals_least_squares_of_cost_14(proper):
 
 
 def test_strictly_proper_model_has_no_zero_leading_block_row():
-    arm = augment_weighting(double_integrator(2, 0.002), pd_weighting(2000 * np.eye(2),
-                                                                      100 * np.eye(2), 0.002))
+    arm = augment_weighting(
+        double_integrator(2, 0.002), pd_weighting(2000 * np.eye(2), 100 * np.eye(2), 0.002)
+    )
     ctrl = NPGMV(arm, horizon=5, Fc=-np.eye(2))
     assert ctrl.lead == 1 and ctrl.preview_offset == 1
     assert np.abs(np.diag(ctrl.V_N[:2, :2])).min() > 0.0  # first block E' = C_p B non-zero
@@ -89,8 +95,13 @@ class RandomAffineInput:
 def test_condition_40_holds_to_round_off(N):
     rng = np.random.default_rng(N)
     sys = random_system(rng, n=5, m=3, p=3, delay=3, proper=False)
-    ctrl = NPGMV(sys, horizon=N, lam=0.2, Fc=-0.5 * np.eye(3) + 0.05 * rng.normal(size=(3, 3)),
-                 plant_input=RandomAffineInput(rng, 3))
+    ctrl = NPGMV(
+        sys,
+        horizon=N,
+        lam=0.2,
+        Fc=-0.5 * np.eye(3) + 0.05 * rng.normal(size=(3, 3)),
+        plant_input=RandomAffineInput(rng, 3),
+    )
     x = rng.normal(size=5)
     past = rng.normal(size=(3, 3))
     R = rng.normal(size=(N + 1, 3))
@@ -119,8 +130,9 @@ def test_ngmv_at_horizon_zero_sets_the_weighted_error_plus_control_cost_to_zero(
     """N = 0, diagonal E' > 0: Y = E', P_CN = I, so r_p(t+k+1) - y^_p(t+k+1|t) + F_ck u(t) = 0,
     with y^_p from one step of the model (independent of V_N)."""
     ts = 0.002
-    arm = augment_weighting(double_integrator(2, ts, delay=0), pd_weighting(2000 * np.eye(2),
-                                                                            100 * np.eye(2), ts))
+    arm = augment_weighting(
+        double_integrator(2, ts, delay=0), pd_weighting(2000 * np.eye(2), 100 * np.eye(2), ts)
+    )
     rng = np.random.default_rng(3)
     plant = RandomAffineInput(rng, 2)
     ctrl = NPGMV(arm, horizon=0, Fc=-np.eye(2), plant_input=plant)
@@ -188,25 +200,34 @@ def test_structured_control_equals_the_block_back_substitution(N, delay):
     """The Sylvester/eigen solve of `control` against the general block back-substitution."""
     rng = np.random.default_rng(N + 10 * delay)
     m, ts = 4, 0.002
-    arm = augment_weighting(double_integrator(m, ts, delay=delay),
-                            pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts))
+    arm = augment_weighting(
+        double_integrator(m, ts, delay=delay), pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts)
+    )
     offset = rng.normal(size=m)
-    ctrl = NPGMV(arm, horizon=N, lam=0.05, Fc=-np.diag(rng.uniform(0.2, 2.0, m)),
-                 plant_input=RandomInertiaInput(rng, m), control_offset=lambda x: offset * x[2])
+    ctrl = NPGMV(
+        arm,
+        horizon=N,
+        lam=0.05,
+        Fc=-np.diag(rng.uniform(0.2, 2.0, m)),
+        plant_input=RandomInertiaInput(rng, m),
+        control_offset=lambda x: offset * x[2],
+    )
     assert ctrl.is_structured
     x = rng.normal(size=arm.n_states)
     R, past = 50 * rng.normal(size=(N + 1, m)), rng.normal(size=(delay, m))
     U = ctrl.future_controls(x, R, past)
     assert np.abs(ctrl.condition_residual(U, x, R, past)).max() < 1e-9 * np.abs(R).max() * 50
-    np.testing.assert_allclose(ctrl.control(x, R, past), U[0], rtol=1e-10,
-                               atol=1e-10 * np.abs(U[0]).max())
+    np.testing.assert_allclose(
+        ctrl.control(x, R, past), U[0], rtol=1e-10, atol=1e-10 * np.abs(U[0]).max()
+    )
 
 
 def test_unstructured_designs_fall_back_to_the_general_solve():
     rng = np.random.default_rng(5)
     m, ts = 2, 0.002
-    arm = augment_weighting(double_integrator(m, ts), pd_weighting(np.diag([2000.0, 500.0]),
-                                                                   100 * np.eye(m), ts))
+    arm = augment_weighting(
+        double_integrator(m, ts), pd_weighting(np.diag([2000.0, 500.0]), 100 * np.eye(m), ts)
+    )
     ctrl = NPGMV(arm, horizon=4, Fc=-np.eye(m), plant_input=RandomInertiaInput(rng, m))
     assert not ctrl.is_structured  # different gains per joint: Y is not Y_s (x) I
     x, R = rng.normal(size=arm.n_states), rng.normal(size=(5, m))
@@ -229,13 +250,20 @@ def test_input_coupling_satisfies_condition_40_to_round_off(N, delay, antiwindup
     saturation-aware weighting; a perturbed U does not."""
     rng = np.random.default_rng(N + delay)
     m, ts = 3, 0.002
-    arm = augment_weighting(double_integrator(m, ts, delay=delay),
-                            pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts))
+    arm = augment_weighting(
+        double_integrator(m, ts, delay=delay), pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts)
+    )
     plant = DampedInertiaInput(rng, m, ts, damping=rng.uniform(0.0, 3000.0, m))
     saturation = (np.full(m, 40.0), 5.0) if antiwindup else None
-    ctrl = NPGMV(arm, horizon=N, lam=0.05, Fc=-np.diag(rng.uniform(0.2, 2.0, m)),
-                 plant_input=plant, control_offset=lambda x: 0.1 * x[:m],
-                 saturation=saturation)
+    ctrl = NPGMV(
+        arm,
+        horizon=N,
+        lam=0.05,
+        Fc=-np.diag(rng.uniform(0.2, 2.0, m)),
+        plant_input=plant,
+        control_offset=lambda x: 0.1 * x[:m],
+        saturation=saturation,
+    )
     assert ctrl.input_coupling is not None and not ctrl.is_structured
     x = rng.normal(size=arm.n_states)
     R, past = 50 * rng.normal(size=(N + 1, m)), rng.normal(size=(delay, m))
@@ -251,8 +279,9 @@ def test_input_coupling_satisfies_condition_40_to_round_off(N, delay, antiwindup
 def test_zero_input_coupling_is_the_frozen_law():
     rng = np.random.default_rng(11)
     m, ts, N = 2, 0.002, 5
-    arm = augment_weighting(double_integrator(m, ts), pd_weighting(2000 * np.eye(m),
-                                                                   100 * np.eye(m), ts))
+    arm = augment_weighting(
+        double_integrator(m, ts), pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts)
+    )
     coupled = DampedInertiaInput(np.random.default_rng(1), m, ts, damping=np.zeros(m))
     frozen = RandomInertiaInput(np.random.default_rng(1), m)
     a = NPGMV(arm, horizon=N, lam=0.1, Fc=-np.eye(m), plant_input=coupled)

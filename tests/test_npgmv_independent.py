@@ -37,7 +37,12 @@ import pytest
 
 from npgmv_robotics.app.config import load_config
 from npgmv_robotics.app.scenario import Setup, build_controller
-from npgmv_robotics.law.linear import LinearSubsystem, augment_weighting, double_integrator, pd_weighting
+from npgmv_robotics.law.linear import (
+    LinearSubsystem,
+    augment_weighting,
+    double_integrator,
+    pd_weighting,
+)
 from npgmv_robotics.law.npgmv import NPGMV
 from npgmv_robotics.loop.interfaces import Preview
 
@@ -57,9 +62,14 @@ def my_random_system(rng, lead, delay, n=5, m=2, p=2, max_cond=1e4):
             C = C @ (np.eye(n) - B @ np.linalg.pinv(B))
         E = rng.normal(size=(p, m)) if lead == 0 else None
         sys = LinearSubsystem(A, B, C, E=E, delay=delay)
-        V = np.column_stack([
-            my_stacked_prediction(sys, np.zeros(n), np.zeros((delay, m)), e.reshape(10, m), lead)
-            for e in np.eye(10 * m)])
+        V = np.column_stack(
+            [
+                my_stacked_prediction(
+                    sys, np.zeros(n), np.zeros((delay, m)), e.reshape(10, m), lead
+                )
+                for e in np.eye(10 * m)
+            ]
+        )
         if np.linalg.cond(V) <= max_cond:
             return sys
 
@@ -107,8 +117,7 @@ def my_stacked_prediction(sys, x_hat, past_u0, U0, lead):
     return np.concatenate(ys)
 
 
-def independent_npgmv(sys, lead, N, lam, F, G, w, x_hat, past_u0, R, u_bar=None,
-                      plain_cost=False):
+def independent_npgmv(sys, lead, N, lam, F, G, w, x_hat, past_u0, R, u_bar=None, plain_cost=False):
     """U (N+1, m) minimising ||Phi0^(U)||^2 (eqs. 31-32) with Phi0^ = P_CN (R - Y^) +
     F_CN^0 U0 + F (U - u_bar), U0 = G U + w, by dense least squares.
 
@@ -126,8 +135,8 @@ def independent_npgmv(sys, lead, N, lam, F, G, w, x_hat, past_u0, R, u_bar=None,
     V = np.column_stack([Yhat(e) - y0 for e in np.eye(N1 * m)])  # our own V_N
     Lam2 = lam**2 * np.eye(N1 * m)
     Y = np.linalg.cholesky(V.T @ V + Lam2).T  # eq. (20), upper-triangular factor
-    P = np.linalg.solve(Y.T, V.T)             # P_CN = Y^-T V_N^T
-    F0 = -np.linalg.solve(Y.T, Lam2)          # F_CN^0 = -Y^-T Lambda^2
+    P = np.linalg.solve(Y.T, V.T)  # P_CN = Y^-T V_N^T
+    F0 = -np.linalg.solve(Y.T, Lam2)  # F_CN^0 = -Y^-T Lambda^2
 
     def residual(Uflat):
         U = Uflat.reshape(N1, m)
@@ -182,8 +191,7 @@ def test_future_controls_minimise_the_npgmv_cost(lead, delay, N, lam):
     np.testing.assert_allclose(U, U_ind, rtol=1e-8, atol=1e-9 * np.abs(U_ind).max())
 
     # the law is the paper's cost, not the plain sum of squares with F: they differ by > 1e-3
-    U_plain = independent_npgmv(sys, ctrl.lead, N, lam, F, G, w, x_hat, past, R,
-                                plain_cost=True)
+    U_plain = independent_npgmv(sys, ctrl.lead, N, lam, F, G, w, x_hat, past, R, plain_cost=True)
     assert rel(U_plain, U_ind) > 1e-3
 
     # it is predictive: u(t) moves with the future references and is not the N = 0 law
@@ -193,8 +201,9 @@ def test_future_controls_minimise_the_npgmv_cost(lead, delay, N, lam):
     R2[1:] += 5 * rng.normal(size=(N, p))
     u2 = independent_npgmv(sys, ctrl.lead, N, lam, F, G, w, x_hat, past, R2)[0]
     assert rel(u2, U_ind[0]) > 1e-3
-    np.testing.assert_allclose(ctrl.future_controls(x_hat, R2, past)[0], u2, rtol=1e-8,
-                               atol=1e-9 * np.abs(u2).max())
+    np.testing.assert_allclose(
+        ctrl.future_controls(x_hat, R2, past)[0], u2, rtol=1e-8, atol=1e-9 * np.abs(u2).max()
+    )
 
 
 def test_gpc_limit_of_the_independent_law():
@@ -205,10 +214,12 @@ def test_gpc_limit_of_the_independent_law():
     N, lam, m = 5, 0.3, sys.n_inputs
     x_hat, past = rng.normal(size=sys.n_states), rng.normal(size=(2, m))
     R = rng.normal(size=(N + 1, sys.n_outputs))
-    U_ind = independent_npgmv(sys, 1, N, lam, np.zeros((m, m)), np.eye(m), np.zeros(m),
-                              x_hat, past, R)
-    U_plain = independent_npgmv(sys, 1, N, lam, np.zeros((m, m)), np.eye(m), np.zeros(m),
-                                x_hat, past, R, plain_cost=True)
+    U_ind = independent_npgmv(
+        sys, 1, N, lam, np.zeros((m, m)), np.eye(m), np.zeros(m), x_hat, past, R
+    )
+    U_plain = independent_npgmv(
+        sys, 1, N, lam, np.zeros((m, m)), np.eye(m), np.zeros(m), x_hat, past, R, plain_cost=True
+    )
     assert rel(U_ind, U_plain) < 1e-9
 
 
@@ -240,8 +251,9 @@ class RecordingInertiaInput:
 
     def inverse_affine_at(self, x):
         self.seen.append(np.array(x, float))
-        H = self.H0 * np.exp(0.7 * np.tanh(self.a @ x)) + \
-            (1 + np.sin(self.b @ x)) * np.outer(self.v, self.v)
+        H = self.H0 * np.exp(0.7 * np.tanh(self.a @ x)) + (1 + np.sin(self.b @ x)) * np.outer(
+            self.v, self.v
+        )
         return H, self.n0 * np.cos(self.b @ x)
 
     def affine_at(self, x):
@@ -286,8 +298,9 @@ def test_future_controls_freeze_w1k_at_the_predicted_state(delay):
 def test_structured_control_freezes_w1k_at_the_predicted_state(delay):
     rng = np.random.default_rng(50 + delay)
     m, ts, N = 3, 0.05, 6
-    arm = augment_weighting(double_integrator(m, ts, delay=delay),
-                            pd_weighting(20 * np.eye(m), 2 * np.eye(m), ts))
+    arm = augment_weighting(
+        double_integrator(m, ts, delay=delay), pd_weighting(20 * np.eye(m), 2 * np.eye(m), ts)
+    )
     plant = RecordingInertiaInput(rng, m, arm.n_states)
     Fc = -np.diag(rng.uniform(0.3, 2.0, m))
     offset_seen = []
@@ -297,8 +310,7 @@ def test_structured_control_freezes_w1k_at_the_predicted_state(delay):
         offset_seen.append(np.array(x, float))
         return c_off * np.sin(x[:m])
 
-    ctrl = NPGMV(arm, horizon=N, lam=0.05, Fc=Fc, plant_input=plant,
-                 control_offset=control_offset)
+    ctrl = NPGMV(arm, horizon=N, lam=0.05, Fc=Fc, plant_input=plant, control_offset=control_offset)
     assert ctrl.is_structured
     x_hat = rng.normal(size=arm.n_states)
     past = 5 * rng.normal(size=(delay, m))
@@ -314,10 +326,12 @@ def test_structured_control_freezes_w1k_at_the_predicted_state(delay):
     G_h, w_h = plant.affine_at(x_hat)
     lead = my_relative_degree(arm)
     assert lead == ctrl.lead == 1
-    u_pred = independent_npgmv(arm, lead, N, 0.05, Fc, G_p, w_p, x_hat, past, R,
-                               u_bar=c_off * np.sin(x_pred[:m]))[0]
-    u_now = independent_npgmv(arm, lead, N, 0.05, Fc, G_h, w_h, x_hat, past, R,
-                              u_bar=c_off * np.sin(x_pred[:m]))[0]
+    u_pred = independent_npgmv(
+        arm, lead, N, 0.05, Fc, G_p, w_p, x_hat, past, R, u_bar=c_off * np.sin(x_pred[:m])
+    )[0]
+    u_now = independent_npgmv(
+        arm, lead, N, 0.05, Fc, G_h, w_h, x_hat, past, R, u_bar=c_off * np.sin(x_pred[:m])
+    )[0]
     assert rel(u, u_pred) < 1e-8
     assert rel(u, u_now) > 1e-3
 
@@ -348,8 +362,9 @@ def test_arm_controller_evaluates_its_plant_input_at_the_predicted_state(monkeyp
         return out
 
     def control(x_hat, references, past_u0=None):
-        calls.append((len(seen_x), len(seen_offset), np.array(references, float),
-                      np.array(past_u0, float)))
+        calls.append(
+            (len(seen_x), len(seen_offset), np.array(references, float), np.array(past_u0, float))
+        )
         return orig_control(x_hat, references, past_u0)
 
     def offset(x):
@@ -370,8 +385,9 @@ def test_arm_controller_evaluates_its_plant_input_at_the_predicted_state(monkeyp
     u0_history, taus = [], []
     for i in range(120):
         _, v_d, a_d = ref.sample(i)
-        tau = ctrl.step(plant.measure(), Preview(i, i * ts, ref.window(i, ctrl.preview_samples),
-                                                 v_d, a_d))
+        tau = ctrl.step(
+            plant.measure(), Preview(i, i * ts, ref.window(i, ctrl.preview_samples), v_d, a_d)
+        )
         taus.append(tau)
         u0_history.append(law.last_U0[0].copy())
         pending.append(tau)
@@ -381,11 +397,11 @@ def test_arm_controller_evaluates_its_plant_input_at_the_predicted_state(monkeyp
     for i in range(60, 120, 10):  # moving, and the delay line is full
         start_x, start_off, R, past = calls[i]
         stop_x = calls[i + 1][0] if i + 1 < len(calls) else len(seen_x)
-        expected_past = np.array(u0_history[i - k:i])
+        expected_past = np.array(u0_history[i - k : i])
         np.testing.assert_allclose(past, expected_past, rtol=0, atol=0)
         x_hat = filtered[i]
         x_pred = my_predicted_state(lin.A, lin.B, x_hat, expected_past)
-        xs = seen_x[start_x:stop_x] + seen_offset[start_off:start_off + 1]
+        xs = seen_x[start_x:stop_x] + seen_offset[start_off : start_off + 1]
         assert len(xs) >= 2  # W_1k once, the gravity offset once
         for x in xs:
             worst_match = max(worst_match, np.abs(x - x_pred).max() / np.abs(x_pred).max())
@@ -397,15 +413,37 @@ def test_arm_controller_evaluates_its_plant_input_at_the_predicted_state(monkeyp
         G = np.linalg.inv(H)
         q_pred = setup.robot.configuration(x_pred[:n])
         g = pin.computeGeneralizedGravity(setup.robot.model, setup.robot.data, q_pred)
-        u_ind = independent_npgmv(lin, my_relative_degree(lin), ctrl.horizon, 0.0, law.Fc,
-                                  G, -G @ nb, x_hat, expected_past, R, u_bar=g)[0]
+        u_ind = independent_npgmv(
+            lin,
+            my_relative_degree(lin),
+            ctrl.horizon,
+            0.0,
+            law.Fc,
+            G,
+            -G @ nb,
+            x_hat,
+            expected_past,
+            R,
+            u_bar=g,
+        )[0]
         assert rel(taus[i], u_ind) < 1e-8
         # ... and not the one with W_1k (H, n) at x^(t|t) (the gravity offset, zero for this
         # horizontal arm, left at x^(t+k|t))
         H_h, n_h = orig_inverse(x_hat)
         G_h = np.linalg.inv(H_h)
-        u_now = independent_npgmv(lin, my_relative_degree(lin), ctrl.horizon, 0.0, law.Fc,
-                                  G_h, -G_h @ n_h, x_hat, expected_past, R, u_bar=g)[0]
+        u_now = independent_npgmv(
+            lin,
+            my_relative_degree(lin),
+            ctrl.horizon,
+            0.0,
+            law.Fc,
+            G_h,
+            -G_h @ n_h,
+            x_hat,
+            expected_past,
+            R,
+            u_bar=g,
+        )[0]
         gaps_tau.append(rel(taus[i], u_now))
         checked += 1
     assert checked == 6

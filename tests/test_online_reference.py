@@ -27,8 +27,8 @@ VMAX, AMAX, JMAX = 3.0, 15.0, 150.0
 LIMITS = {"max_velocity": VMAX, "max_acceleration": AMAX, "max_jerk": JMAX}
 Q0 = np.zeros(2)
 Q_UP = np.array([1.0471975512, 1.5707963268])  # the paper's first waypoint (60 deg, 90 deg)
-Q_NEW = np.array([-0.5, 0.8])                   # where the retarget sends it, mid-motion
-T_RETARGET = 0.4                                # s: joint 2 cruising at its velocity limit
+Q_NEW = np.array([-0.5, 0.8])  # where the retarget sends it, mid-motion
+T_RETARGET = 0.4  # s: joint 2 cruising at its velocity limit
 K_RETARGET = round(T_RETARGET / TS)
 LOWER, UPPER = np.array([-1.0, -1.0]), np.array([1.5, 2.0])
 NAMES = ("joint1", "joint2")
@@ -36,8 +36,15 @@ L = 11  # the paper NPGMV's preview length
 
 
 def _retargeted() -> OnlineReference:
-    return timed_targets_reference(Q0, [(0.0, Q_UP), (T_RETARGET, Q_NEW)], TS, **LIMITS,
-                                   position_limits=(LOWER, UPPER), joint_names=NAMES, settle_s=0.5)
+    return timed_targets_reference(
+        Q0,
+        [(0.0, Q_UP), (T_RETARGET, Q_NEW)],
+        TS,
+        **LIMITS,
+        position_limits=(LOWER, UPPER),
+        joint_names=NAMES,
+        settle_s=0.5,
+    )
 
 
 def _windows(ref, length: int = L) -> list[np.ndarray]:
@@ -72,7 +79,13 @@ def test_without_retarget_it_is_the_offline_reference():
         assert ref.n_samples == offline.n_samples and ref.ts == offline.ts
         assert np.array_equal(ref.times, offline.times)
         windows = _windows(ref)
-        for i in (0, 1, 100, offline.n_samples - 5, offline.n_samples - 1):  # windows run past the end
+        for i in (
+            0,
+            1,
+            100,
+            offline.n_samples - 5,
+            offline.n_samples - 1,
+        ):  # windows run past the end
             np.testing.assert_allclose(windows[i], offline.window(i, L), rtol=0, atol=1e-9)
         for mine, theirs in ((ref.q, offline.q), (ref.v, offline.v), (ref.a, offline.a)):
             np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-9)
@@ -91,7 +104,9 @@ def test_a_retarget_mid_motion_stays_limited_and_reaches_the_new_target():
     np.testing.assert_allclose(v[-1], 0.0, atol=1e-9)
     assert ref.duration_s == pytest.approx(ref.rest_s + 0.5, abs=TS)
     # position, velocity and acceleration continue through the retarget (ruckig starts from the state)
-    assert np.abs(np.diff(a[K_RETARGET - 1:K_RETARGET + 2], axis=0)).max() <= JMAX * TS * (1 + 1e-6)
+    assert np.abs(np.diff(a[K_RETARGET - 1 : K_RETARGET + 2], axis=0)).max() <= JMAX * TS * (
+        1 + 1e-6
+    )
     # each window is the current plan: it predicts what is issued, except across the retarget, where it
     # changes (inherent: the new target was not known before)
     T = ref.n_samples
@@ -106,8 +121,14 @@ def test_a_retarget_mid_motion_stays_limited_and_reaches_the_new_target():
 
 
 def test_a_moving_target_is_passed_at_its_velocity_then_the_reference_brakes_inside_the_limits():
-    ref = OnlineReference(Q0, TS, 1.2, **LIMITS, position_limits=(-2.0, 2.0),
-                          targets=[{"t_s": 0.1, "q": [0.5, -0.3], "v": [1.0, -0.5]}])
+    ref = OnlineReference(
+        Q0,
+        TS,
+        1.2,
+        **LIMITS,
+        position_limits=(-2.0, 2.0),
+        targets=[{"t_s": 0.1, "q": [0.5, -0.3], "v": [1.0, -0.5]}],
+    )
     windows = _windows(ref, 20)
     k = int(np.ceil(ref.arrival_s / TS))  # the first step at or after the arrival
     np.testing.assert_allclose(ref.v[k], [1.0, -0.5], atol=2e-3)
@@ -117,7 +138,9 @@ def test_a_moving_target_is_passed_at_its_velocity_then_the_reference_brakes_ins
     T = ref.n_samples
     for i, w in enumerate(windows):  # the brake is part of the plan the window shows
         if i >= 50:
-            np.testing.assert_allclose(w, ref.q[np.minimum(np.arange(i, i + 21), T - 1)], atol=1e-12)
+            np.testing.assert_allclose(
+                w, ref.q[np.minimum(np.arange(i, i + 21), T - 1)], atol=1e-12
+            )
     # a moving target whose brake would leave the limits is refused, naming the joint; the plan goes on
     ref.reset()
     for i in range(60):
@@ -130,9 +153,17 @@ def test_a_moving_target_is_passed_at_its_velocity_then_the_reference_brakes_ins
 
 def test_a_scheduled_target_whose_motion_leaves_the_limits_is_refused_when_built():
     # passing 1.0 at 3 rad/s, joint2 cannot brake before its limit at 1.1
-    with pytest.raises(ConfigError, match=r"trajectory\.targets\[1\]: refused.*joint joint2") as err:
-        timed_targets_reference(Q0, [(0.0, [0.0, 1.09]), (0.3, [0.0, 1.0], [0.0, 3.0])], TS, **LIMITS,
-                                position_limits=(-1.1, 1.1), joint_names=NAMES)
+    with pytest.raises(
+        ConfigError, match=r"trajectory\.targets\[1\]: refused.*joint joint2"
+    ) as err:
+        timed_targets_reference(
+            Q0,
+            [(0.0, [0.0, 1.09]), (0.3, [0.0, 1.0], [0.0, 3.0])],
+            TS,
+            **LIMITS,
+            position_limits=(-1.1, 1.1),
+            joint_names=NAMES,
+        )
     assert "\n" not in str(err.value)
 
 
@@ -166,9 +197,15 @@ def paper():
 
 
 def test_the_paper_arm_tracks_the_new_target(paper):
-    ref = timed_targets_reference(Q0, [(0.0, Q_UP), (T_RETARGET, Q_NEW)], TS, **LIMITS,
-                                  position_limits=paper.robot.coordinate_limits(),
-                                  joint_names=paper.robot.joint_names_v, settle_s=0.5)
+    ref = timed_targets_reference(
+        Q0,
+        [(0.0, Q_UP), (T_RETARGET, Q_NEW)],
+        TS,
+        **LIMITS,
+        position_limits=paper.robot.coordinate_limits(),
+        joint_names=paper.robot.joint_names_v,
+        settle_s=0.5,
+    )
     controller = build_controller(paper.config, paper.robot)
     result = simulate(paper.plant, controller, ref, paper.loop)
     error = result.q - result.q_ref
@@ -185,44 +222,83 @@ def test_the_paper_arm_tracks_the_new_target(paper):
 
 def test_a_retarget_made_while_simulate_runs(paper):
     """retarget() from the loop's progress hook (called after each step): a driver's way in."""
-    ref = OnlineReference(Q0, TS, 1.6, **LIMITS, position_limits=paper.robot.coordinate_limits(),
-                          targets=[(0.0, Q_UP)])
+    ref = OnlineReference(
+        Q0,
+        TS,
+        1.6,
+        **LIMITS,
+        position_limits=paper.robot.coordinate_limits(),
+        targets=[(0.0, Q_UP)],
+    )
 
     def hook(done: int, total: int) -> None:
         if done == K_RETARGET:  # step K_RETARGET - 1 has run: re-plan from its state
             ref.retarget(Q_NEW)
 
-    result = simulate(paper.plant, build_controller(paper.config, paper.robot), ref, paper.loop,
-                      progress=hook)
+    result = simulate(
+        paper.plant, build_controller(paper.config, paper.robot), ref, paper.loop, progress=hook
+    )
     assert np.abs(result.q[-1] - Q_NEW).max() < 1e-3
     assert np.sqrt(np.mean((result.q - result.q_ref)[K_RETARGET:] ** 2)) < 0.05
     np.testing.assert_array_equal(ref.target[0], Q_NEW)
 
 
 # ------------------------------------------------------------------------------------- (4) bad targets
-@pytest.mark.parametrize("targets, field, words", [
-    ([(0.0, [0.1, 0.2, 0.3])], r"trajectory\.targets\[0\]", "has 3 values, expected 2"),
-    ([{"t_s": 0.0, "q": [0.1, float("nan")]}], r"trajectory\.targets\[0\]\.q", "joint 1 is not finite"),
-    ([(0.0, [0.1, 0.2]), (0.5, [0.1, 2.5])], r"trajectory\.targets\[1\]", "joint2 is 2.5, outside"),
-    ([(0.0, [0.1, 0.2]), (9.0, [0.1, 0.2])], r"trajectory\.targets\[1\]", "after the end of the reference"),
-    ([(0.5, [0.1, 0.2]), (0.2, [0.1, 0.2])], r"trajectory\.targets\[1\]", "times must increase"),
-    ([{"t_s": 0.1, "q": [0.1, 0.2], "w": 1}], r"trajectory\.targets\[0\]\.w", "unknown key"),
-    ([{"q": [0.1, 0.2]}], r"trajectory\.targets\[0\]\.t_s", "missing"),
-    ([(-0.1, [0.1, 0.2])], r"trajectory\.targets\[0\]", ">= 0 s"),
-    ([(0.1, [0.1, 0.2], [0.0, 4.0])], r"trajectory\.targets\[0\]", "beyond its velocity limit"),
-    ([(True, [0.1, 0.2])], r"trajectory\.targets\[0\]", "a number"),
-    ([(0.1, "up")], r"trajectory\.targets\[0\]\.q", "list of joint positions"),
-    ([(0.1, [True, 0.2])], r"trajectory\.targets\[0\]\.q", "list of joint positions"),
-    ([(0.1, [0.1, 0.2], [0.0, float("nan")])], r"trajectory\.targets\[0\]\.v", "not finite"),
-    ([], r"trajectory\.targets", "empty"),
-    ({"t_s": 0.1}, r"trajectory\.targets", "must be a list"),
-])
+@pytest.mark.parametrize(
+    "targets, field, words",
+    [
+        ([(0.0, [0.1, 0.2, 0.3])], r"trajectory\.targets\[0\]", "has 3 values, expected 2"),
+        (
+            [{"t_s": 0.0, "q": [0.1, float("nan")]}],
+            r"trajectory\.targets\[0\]\.q",
+            "joint 1 is not finite",
+        ),
+        (
+            [(0.0, [0.1, 0.2]), (0.5, [0.1, 2.5])],
+            r"trajectory\.targets\[1\]",
+            "joint2 is 2.5, outside",
+        ),
+        (
+            [(0.0, [0.1, 0.2]), (9.0, [0.1, 0.2])],
+            r"trajectory\.targets\[1\]",
+            "after the end of the reference",
+        ),
+        (
+            [(0.5, [0.1, 0.2]), (0.2, [0.1, 0.2])],
+            r"trajectory\.targets\[1\]",
+            "times must increase",
+        ),
+        ([{"t_s": 0.1, "q": [0.1, 0.2], "w": 1}], r"trajectory\.targets\[0\]\.w", "unknown key"),
+        ([{"q": [0.1, 0.2]}], r"trajectory\.targets\[0\]\.t_s", "missing"),
+        ([(-0.1, [0.1, 0.2])], r"trajectory\.targets\[0\]", ">= 0 s"),
+        ([(0.1, [0.1, 0.2], [0.0, 4.0])], r"trajectory\.targets\[0\]", "beyond its velocity limit"),
+        ([(True, [0.1, 0.2])], r"trajectory\.targets\[0\]", "a number"),
+        ([(0.1, "up")], r"trajectory\.targets\[0\]\.q", "list of joint positions"),
+        ([(0.1, [True, 0.2])], r"trajectory\.targets\[0\]\.q", "list of joint positions"),
+        ([(0.1, [0.1, 0.2], [0.0, float("nan")])], r"trajectory\.targets\[0\]\.v", "not finite"),
+        ([], r"trajectory\.targets", "empty"),
+        ({"t_s": 0.1}, r"trajectory\.targets", "must be a list"),
+    ],
+)
 def test_bad_targets_are_refused_in_one_line(targets, field, words):
     for build in (
-        lambda: parse_targets(targets, 2, position_limits=(LOWER, UPPER), joint_names=NAMES,
-                              max_velocity=VMAX, duration_s=2.0),
-        lambda: timed_targets_reference(Q0, targets, TS, **LIMITS, position_limits=(LOWER, UPPER),
-                                        joint_names=NAMES, duration_s=2.0),
+        lambda: parse_targets(
+            targets,
+            2,
+            position_limits=(LOWER, UPPER),
+            joint_names=NAMES,
+            max_velocity=VMAX,
+            duration_s=2.0,
+        ),
+        lambda: timed_targets_reference(
+            Q0,
+            targets,
+            TS,
+            **LIMITS,
+            position_limits=(LOWER, UPPER),
+            joint_names=NAMES,
+            duration_s=2.0,
+        ),
     ):
         with pytest.raises(ConfigError, match=field) as err:
             build()
@@ -231,8 +307,12 @@ def test_bad_targets_are_refused_in_one_line(targets, field, words):
 
 def test_bad_retargets_are_refused_and_change_nothing():
     ref = OnlineReference(Q0, TS, 1.0, **LIMITS, position_limits=(LOWER, UPPER), joint_names=NAMES)
-    for args, words in ((([0.1],), "q_target: has 1 values"), (([0.1, np.inf],), "not finite"),
-                        (([1.6, 0.0],), "joint1 is 1.6, outside"), (([0.1, 0.1], [4.0, 0]), "velocity limit")):
+    for args, words in (
+        (([0.1],), "q_target: has 1 values"),
+        (([0.1, np.inf],), "not finite"),
+        (([1.6, 0.0],), "joint1 is 1.6, outside"),
+        (([0.1, 0.1], [4.0, 0]), "velocity limit"),
+    ):
         with pytest.raises(ConfigError, match=words) as err:
             ref.retarget(*args)
         assert "\n" not in str(err.value)
@@ -250,9 +330,14 @@ def test_the_scenario_setting_in_both_spellings():
     """
     data = tomllib.loads(text)
     plain = targets_setting("trajectory.targets", data["trajectory"]["targets"])
-    assert plain == [{"t_s": 0.0, "q": [1.0, 1.5]}, {"t_s": 0.4, "q": [-0.5, 0.8]}]  # v = 0: at rest
+    assert plain == [
+        {"t_s": 0.0, "q": [1.0, 1.5]},
+        {"t_s": 0.4, "q": [-0.5, 0.8]},
+    ]  # v = 0: at rest
     assert targets_setting("trajectory.targets", data["other"]["targets"]) == [
-        {"t_s": 0.0, "q": [1.0, 1.5]}, {"t_s": 0.4, "q": [-0.5, 0.8]}]
+        {"t_s": 0.0, "q": [1.0, 1.5]},
+        {"t_s": 0.4, "q": [-0.5, 0.8]},
+    ]
     parsed = parse_targets(data["trajectory"]["targets"], 2)
     assert isinstance(parsed[1], TimedTarget) and parsed[1].v is None
     with pytest.raises(ConfigError, match=r"trajectory\.targets\[1\]\.q: has 3 values, expected 2"):

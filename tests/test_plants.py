@@ -27,8 +27,7 @@ DAMPED_ARM = REPO / "urdf" / "damped_arm.urdf"
 TS = 0.002
 
 
-def spinning_link(tmp_path: Path, izz: float, damping: float = 0.0, friction: float = 0.0
-                  ) -> Robot:
+def spinning_link(tmp_path: Path, izz: float, damping: float = 0.0, friction: float = 0.0) -> Robot:
     """One link spinning about a vertical axis through its centre of mass (no gravity torque);
     izz is the joint's inertia (kg·m²)."""
     path = tmp_path / "spin.urdf"
@@ -139,8 +138,9 @@ class Chirp:
 def test_the_loop_applies_saturation_delay_and_noise_to_any_plant():
     setup = Setup.from_config(load_config("paper-two-link"))
     user = RecordingPlant(RK4Plant(setup.plant_robot))
-    options = LoopOptions(tau_limit=np.array([30.0, 60.0]), actuation_delay=3,
-                          meas_noise_std=1e-3, seed=7)
+    options = LoopOptions(
+        tau_limit=np.array([30.0, 60.0]), actuation_delay=3, meas_noise_std=1e-3, seed=7
+    )
     controller = Chirp()
     result = simulate(user, controller, setup.reference, options)
     applied = np.array(user.applied)
@@ -148,7 +148,7 @@ def test_the_loop_applies_saturation_delay_and_noise_to_any_plant():
     assert applied.shape == (T, 2) and np.allclose(user.durations, setup.reference.ts)
     commanded = np.array([[50.0 * np.sin(0.05 * i), -80.0] for i in range(T)])
     expected = np.clip(commanded, [-30.0, -60.0], [30.0, 60.0])
-    np.testing.assert_array_equal(applied[:3], 0.0)          # 3 samples in the actuator
+    np.testing.assert_array_equal(applied[:3], 0.0)  # 3 samples in the actuator
     np.testing.assert_array_equal(applied[3:], expected[:-3])  # saturated, then delayed
     np.testing.assert_array_equal(result.tau, applied)
     noise = np.array(controller.measured) - result.q
@@ -166,15 +166,21 @@ def test_the_loop_refuses_a_plant_of_the_wrong_size():
             return np.zeros(3)
 
     with pytest.raises(ConfigError, match=r"measure\(\) returned shape \(3,\)"):
-        simulate(Wrong(setup.plant), build_controller(setup.config, setup.robot),
-                 setup.reference, setup.loop)
+        simulate(
+            Wrong(setup.plant),
+            build_controller(setup.config, setup.robot),
+            setup.reference,
+            setup.loop,
+        )
 
 
 def test_the_loop_and_the_law_import_no_pinocchio():
-    code = ("import sys, npgmv_robotics.loop.simulate, npgmv_robotics.plants.base, "
-            "npgmv_robotics.law.npgmv; "
-            "print('pinocchio' in sys.modules, any(m.startswith('npgmv_robotics.arm') or "
-            "m.startswith('npgmv_robotics.app') for m in sys.modules))")
+    code = (
+        "import sys, npgmv_robotics.loop.simulate, npgmv_robotics.plants.base, "
+        "npgmv_robotics.law.npgmv; "
+        "print('pinocchio' in sys.modules, any(m.startswith('npgmv_robotics.arm') or "
+        "m.startswith('npgmv_robotics.app') for m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
 
@@ -245,8 +251,9 @@ def test_sampled_data_w1k_predicts_the_velocity_after_one_sample():
     plant.apply(tau, TS)
     v_next = plant.state()[1]
     G, w = W.affine_at(np.concatenate([theta, v]))
-    np.testing.assert_allclose(v + TS * (G @ tau + w), v_next, rtol=0, atol=1e-3 * np.abs(
-        v_next - v).max())
+    np.testing.assert_allclose(
+        v + TS * (G @ tau + w), v_next, rtol=0, atol=1e-3 * np.abs(v_next - v).max()
+    )
     q = robot.configuration(theta)
     continuous = np.linalg.solve(robot.mass_matrix(q), tau - robot.nle(q, v) - robot.damping * v)
     assert np.abs(v + TS * continuous - v_next).max() > 0.5 * np.abs(v_next - v).max()

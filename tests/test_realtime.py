@@ -96,8 +96,13 @@ def test_same_trajectory_as_simulate_paced_to_wall_clock(setup):
     assert report.samples == report.reference_samples == 500 and report.stopped is None
     assert report.paced and report.blas_threads == 1
     assert abs(report.period_us.median - 2000.0) <= 0.2 * 2000.0
-    for stats in (report.period_us, report.step_us, report.command_us, report.sample_us,
-                  report.wakeup_us):
+    for stats in (
+        report.period_us,
+        report.step_us,
+        report.command_us,
+        report.sample_us,
+        report.wakeup_us,
+    ):
         assert 0 <= stats.min <= stats.median <= stats.p99 <= stats.max
     assert report.step_us.median <= report.command_us.median <= report.sample_us.median
     assert 0 <= report.misses <= 500 and report.worst_lateness_us >= 0
@@ -116,8 +121,7 @@ def test_a_slow_controller_misses_its_deadlines(setup, overrun):
     ts = setup.reference.ts
     reference = head(setup.reference, 12)
     controller = Slow(build_controller(setup.config, setup.robot), 3 * ts)
-    result, report = run_realtime(setup.plant, controller, reference, setup.loop,
-                                  overrun=overrun)
+    result, report = run_realtime(setup.plant, controller, reference, setup.loop, overrun=overrun)
     assert result.q.shape == (12, 2) and report.samples == 12
     assert report.misses == 12  # every sample takes more than 3 Ts
     assert report.worst_lateness_us >= 2 * ts * 1e6
@@ -174,8 +178,7 @@ def test_ctrl_c_ends_the_run_cleanly(setup):
 def test_a_blocking_driver_keeps_the_clock(setup):
     reference = head(setup.reference, 40)
     controller = build_controller(setup.config, setup.robot)
-    result, report = run_realtime(Bus(setup.plant), controller, reference, setup.loop,
-                                  pace=False)
+    result, report = run_realtime(Bus(setup.plant), controller, reference, setup.loop, pace=False)
     assert not report.paced and report.wakeup_us is None and report.skipped_slots == 0
     assert abs(report.period_us.median - 2000.0) <= 0.2 * 2000.0  # the bus's, not twice it
     assert report.apply_us.median > report.command_us.median  # apply is where it waits
@@ -193,8 +196,9 @@ def test_rt_priority_is_granted_or_refused_with_a_notice_and_restored(setup):
     controller = build_controller(setup.config, setup.robot)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        _, report = run_realtime(setup.plant, controller, head(setup.reference, 10), setup.loop,
-                                 rt_priority=10)
+        _, report = run_realtime(
+            setup.plant, controller, head(setup.reference, 10), setup.loop, rt_priority=10
+        )
     refused = [w for w in caught if "SCHED_FIFO" in str(w.message)]
     assert report.scheduler == "SCHED_FIFO 10" or refused
     assert report.scheduler in report.format()

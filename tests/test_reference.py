@@ -162,7 +162,11 @@ def test_settle_appends_hold(spec: TrajectorySpec, ref: Reference) -> None:
 
 def test_dwell_at_start_and_identical_waypoints() -> None:
     s = TrajectorySpec(
-        [[0.0], [0.0], [1.0]], dwell_s=[0.1, 0.0, 0.0], max_velocity=2.0, max_acceleration=10.0, max_jerk=100.0
+        [[0.0], [0.0], [1.0]],
+        dwell_s=[0.1, 0.0, 0.0],
+        max_velocity=2.0,
+        max_acceleration=10.0,
+        max_jerk=100.0,
     )
     r = generate_reference(s, 0.001)
     assert np.all(r.q[r.times < 0.1 - 1e-9] == 0.0)
@@ -200,7 +204,9 @@ def test_window_clamps_at_end_and_start(ref: Reference) -> None:
     for i in [*range(-25, 5), *range(T - 25, T + 5)]:
         for length in (0, 1, 7, 20):
             expected = ref.q[np.clip(np.arange(i, i + length + 1), 0, T - 1)]
-            np.testing.assert_array_equal(ref.window(i, length), expected, err_msg=f"i={i}, length={length}")
+            np.testing.assert_array_equal(
+                ref.window(i, length), expected, err_msg=f"i={i}, length={length}"
+            )
 
 
 def test_sample_clamps(ref: Reference) -> None:

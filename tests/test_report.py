@@ -29,8 +29,9 @@ N_SATURATED = len(set(SAT_J1) | set(SAT_J2) | {NEAR_LIMIT})  # 25 + 1
 WALL_S = 0.25
 
 
-def make_result(offset: float = OFFSET, noise_seed: int = 1, name: str = "synthetic",
-                torque_gain: float = 1.0) -> tuple[SimulationResult, np.ndarray]:
+def make_result(
+    offset: float = OFFSET, noise_seed: int = 1, name: str = "synthetic", torque_gain: float = 1.0
+) -> tuple[SimulationResult, np.ndarray]:
     """A hand-built run; returns it and the noise put on joint 2."""
     rng = np.random.default_rng(noise_seed)
     t = np.arange(T) * TS
@@ -40,8 +41,9 @@ def make_result(offset: float = OFFSET, noise_seed: int = 1, name: str = "synthe
     q[:, 0] -= offset
     q[:, 1] += noise
     v = np.gradient(q, TS, axis=0)
-    tau_cmd = torque_gain * np.column_stack([30.0 * np.sin(2 * np.pi * t + 0.3),
-                                             10.0 * np.cos(4 * np.pi * t)])
+    tau_cmd = torque_gain * np.column_stack(
+        [30.0 * np.sin(2 * np.pi * t + 0.3), 10.0 * np.cos(4 * np.pi * t)]
+    )
     tau_cmd[list(SAT_J1), 0] = 60.0
     tau_cmd[list(SAT_J2), 1] = -20.0
     tau_cmd[NEAR_LIMIT, 0] = 50.0 * (1 - 1e-12)
@@ -65,8 +67,15 @@ def test_metric_keys_and_json_round_trip(run):
     back = json.loads(json.dumps(m, allow_nan=False))
     assert back == m
     assert m["controller"] == "synthetic" and m["horizon"] == 10 and type(m["horizon"]) is int
-    for key in ("max_error_rad", "saturated_fraction", "step_time_us_median", "step_time_us_p99",
-                "sim_wall_s", "duration_s", "real_time_factor"):
+    for key in (
+        "max_error_rad",
+        "saturated_fraction",
+        "step_time_us_median",
+        "step_time_us_p99",
+        "sim_wall_s",
+        "duration_s",
+        "real_time_factor",
+    ):
         assert type(m[key]) is float, key
     assert all(type(x) is float for x in m["rms_error_rad"] + m["peak_torque_Nm"])
 
@@ -108,8 +117,11 @@ def test_timing_metrics(run):
 
 def test_extra_keys_and_errors(run):
     res, _ = run
-    m = metrics(res, TAU_LIMIT, extra={"scenario": "paper-two-link", "rho": np.float64(0.1),
-                                       "gains": np.array([1.0, 2.0])})
+    m = metrics(
+        res,
+        TAU_LIMIT,
+        extra={"scenario": "paper-two-link", "rho": np.float64(0.1), "gains": np.array([1.0, 2.0])},
+    )
     assert m["scenario"] == "paper-two-link" and m["rho"] == 0.1 and m["gains"] == [1.0, 2.0]
     json.dumps(m, allow_nan=False)
     with pytest.raises(ConfigError, match="extra"):
@@ -144,9 +156,11 @@ def test_plot_run(run, tmp_path):
 
 def test_plot_compare(tmp_path):
     # PD's error 20x NPGMV's on joint 1: the error row's symlog branch is drawn too
-    runs = [("PD", make_result(offset=0.2, noise_seed=2, name="pd", torque_gain=1.2)[0]),
-            ("N = 5", make_result(offset=0.02, noise_seed=3, name="npgmv")[0]),
-            ("N = 10", make_result(offset=0.01, noise_seed=4, name="npgmv")[0])]
+    runs = [
+        ("PD", make_result(offset=0.2, noise_seed=2, name="pd", torque_gain=1.2)[0]),
+        ("N = 5", make_result(offset=0.02, noise_seed=3, name="npgmv")[0]),
+        ("N = 10", make_result(offset=0.01, noise_seed=4, name="npgmv")[0]),
+    ]
     out = plot_compare(runs, tmp_path / "compare.png", title="synthetic comparison")
     assert_png_not_blank(out)
     with pytest.raises(ConfigError):
@@ -159,8 +173,9 @@ def compare_runs(horizons=(0, 1, 5, 10, 20)):
     pd_run = make_result(offset=0.05, noise_seed=2, name="pd")[0]
     runs = [("PD", pd_run), ("N = 0", dataclasses.replace(pd_run, controller="npgmv"))]
     for k, n in enumerate(horizons[1:]):
-        runs.append((f"N = {n}", make_result(offset=0.04 / (k + 2), noise_seed=3 + k,
-                                             name="npgmv")[0]))
+        runs.append(
+            (f"N = {n}", make_result(offset=0.04 / (k + 2), noise_seed=3 + k, name="npgmv")[0])
+        )
     return runs
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.arm.robot import Robot
+from npgmv_robotics.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 TWO_LINK = REPO / "urdf" / "two_link_planar.urdf"
@@ -64,7 +64,11 @@ def test_tip_at_end_of_link2(arm: Robot) -> None:
     q = np.array([0.3, -0.8])
     pin.framesForwardKinematics(arm.model, arm.data, q)
     tip = arm.data.oMf[arm.model.getFrameId("tip")].translation
-    expected = [L1 * np.cos(q[0]) + 1.2 * np.cos(q[0] + q[1]), L1 * np.sin(q[0]) + 1.2 * np.sin(q[0] + q[1]), 0]
+    expected = [
+        L1 * np.cos(q[0]) + 1.2 * np.cos(q[0] + q[1]),
+        L1 * np.sin(q[0]) + 1.2 * np.sin(q[0] + q[1]),
+        0,
+    ]
     np.testing.assert_allclose(tip, expected, atol=1e-12)
 
 
@@ -164,15 +168,19 @@ def test_garbage_urdf(tmp_path: Path, text: str) -> None:
 
 # ----------------------------------------------------------------- reduced models, coordinates
 
+
 def test_default_locks_and_fixed_base():
     panda = Robot.load("panda")
     assert panda.nq == panda.nv == 7 and "panda_finger_joint1" not in panda.joint_names
     so100 = Robot.load("so100")  # the loader's free flyer is not added; the gripper is locked
     assert so100.nq == 5 and "root_joint" not in so100.joint_names
     # the fingers are two branches after panda_joint7: with none locked the tree is refused
-    with pytest.raises(ConfigError, match=r"robot.model: branched tree: after joint "
-                                          r"'panda_joint7' the joints split into "
-                                          r"\[panda_finger_joint1\] and \[panda_finger_joint2\]"):
+    with pytest.raises(
+        ConfigError,
+        match=r"robot.model: branched tree: after joint "
+        r"'panda_joint7' the joints split into "
+        r"\[panda_finger_joint1\] and \[panda_finger_joint2\]",
+    ):
         Robot.load("panda", locked_joints=[])
     assert Robot.load("panda", locked_joints=["panda_finger_joint2"]).nq == 8
 
@@ -191,8 +199,7 @@ def test_reduced_model_keeps_the_dynamics_at_the_lock_pose():
     rng = np.random.default_rng(0)
     q_arm = arm.reference_pose() + 0.1 * rng.normal(size=7)
     q_full = np.concatenate([q_arm, full.reference_pose()[7:]])
-    np.testing.assert_allclose(arm.mass_matrix(q_arm), full.mass_matrix(q_full)[:7, :7],
-                               atol=1e-10)
+    np.testing.assert_allclose(arm.mass_matrix(q_arm), full.mass_matrix(q_full)[:7, :7], atol=1e-10)
 
 
 def test_coordinates_and_configuration_are_inverse_for_continuous_joints():
@@ -226,4 +233,3 @@ def test_load_passes_check_inertia_on():
     with pytest.raises(ConfigError) as info:
         Robot.load("ur5", check_inertia="maybe")
     assert info.value.field == "robot.check_inertia"
-

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.app.config import load_config
+from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.interfaces import Preview
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.loop.simulate import LoopOptions, simulate
 from npgmv_robotics.plants.rk4 import RK4Plant
 
@@ -21,21 +21,25 @@ def test_payload_offset_vanishes_with_the_disturbance_model_only():
     """Panda with an unmodelled 2 kg payload on its last link, holding a pose."""
     common = ["robot.model=panda", "plant.payload_kg=2.0", *HOLD]
     without = Setup.from_config(load_config("arm", common)).run()
-    with_model = Setup.from_config(load_config("arm", common + ["estimator.disturbance_std=1.0"])
-                                   ).run()
+    with_model = Setup.from_config(
+        load_config("arm", common + ["estimator.disturbance_std=1.0"])
+    ).run()
     offset = lambda r: np.abs(r.q_ref[-1] - r.q[-1]).max()
-    assert offset(without) > 1e-3          # the payload's weight needs an error to carry it
-    assert offset(with_model) < 1e-8       # estimated as an input disturbance: offset-free
+    assert offset(without) > 1e-3  # the payload's weight needs an error to carry it
+    assert offset(with_model) < 1e-8  # estimated as an input disturbance: offset-free
 
 
 def test_model_error_lives_in_the_plant_only():
-    setup = Setup.from_config(load_config("arm", ["robot.model=panda", "plant.mass_scale=1.2",
-                                                  "plant.payload_kg=1.0"]))
+    setup = Setup.from_config(
+        load_config("arm", ["robot.model=panda", "plant.mass_scale=1.2", "plant.payload_kg=1.0"])
+    )
     q = setup.robot.reference_pose()
     H_model, H_plant = setup.robot.mass_matrix(q), setup.plant_robot.mass_matrix(q)
     assert np.abs(H_plant - H_model).max() > 0.05 * np.abs(H_model).max()
-    np.testing.assert_allclose(np.diag(Setup.from_config(load_config(
-        "arm", ["robot.model=panda"])).robot.mass_matrix(q)), np.diag(H_model))
+    np.testing.assert_allclose(
+        np.diag(Setup.from_config(load_config("arm", ["robot.model=panda"])).robot.mass_matrix(q)),
+        np.diag(H_model),
+    )
 
 
 def test_friction_slows_a_free_joint():
@@ -51,18 +55,33 @@ def test_friction_slows_a_free_joint():
             return np.array([5.0, 0.0])
 
     free = simulate(setup.plant, Push(), setup.reference, setup.loop)
-    rubbing = simulate(RK4Plant(setup.robot, viscous_friction=np.array([2.0, 0.0]),
-                                coulomb_friction=np.array([1.0, 0.0])),
-                       Push(), setup.reference, setup.loop)
+    rubbing = simulate(
+        RK4Plant(
+            setup.robot,
+            viscous_friction=np.array([2.0, 0.0]),
+            coulomb_friction=np.array([1.0, 0.0]),
+        ),
+        Push(),
+        setup.reference,
+        setup.loop,
+    )
     travelled = lambda r: r.q[-1, 0] - r.q[0, 0]
     assert 0 < travelled(rubbing) < 0.7 * travelled(free)
 
 
 def test_kalman_estimate_is_closer_than_the_noisy_measurement():
     sigma = 1e-3
-    setup = Setup.from_config(load_config("paper-two-link", [
-        f"plant.meas_noise_std={sigma}", "plant.seed=3", f"estimator.meas_noise_std={sigma}",
-        "controller.horizon=5"]))
+    setup = Setup.from_config(
+        load_config(
+            "paper-two-link",
+            [
+                f"plant.meas_noise_std={sigma}",
+                "plant.seed=3",
+                f"estimator.meas_noise_std={sigma}",
+                "controller.horizon=5",
+            ],
+        )
+    )
     controller = build_controller(setup.config, setup.robot)
     predicted = []
 
@@ -91,18 +110,22 @@ STEP = ["plant.tau_limit=50.0", "trajectory.settle_s=0.5", "estimator.disturbanc
 @pytest.fixture
 def step_file(tmp_path):
     path = tmp_path / "step.toml"
-    path.write_text("waypoints = [[0.0, 0.0], [0.5, 0.5]]\ndwell_s = [0.1, 1.5]\n"
-                    "max_velocity = 50.0\nmax_acceleration = 5000.0\nmax_jerk = 500000.0\n")
+    path.write_text(
+        "waypoints = [[0.0, 0.0], [0.5, 0.5]]\ndwell_s = [0.1, 1.5]\n"
+        "max_velocity = 50.0\nmax_acceleration = 5000.0\nmax_jerk = 500000.0\n"
+    )
     return f"trajectory.file={path}"
 
 
 def test_antiwindup_weighting_settles_a_saturating_step_without_windup(step_file):
     """A 0.5 rad step against a 50 N·m limit: the plain linear weighting, blind to the limit,
     winds its disturbance estimate up and overshoots; the weighting that knows the limit settles."""
-    plain = Setup.from_config(load_config("paper-two-link", [
-        step_file, *STEP, "controller.knows_tau_limit=false"])).run()
-    aware = Setup.from_config(load_config("paper-two-link", [
-        step_file, *STEP, "controller.antiwindup_gain=100.0"])).run()
+    plain = Setup.from_config(
+        load_config("paper-two-link", [step_file, *STEP, "controller.knows_tau_limit=false"])
+    ).run()
+    aware = Setup.from_config(
+        load_config("paper-two-link", [step_file, *STEP, "controller.antiwindup_gain=100.0"])
+    ).run()
     assert np.mean(np.any(np.abs(aware.tau_cmd) >= 50.0 * (1 - 1e-9), axis=1)) > 0.2  # saturates
     overshoot = lambda r: (r.q - 0.5).max(axis=0)
     assert np.all(overshoot(aware) < 0.5 * overshoot(plain))
@@ -111,8 +134,9 @@ def test_antiwindup_weighting_settles_a_saturating_step_without_windup(step_file
 
 
 def test_returned_controls_satisfy_condition_40_with_the_saturating_weighting():
-    setup = Setup.from_config(load_config("paper-two-link", ["controller.antiwindup_gain=50.0",
-                                                             "plant.tau_limit=20.0"]))
+    setup = Setup.from_config(
+        load_config("paper-two-link", ["controller.antiwindup_gain=50.0", "plant.tau_limit=20.0"])
+    )
     law = build_controller(setup.config, setup.robot).law
     rng = np.random.default_rng(0)
     x, R = rng.normal(size=law.linear.n_states), 2000 * rng.normal(size=(law.horizon + 1, 2))
@@ -122,8 +146,11 @@ def test_returned_controls_satisfy_condition_40_with_the_saturating_weighting():
 
 
 NON_MINIMUM_PHASE = [  # P_c = K_P - K_D (1 - z^-1)/Ts: a zero outside the unit circle
-    "weighting.A=[[0.0, 0.0], [0.0, 0.0]]", "weighting.B=[[1.0, 0.0], [0.0, 1.0]]",
-    "weighting.C=[[50000.0, 0.0], [0.0, 50000.0]]", "weighting.D=[[-48000.0, 0.0], [0.0, -48000.0]]"]
+    "weighting.A=[[0.0, 0.0], [0.0, 0.0]]",
+    "weighting.B=[[1.0, 0.0], [0.0, 1.0]]",
+    "weighting.C=[[50000.0, 0.0], [0.0, 50000.0]]",
+    "weighting.D=[[-48000.0, 0.0], [0.0, -48000.0]]",
+]
 
 
 def test_stability_condition_refuses_a_design_whose_inverse_is_unstable():
@@ -142,8 +169,11 @@ def test_stability_condition_refuses_a_design_whose_inverse_is_unstable():
 
 
 def test_the_shipped_designs_pass_the_stability_condition():
-    for name, extra in [("paper-two-link", []), ("paper-two-link-tuned", []),
-                        ("arm", ["robot.model=panda"])]:
+    for name, extra in [
+        ("paper-two-link", []),
+        ("paper-two-link-tuned", []),
+        ("arm", ["robot.model=panda"]),
+    ]:
         cfg = load_config(name, extra)
         radius = build_controller(cfg, Setup.from_config(cfg).robot).stability_radius
         assert 0 < radius < 1, name
@@ -155,8 +185,9 @@ def test_a_non_finite_estimate_stops_the_controller_with_the_time():
     window = setup.reference.window(0, controller.preview_samples)
     controller.step(np.zeros(2), Preview(0, 0.0, window, np.zeros(2), np.zeros(2)))
     with pytest.raises(RunStopped, match=r"t = 0\.0020 s"):
-        controller.step(np.array([np.nan, 0.0]), Preview(1, 0.002, window, np.zeros(2),
-                                                         np.zeros(2)))
+        controller.step(
+            np.array([np.nan, 0.0]), Preview(1, 0.002, window, np.zeros(2), np.zeros(2))
+        )
 
 
 def test_a_diverging_plant_stops_the_run_at_the_first_non_finite_measurement():

@@ -36,11 +36,14 @@ def test_dask_rows_equal_serial_rows_bit_for_bit():
         assert a["status"] == b["status"] == "ok"
         assert a["rms_error_rad"] == b["rms_error_rad"]  # bit for bit
         assert a["pole_radius"] == b["pole_radius"] and a["delay_margin"] == b["delay_margin"]
-        assert (a["controller.rho"], a["controller.horizon"]) == (b["controller.rho"],
-                                                                  b["controller.horizon"])
+        assert (a["controller.rho"], a["controller.horizon"]) == (
+            b["controller.rho"],
+            b["controller.horizon"],
+        )
     # and the same as the CLI's `run` of that point
-    setup = Setup.from_config(load_config("paper-two-link", [*SHORT, "controller.rho=0.05",
-                                                             "controller.horizon=5"]))
+    setup = Setup.from_config(
+        load_config("paper-two-link", [*SHORT, "controller.rho=0.05", "controller.horizon=5"])
+    )
     result = setup.run()
     rms = np.sqrt(np.mean((result.q_ref - result.q) ** 2, axis=0))
     np.testing.assert_array_equal(rms, serial[3]["rms_error_rad"])
@@ -49,8 +52,7 @@ def test_dask_rows_equal_serial_rows_bit_for_bit():
 def test_a_broken_point_is_a_row_and_the_sweep_finishes():
     # the second arm does not exist: only the first point's Setup is built before the sweep
     points = sweep.plan_grid({"robot.model": ["ur5", "no_such_arm", "ur10"]})
-    tasks = sweep.make_tasks("arm", ["trajectory.dwell_s=0.1", "trajectory.settle_s=0.1"],
-                             points)
+    tasks = sweep.make_tasks("arm", ["trajectory.dwell_s=0.1", "trajectory.settle_s=0.1"], points)
     rows, _ = sweep.run_on_dask(tasks, workers=2, margins=False)
     assert [r["status"] for r in rows] == ["ok", "error", "ok"]
     assert rows[1]["error"].startswith("robot.model: unknown example-robot-data model")
@@ -74,14 +76,17 @@ def test_ctrl_c_keeps_the_finished_rows(monkeypatch):
     assert interrupted and len(rows) == 1 and rows[0]["status"] == "ok"
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--grid", "controller.bogus=1,2"], "controller.bogus: unknown key"),
-    (["--grid", "controller.horizon=1,-3"], "controller.horizon: must be >= 0"),
-    (["--vary", "plant.mass_scale=2:1"], "--vary: expected KEY=LO:HI"),
-    (["--grid", "controller.rho"], "--grid: expected KEY=V1,V2"),
-    (["--grid", "controller.rho=1,2", "--out", "rows.xlsx"], "must end in .parquet, .csv"),
-    (["--grid", "controller.rho=1,2", "--out", "/nonexistent/rows.csv"], "does not exist"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--grid", "controller.bogus=1,2"], "controller.bogus: unknown key"),
+        (["--grid", "controller.horizon=1,-3"], "controller.horizon: must be >= 0"),
+        (["--vary", "plant.mass_scale=2:1"], "--vary: expected KEY=LO:HI"),
+        (["--grid", "controller.rho"], "--grid: expected KEY=V1,V2"),
+        (["--grid", "controller.rho=1,2", "--out", "rows.xlsx"], "must end in .parquet, .csv"),
+        (["--grid", "controller.rho=1,2", "--out", "/nonexistent/rows.csv"], "does not exist"),
+    ],
+)
 def test_bad_sweeps_are_refused_before_any_task_starts(args, message, capsys, monkeypatch):
     def no_dask(*a, **k):
         raise AssertionError("a task was started")
@@ -96,9 +101,24 @@ def test_sweep_cli_writes_parquet_csv_and_a_heatmap(tmp_path, capsys):
     import pyarrow.parquet as pq
 
     out, csv_out, png = tmp_path / "rows.parquet", tmp_path / "rows.csv", tmp_path / "heat.png"
-    args = ["sweep", "paper-two-link", "--set", SHORT[0], "--grid", "controller.rho=1,0.05",
-            "--vary", "plant.mass_scale=0.9:1.1", "--samples", "2", "--seed", "3", "--workers",
-            "2", "--no-margins", "--json"]
+    args = [
+        "sweep",
+        "paper-two-link",
+        "--set",
+        SHORT[0],
+        "--grid",
+        "controller.rho=1,0.05",
+        "--vary",
+        "plant.mass_scale=0.9:1.1",
+        "--samples",
+        "2",
+        "--seed",
+        "3",
+        "--workers",
+        "2",
+        "--no-margins",
+        "--json",
+    ]
     assert main([*args, "--out", str(out), "--plot", str(png)]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
@@ -116,12 +136,16 @@ def test_sweep_cli_writes_parquet_csv_and_a_heatmap(tmp_path, capsys):
 
 
 def test_planner():
-    assert sweep.plan_grid({"a.x": [1, 2], "a.y": [3]}) == [{"a.x": 1, "a.y": 3},
-                                                            {"a.x": 2, "a.y": 3}]
-    draws = sweep.plan_monte_carlo({"plant.delay": (0, 3), "plant.mass_scale": (0.5, 2.0)}, 50,
-                                   seed=1)
-    assert draws == sweep.plan_monte_carlo({"plant.delay": (0, 3), "plant.mass_scale": (0.5, 2.0)},
-                                           50, seed=1)
+    assert sweep.plan_grid({"a.x": [1, 2], "a.y": [3]}) == [
+        {"a.x": 1, "a.y": 3},
+        {"a.x": 2, "a.y": 3},
+    ]
+    draws = sweep.plan_monte_carlo(
+        {"plant.delay": (0, 3), "plant.mass_scale": (0.5, 2.0)}, 50, seed=1
+    )
+    assert draws == sweep.plan_monte_carlo(
+        {"plant.delay": (0, 3), "plant.mass_scale": (0.5, 2.0)}, 50, seed=1
+    )
     assert {d["plant.delay"] for d in draws} <= {0, 1, 2, 3}
     assert all(isinstance(d["plant.delay"], int) for d in draws)
     assert all(0.5 <= d["plant.mass_scale"] <= 2.0 for d in draws)
@@ -131,8 +155,26 @@ def test_planner():
 
 def test_tune_finds_a_design_that_survives_two_samples_of_delay(tmp_path, capsys):
     out = tmp_path / "tuned.toml"
-    assert main(["tune", "paper-two-link", "--min-delay-margin", "2", "--trials", "60",
-                 "--seed", "0", "--workers", "2", "--out", str(out), "--json"]) == 0
+    assert (
+        main(
+            [
+                "tune",
+                "paper-two-link",
+                "--min-delay-margin",
+                "2",
+                "--trials",
+                "60",
+                "--seed",
+                "0",
+                "--workers",
+                "2",
+                "--out",
+                str(out),
+                "--json",
+            ]
+        )
+        == 0
+    )
     result = json.loads(capsys.readouterr().out)
     best = result["best"]
     assert best["feasible"] and best["margins"]["delay_margin"] >= 2
@@ -141,8 +183,20 @@ def test_tune_finds_a_design_that_survives_two_samples_of_delay(tmp_path, capsys
     assert "delay margin" in out.read_text().splitlines()[1]
     # its TOML runs, and survives 2 samples of unmodelled delay in simulation too
     for delay in (0, 2):
-        assert main(["run", str(out), "--set", f"plant.delay={delay}", "--set",
-                     "controller.delay=0", "--json"]) == 0
+        assert (
+            main(
+                [
+                    "run",
+                    str(out),
+                    "--set",
+                    f"plant.delay={delay}",
+                    "--set",
+                    "controller.delay=0",
+                    "--json",
+                ]
+            )
+            == 0
+        )
         record = json.loads(capsys.readouterr().out)
         assert record["status"] == "ok" and record["saturated_fraction"] < 0.01
         # computed torque at the paper's gains: 3.3e-4 nominal, 3.9e-4 with 2 samples of delay

@@ -20,8 +20,12 @@ import pytest
 from npgmv_robotics.app.cli import main
 from npgmv_robotics.app.config import load_config
 from npgmv_robotics.app.scenario import Setup
-from npgmv_robotics.arm.robot import (DEFAULT_LOCKED_JOINTS, KNOWN_MODELS, Robot,
-                                      default_locked_joints)
+from npgmv_robotics.arm.robot import (
+    DEFAULT_LOCKED_JOINTS,
+    KNOWN_MODELS,
+    Robot,
+    default_locked_joints,
+)
 from npgmv_robotics.errors import ConfigError, Notice
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,33 +35,57 @@ SHORT = ["trajectory.dwell_s=0.1", "trajectory.settle_s=0.1", "trajectory.amplit
 # ---------------------------------------------------------------------------------- URDF text
 
 
-def link(name: str, mass: float | None = 1.0, moments=(0.01, 0.01, 0.01), products=(0, 0, 0),
-         extra: str = "") -> str:
+def link(
+    name: str,
+    mass: float | None = 1.0,
+    moments=(0.01, 0.01, 0.01),
+    products=(0, 0, 0),
+    extra: str = "",
+) -> str:
     if mass is None:
         return f'<link name="{name}">{extra}</link>'
     (ixx, iyy, izz), (ixy, ixz, iyz) = moments, products
-    return (f'<link name="{name}"><inertial><origin xyz="0 0 0.05"/><mass value="{mass}"/>'
-            f'<inertia ixx="{ixx}" iyy="{iyy}" izz="{izz}" ixy="{ixy}" ixz="{ixz}" iyz="{iyz}"/>'
-            f'</inertial>{extra}</link>')
+    return (
+        f'<link name="{name}"><inertial><origin xyz="0 0 0.05"/><mass value="{mass}"/>'
+        f'<inertia ixx="{ixx}" iyy="{iyy}" izz="{izz}" ixy="{ixy}" ixz="{ixz}" iyz="{iyz}"/>'
+        f"</inertial>{extra}</link>"
+    )
 
 
-def joint(name: str, parent: str, child: str, kind: str = "revolute", axis: str = "0 1 0",
-          lower: float = -2.0, upper: float = 2.0, xyz: str = "0 0 0.1", mimic: str | None = None
-          ) -> str:
-    limit = "" if kind in ("fixed", "floating", "planar", "continuous") else (
-        f'<limit lower="{lower}" upper="{upper}" effort="200" velocity="2"/>')
+def joint(
+    name: str,
+    parent: str,
+    child: str,
+    kind: str = "revolute",
+    axis: str = "0 1 0",
+    lower: float = -2.0,
+    upper: float = 2.0,
+    xyz: str = "0 0 0.1",
+    mimic: str | None = None,
+) -> str:
+    limit = (
+        ""
+        if kind in ("fixed", "floating", "planar", "continuous")
+        else (f'<limit lower="{lower}" upper="{upper}" effort="200" velocity="2"/>')
+    )
     mimic_el = "" if mimic is None else f'<mimic joint="{mimic}" multiplier="1" offset="0"/>'
     axis_el = "" if kind in ("fixed", "floating") else f'<axis xyz="{axis}"/>'
-    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-            f'<origin xyz="{xyz}"/>{axis_el}{limit}{mimic_el}</joint>')
+    return (
+        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="{xyz}"/>{axis_el}{limit}{mimic_el}</joint>'
+    )
 
 
 AXES = ("0 0 1", "0 1 0", "0 1 0", "0 0 1", "0 1 0", "0 0 1")
 MASSES = (3.0, 2.5, 1.5, 1.0, 0.6, 0.3)
 
 
-def arm(kinds: dict[str, str] | None = None, links: dict[str, str] | None = None,
-        extra: str = "", limits: dict[str, tuple[float, float]] | None = None) -> str:
+def arm(
+    kinds: dict[str, str] | None = None,
+    links: dict[str, str] | None = None,
+    extra: str = "",
+    limits: dict[str, tuple[float, float]] | None = None,
+) -> str:
     """A 6-DOF arm base -j1- l1 -j2- ... -j6- l6; `kinds` and `limits` override joints, `links`
     replaces links, `extra` adds elements."""
     kinds, links, limits = kinds or {}, links or {}, limits or {}
@@ -66,8 +94,17 @@ def arm(kinds: dict[str, str] | None = None, links: dict[str, str] | None = None
         m = MASSES[i - 1]
         parts.append(links.get(f"l{i}", link(f"l{i}", m, (0.01 * m, 0.01 * m, 0.008 * m))))
         lo, hi = limits.get(f"j{i}", (-2.0, 2.0))
-        parts.append(joint(f"j{i}", "base" if i == 1 else f"l{i - 1}", f"l{i}",
-                           kinds.get(f"j{i}", "revolute"), AXES[i - 1], lo, hi))
+        parts.append(
+            joint(
+                f"j{i}",
+                "base" if i == 1 else f"l{i - 1}",
+                f"l{i}",
+                kinds.get(f"j{i}", "revolute"),
+                AXES[i - 1],
+                lo,
+                hi,
+            )
+        )
     return '<?xml version="1.0"?><robot name="arm6">' + "".join(parts) + extra + "</robot>"
 
 
@@ -76,27 +113,36 @@ def tool(mass: float, moments, products=(0, 0, 0)) -> str:
     return link("tool", mass, moments, products) + joint("tool_mount", "l6", "tool", "fixed")
 
 
-FOLLOWERS = ("right_outer_knuckle_joint", "left_inner_knuckle_joint",
-             "right_inner_knuckle_joint", "left_inner_finger_joint", "right_inner_finger_joint")
+FOLLOWERS = (
+    "right_outer_knuckle_joint",
+    "left_inner_knuckle_joint",
+    "right_inner_knuckle_joint",
+    "left_inner_finger_joint",
+    "right_inner_finger_joint",
+)
 
 
 def robotiq() -> str:
     """A Robotiq-2F-like gripper on l6: the leader finger_joint and 5 mimic followers (the
     outer and inner knuckles on both sides, the inner fingers on the outer knuckles)."""
     small = dict(mass=0.05, moments=(2e-5, 2e-5, 1e-5))
-    parts = [link("robotiq_base", 0.3, (3e-4, 3e-4, 2e-4)),
-             joint("robotiq_mount", "l6", "robotiq_base", "fixed")]
-    tree = [("finger_joint", "robotiq_base", "left_outer_knuckle", None),
-            ("right_outer_knuckle_joint", "robotiq_base", "right_outer_knuckle", "finger_joint"),
-            ("left_inner_knuckle_joint", "robotiq_base", "left_inner_knuckle", "finger_joint"),
-            ("right_inner_knuckle_joint", "robotiq_base", "right_inner_knuckle", "finger_joint"),
-            ("left_inner_finger_joint", "left_outer_knuckle", "left_inner_finger", "finger_joint"),
-            ("right_inner_finger_joint", "right_outer_knuckle", "right_inner_finger",
-             "finger_joint")]
+    parts = [
+        link("robotiq_base", 0.3, (3e-4, 3e-4, 2e-4)),
+        joint("robotiq_mount", "l6", "robotiq_base", "fixed"),
+    ]
+    tree = [
+        ("finger_joint", "robotiq_base", "left_outer_knuckle", None),
+        ("right_outer_knuckle_joint", "robotiq_base", "right_outer_knuckle", "finger_joint"),
+        ("left_inner_knuckle_joint", "robotiq_base", "left_inner_knuckle", "finger_joint"),
+        ("right_inner_knuckle_joint", "robotiq_base", "right_inner_knuckle", "finger_joint"),
+        ("left_inner_finger_joint", "left_outer_knuckle", "left_inner_finger", "finger_joint"),
+        ("right_inner_finger_joint", "right_outer_knuckle", "right_inner_finger", "finger_joint"),
+    ]
     for name, parent, child, leader in tree:
         parts.append(link(child, **small))
-        parts.append(joint(name, parent, child, "revolute", "1 0 0", 0.0, 0.8, "0 0.03 0.05",
-                           mimic=leader))
+        parts.append(
+            joint(name, parent, child, "revolute", "1 0 0", 0.0, 0.8, "0 0.03 0.05", mimic=leader)
+        )
     return "".join(parts)
 
 
@@ -143,8 +189,10 @@ def test_mimic_gripper_is_locked_by_default_and_the_arm_runs_with_its_6_dof(writ
     assert robot.nv == 6 and robot.joint_names == [f"j{i}" for i in range(1, 7)]
     assert sorted(robot.locked_joints) == sorted(["finger_joint", *FOLLOWERS])
     (line,) = [m for m in notices(record) if "locked by default" in m]
-    assert line.startswith("arm6: gripper and mimic joints locked by default at the reference "
-                           "pose (set robot.locked_joints to choose): finger_joint, ")
+    assert line.startswith(
+        "arm6: gripper and mimic joints locked by default at the reference "
+        "pose (set robot.locked_joints to choose): finger_joint, "
+    )
     listed = line.split("choose): ", 1)[1].split(", ")
     assert sorted(listed) == sorted(["finger_joint", *FOLLOWERS])
     # the locked gripper's mass rides on l6
@@ -160,20 +208,24 @@ def test_mimic_gripper_is_locked_by_default_and_the_arm_runs_with_its_6_dof(writ
 def test_a_mimic_joint_left_free_on_purpose_is_said(write):
     path = write(arm(extra=robotiq()))
     with pytest.warns(Notice) as record:
-        robot = Robot.from_urdf(path, locked_joints=list(FOLLOWERS[:3]) + ["finger_joint",
-                                                                           FOLLOWERS[4]])
+        robot = Robot.from_urdf(
+            path, locked_joints=list(FOLLOWERS[:3]) + ["finger_joint", FOLLOWERS[4]]
+        )
     assert robot.nv == 7  # the arm and left_inner_finger_joint, a serial chain
     (line,) = notices(record)
-    assert ("mimic joint 'left_inner_finger_joint' (it follows 'finger_joint') is driven as an "
-            "independent joint") in line
+    assert (
+        "mimic joint 'left_inner_finger_joint' (it follows 'finger_joint') is driven as an "
+        "independent joint"
+    ) in line
 
 
 # ---------------------------------------------------------------------------------- structure
 
 
 def test_floating_joint_in_mid_chain_is_refused_naming_it(write):
-    error = refused(write(arm(kinds={"j3": "floating"})),
-                    "joint 'j3' is floating (6 degrees of freedom)")
+    error = refused(
+        write(arm(kinds={"j3": "floating"})), "joint 'j3' is floating (6 degrees of freedom)"
+    )
     assert error.field == "robot.urdf"
     assert 'lock it with robot.locked_joints = ["j3"]' in str(error)
 
@@ -189,18 +241,26 @@ def test_locking_the_floating_joint_makes_it_loadable(write):
 
 
 def test_branched_tree_is_refused_naming_the_branches(write):
-    side = (link("s1", 0.5, (0.005, 0.005, 0.004)) + joint("side1", "l3", "s1")
-            + link("s2", 0.3, (0.003, 0.003, 0.002)) + joint("side2", "s1", "s2"))
-    error = refused(write(arm(extra=side)), "branched tree: after joint 'j3' the joints split "
-                    "into [j4, j5, j6] and [side1, side2]")
+    side = (
+        link("s1", 0.5, (0.005, 0.005, 0.004))
+        + joint("side1", "l3", "s1")
+        + link("s2", 0.3, (0.003, 0.003, 0.002))
+        + joint("side2", "s1", "s2")
+    )
+    error = refused(
+        write(arm(extra=side)),
+        "branched tree: after joint 'j3' the joints split into [j4, j5, j6] and [side1, side2]",
+    )
     assert 'robot.locked_joints = ["side1", "side2"] keeps \'j4\'' in str(error)
     assert Robot.from_urdf(write(arm(extra=side)), locked_joints=["side1", "side2"]).nv == 6
 
 
 def test_two_chains_from_the_base_are_a_branch(write):
     other = link("o1", 0.5, (0.005, 0.005, 0.004)) + joint("other1", "base", "o1")
-    refused(write(arm(extra=other)), "after the base the joints split into "
-            "[j1, j2, j3, j4, j5, j6] and [other1]")
+    refused(
+        write(arm(extra=other)),
+        "after the base the joints split into [j1, j2, j3, j4, j5, j6] and [other1]",
+    )
 
 
 def test_no_joint_at_all_is_refused(write):
@@ -211,8 +271,9 @@ def test_no_joint_at_all_is_refused(write):
 
 
 def test_lower_above_upper_is_refused_naming_the_joint(write):
-    error = refused(write(arm(limits={"j2": (1.0, -1.0)})),
-                    "joint 'j2': position limits lower = 1 > upper = -1")
+    error = refused(
+        write(arm(limits={"j2": (1.0, -1.0)})), "joint 'j2': position limits lower = 1 > upper = -1"
+    )
     assert error.field == "robot.urdf"
 
 
@@ -226,14 +287,18 @@ def test_equal_limits_still_mean_no_limits(write):
 
 BAD_INERTIA = {  # case -> (tool link, the message)
     "negative mass": (tool(-0.05, (1e-4, 1e-4, 1e-4)), "link 'tool': negative mass (-0.05 kg)"),
-    "not positive definite": (tool(0.1, (1e-3, 1e-3, -1e-4)),
-                              "link 'tool': inertia is not positive definite (principal moments "
-                              "-0.0001, 0.001, 0.001)"),
-    "not positive definite (products)": (tool(0.1, (1e-3, 1e-3, 1e-3), (2e-3, 0, 0)),
-                                         "link 'tool': inertia is not positive definite "
-                                         "(principal moments -0.001, 0.001, 0.003)"),
-    "A + B < C": (tool(0.1, (0.1, 0.2, 0.5)),
-                  "link 'tool': inertia violates A + B >= C (0.1 + 0.2 < 0.5)"),
+    "not positive definite": (
+        tool(0.1, (1e-3, 1e-3, -1e-4)),
+        "link 'tool': inertia is not positive definite (principal moments -0.0001, 0.001, 0.001)",
+    ),
+    "not positive definite (products)": (
+        tool(0.1, (1e-3, 1e-3, 1e-3), (2e-3, 0, 0)),
+        "link 'tool': inertia is not positive definite (principal moments -0.001, 0.001, 0.003)",
+    ),
+    "A + B < C": (
+        tool(0.1, (0.1, 0.2, 0.5)),
+        "link 'tool': inertia violates A + B >= C (0.1 + 0.2 < 0.5)",
+    ),
 }
 
 
@@ -259,27 +324,35 @@ def test_unphysical_inertia_is_only_warned_about_with_check_inertia_warn(case, w
 
 def test_zero_mass_moving_link_is_refused(write):
     zero = link("l6", 0.0, (1e-3, 1e-3, 1e-3))
-    refused(write(arm(links={"l6": zero})),
-            "link 'l6': mass 0 on a link that moves (it must be > 0); fix the URDF")
+    refused(
+        write(arm(links={"l6": zero})),
+        "link 'l6': mass 0 on a link that moves (it must be > 0); fix the URDF",
+    )
     # and even with check_inertia = "warn": joint j6 would move nothing, H(q) singular
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", Notice)
         error = refused(write(arm(links={"l6": zero})), check_inertia="warn")
-    assert ("joint 'j6': the body it moves (link 'l6' and the links fixed to it) has mass 0 kg, "
-            "so H(q) is singular") in str(error)
+    assert (
+        "joint 'j6': the body it moves (link 'l6' and the links fixed to it) has mass 0 kg, "
+        "so H(q) is singular"
+    ) in str(error)
 
 
 def test_a_joint_that_moves_no_mass_is_refused(write):
-    refused(write(arm(links={"l6": link("l6", None)})),
-            "joint 'j6': the body it moves (link 'l6' and the links fixed to it) has mass 0 kg")
+    refused(
+        write(arm(links={"l6": link("l6", None)})),
+        "joint 'j6': the body it moves (link 'l6' and the links fixed to it) has mass 0 kg",
+    )
     # a massless frame fixed to a link (tool0, ee_link) is fine
     frame = link("tool0", 0.0, (0, 0, 0)) + joint("tool0_mount", "l6", "tool0", "fixed")
     assert Robot.from_urdf(write(arm(extra=frame))).nv == 6
 
 
 def test_a_moving_link_with_a_zero_tensor_is_refused(write):
-    refused(write(arm(links={"l6": link("l6", 0.3, (0, 0, 0))})),
-            "link 'l6': inertia is zero on a link that moves with its own joint")
+    refused(
+        write(arm(links={"l6": link("l6", 0.3, (0, 0, 0))})),
+        "link 'l6': inertia is zero on a link that moves with its own joint",
+    )
 
 
 def test_check_inertia_must_be_error_or_warn(write):
@@ -309,8 +382,9 @@ def test_every_known_model_loads_and_the_rule_gives_its_defaults(name):
     assert robot.missing_meshes == []
 
 
-@pytest.mark.parametrize("name", ["ur5", "ur10", "kinova", "xarm7", "double_pendulum",
-                                  "bravo7_no_ee"])
+@pytest.mark.parametrize(
+    "name", ["ur5", "ur10", "kinova", "xarm7", "double_pendulum", "bravo7_no_ee"]
+)
 def test_the_rule_locks_nothing_on_arms_without_a_gripper(name):
     assert Robot.from_example_robot_data(name).locked_joints == []
 
@@ -337,8 +411,10 @@ def test_panda_urdf_by_path_runs_with_its_fingers_locked(tmp_path):
     with pytest.warns(Notice) as record:
         setup = Setup.from_config(load_config(str(path), SHORT))
     (line,) = [m for m in notices(record) if "locked by default" in m]
-    assert line.endswith("locked by default at the reference pose (set robot.locked_joints to "
-                         "choose): panda_finger_joint1, panda_finger_joint2")
+    assert line.endswith(
+        "locked by default at the reference pose (set robot.locked_joints to "
+        "choose): panda_finger_joint1, panda_finger_joint2"
+    )
     assert setup.robot.nv == 7 and setup.robot.missing_meshes
     result = setup.run()
     assert result.tau.shape == (len(result.t), 7) and np.all(np.isfinite(result.tau))
@@ -348,14 +424,18 @@ def test_a_free_finger_gets_a_range_error_that_points_at_robot_locked_joints(tmp
     source = Robot.from_example_robot_data("panda").urdf_path
     path = tmp_path / "panda.urdf"
     shutil.copy(source, path)
-    config = load_config(str(path), [*SHORT, 'robot.locked_joints=["panda_finger_joint2"]',
-                                     "trajectory.amplitude=0.3"])
+    config = load_config(
+        str(path),
+        [*SHORT, 'robot.locked_joints=["panda_finger_joint2"]', "trajectory.amplitude=0.3"],
+    )
     with pytest.raises(ConfigError) as info:
         Setup.from_config(config)
     # finger 1 is free (the list given is honoured): 0.04 m cannot take a default reference
-    assert str(info.value) == ("trajectory: joint range too small for a default reference: "
-                               "panda_finger_joint1; lock them with robot.locked_joints or give "
-                               "trajectory.file")
+    assert str(info.value) == (
+        "trajectory: joint range too small for a default reference: "
+        "panda_finger_joint1; lock them with robot.locked_joints or give "
+        "trajectory.file"
+    )
 
 
 # ---------------------------------------------------------------------------------- meshes
@@ -368,8 +448,11 @@ def test_missing_meshes_are_needed_only_to_draw(tmp_path, capsys):
     robot = Robot.from_urdf(path)
     assert robot.nv == 6 and robot.missing_meshes
     assert all(m.startswith("package://") for m in robot.missing_meshes)
-    with pytest.raises(ConfigError, match=r"robot.urdf: mesh not found: 'package://.*"
-                                          r"set robot.package_dirs$"):
+    with pytest.raises(
+        ConfigError,
+        match=r"robot.urdf: mesh not found: 'package://.*"
+        r"set robot.package_dirs$",
+    ):
         robot.check_meshes()
 
     args = ["run", str(path), "--quiet", "--json", *sum((["--set", s] for s in SHORT), [])]

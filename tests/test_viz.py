@@ -43,7 +43,8 @@ CHROMIUM = "/usr/bin/chromium"
 needs_chromium = pytest.mark.skipif(
     not os.path.exists(CHROMIUM),
     reason=f"headless Chromium not installed ({CHROMIUM} absent; `apt-get install chromium`, "
-           "as .ci/run does)")
+    "as .ci/run does)",
+)
 
 WINDOW = (800, 600)
 DIFFERS = 24  # a pixel differs when a channel changes by more than this (of 255)
@@ -65,13 +66,27 @@ def screenshot(html: Path, png: Path, script: str | None = None) -> np.ndarray:
         page.write_text(text[:end] + f"<script>{script}</script>" + text[end:], encoding="utf-8")
     with tempfile.TemporaryDirectory() as profile:
         run = subprocess.run(
-            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-             "--disable-quic", "--no-first-run", "--disable-background-networking",
-             "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}",
-             "--virtual-time-budget=5000",
-             f"--window-size={WINDOW[0]},{WINDOW[1]}", f"--screenshot={png}",
-             page.resolve().as_uri()],
-            capture_output=True, text=True, timeout=120)
+            [
+                CHROMIUM,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-dev-shm-usage",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                f"--user-data-dir={profile}",
+                "--virtual-time-budget=5000",
+                f"--window-size={WINDOW[0]},{WINDOW[1]}",
+                f"--screenshot={png}",
+                page.resolve().as_uri(),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     assert run.returncode == 0 and png.exists(), f"chromium failed: {run.stderr[-2000:]}"
     from PIL import Image
 
@@ -116,10 +131,11 @@ def still_result(robot: Robot, n: int = 5, ref_offset=()) -> SimulationResult:
     theta = np.tile(robot.coordinates(robot.reference_pose()), (n, 1))
     zeros = np.zeros((n, robot.nv))
     theta_ref = theta.copy()
-    offset = np.asarray(ref_offset, float)[:robot.nv]
-    theta_ref[:, :len(offset)] += offset
-    return SimulationResult("still", 0.1, np.arange(n) * 0.1, theta, zeros, theta_ref, zeros,
-                            zeros, np.zeros(n), 0.0)
+    offset = np.asarray(ref_offset, float)[: robot.nv]
+    theta_ref[:, : len(offset)] += offset
+    return SimulationResult(
+        "still", 0.1, np.arange(n) * 0.1, theta, zeros, theta_ref, zeros, zeros, np.zeros(n), 0.0
+    )
 
 
 #: Reference minus arm (rad, first joints) in the picture tests: the UR5's ghost lifts its upper
@@ -146,10 +162,12 @@ def arm_pages(tmp_path_factory):
         if name not in cache:
             robot = load_arm(name)
             result = still_result(robot, ref_offset=GHOST_OFFSET)
-            cache[name] = (robot, result,
-                           viz.pose_html(robot, result, folder / f"{name}.html"),
-                           viz.pose_html(robot, result, folder / f"{name}_alone.html",
-                                         ghost=False))
+            cache[name] = (
+                robot,
+                result,
+                viz.pose_html(robot, result, folder / f"{name}.html"),
+                viz.pose_html(robot, result, folder / f"{name}_alone.html", ghost=False),
+            )
         return cache[name]
 
     return pages
@@ -159,8 +177,9 @@ def page_commands(html: Path) -> list[dict]:
     """The drawing commands of a page written by viz (its npgmv_commands list), decoded."""
     text = html.read_text(encoding="utf-8")
     listing = text.split("var npgmv_commands = [", 1)[1].split("];", 1)[0]
-    return [umsgpack.unpackb(base64.b64decode(b)) for b in re.findall(r'"([A-Za-z0-9+/=]+)"',
-                                                                       listing)]
+    return [
+        umsgpack.unpackb(base64.b64decode(b)) for b in re.findall(r'"([A-Za-z0-9+/=]+)"', listing)
+    ]
 
 
 def page_camera(html: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -169,8 +188,13 @@ def page_camera(html: Path) -> tuple[np.ndarray, np.ndarray]:
     camera node's position (y-up, relative to the target)."""
     cmds = page_commands(html)
     shift = next(c for c in cmds if c["type"] == "set_transform" and c["path"] == "/meshcat")
-    cam = next(c for c in cmds if c["type"] == "set_property" and c["property"] == "position"
-               and c["path"] == "/Cameras/default/rotated/<object>")
+    cam = next(
+        c
+        for c in cmds
+        if c["type"] == "set_property"
+        and c["property"] == "position"
+        and c["path"] == "/Cameras/default/rotated/<object>"
+    )
     target = -np.asarray(shift["matrix"], float)[12:15]  # column-major 4x4
     x, y_up, z = cam["value"]
     return target, target + np.array([x, -z, y_up])
@@ -201,23 +225,34 @@ def floors_script(height: float, size: float) -> str:
     """Delete the arm, ghost, paths and axes; add, at `height` above the base, a red floor that
     faces up and a blue one that faces down (three.js draws the front face only): the red one
     shows when the camera is above that height, the blue one when it is below."""
+
     def plane(name: str, colour: int, flip: bool) -> str:
         s = -1 if flip else 1
-        obj = {"metadata": {"version": 4.5, "type": "Object"},
-               "geometries": [{"uuid": f"{name}-g", "type": "PlaneGeometry", "width": size,
-                               "height": size}],
-               "materials": [{"uuid": f"{name}-m", "type": "MeshBasicMaterial", "color": colour,
-                              "side": 0}],
-               "object": {"uuid": f"{name}-o", "type": "Mesh", "geometry": f"{name}-g",
-                          "material": f"{name}-m",
-                          "matrix": [1, 0, 0, 0, 0, s, 0, 0, 0, 0, s, 0, 0, 0, height, 1]}}
+        obj = {
+            "metadata": {"version": 4.5, "type": "Object"},
+            "geometries": [
+                {"uuid": f"{name}-g", "type": "PlaneGeometry", "width": size, "height": size}
+            ],
+            "materials": [
+                {"uuid": f"{name}-m", "type": "MeshBasicMaterial", "color": colour, "side": 0}
+            ],
+            "object": {
+                "uuid": f"{name}-o",
+                "type": "Mesh",
+                "geometry": f"{name}-g",
+                "material": f"{name}-m",
+                "matrix": [1, 0, 0, 0, 0, s, 0, 0, 0, 0, s, 0, 0, 0, height, 1],
+            },
+        }
         return json.dumps({"type": "set_object", "path": f"/meshcat/{name}", "object": obj})
 
-    return ("viewer.delete_path(['meshcat', 'robot']);"
-            "viewer.delete_path(['meshcat', 'reference']);"
-            "viewer.delete_path(['meshcat', 'paths']); viewer.delete_path(['Axes']);"
-            f"viewer.handle_command({plane('floor_up', 0xFF0000, False)});"
-            f"viewer.handle_command({plane('floor_down', 0x0000FF, True)});")
+    return (
+        "viewer.delete_path(['meshcat', 'robot']);"
+        "viewer.delete_path(['meshcat', 'reference']);"
+        "viewer.delete_path(['meshcat', 'paths']); viewer.delete_path(['Axes']);"
+        f"viewer.handle_command({plane('floor_up', 0xFF0000, False)});"
+        f"viewer.handle_command({plane('floor_down', 0x0000FF, True)});"
+    )
 
 
 # ----------------------------------------------------------------------------- without a browser
@@ -235,12 +270,17 @@ def test_end_effector_frames():
 @pytest.mark.parametrize("name", ["ur5", "ur10", "ur3", "panda"])
 def test_fallback_table_agrees_with_the_detection_rule(name):
     robot = Robot.load(name)
-    broken = [g.meshPath for g in robot.visual_model.geometryObjects
-              if g.meshPath.lower().endswith(".dae") and viz.dae_draws_in_part(g.meshPath)]
+    broken = [
+        g.meshPath
+        for g in robot.visual_model.geometryObjects
+        if g.meshPath.lower().endswith(".dae") and viz.dae_draws_in_part(g.meshPath)
+    ]
     assert bool(broken) == viz.COLLISION_FALLBACK[name]
     assert viz.uses_collision_meshes(robot) == viz.COLLISION_FALLBACK[name]
-    assert viz.uses_collision_meshes(robot, use_collision=not viz.COLLISION_FALLBACK[name]) \
+    assert (
+        viz.uses_collision_meshes(robot, use_collision=not viz.COLLISION_FALLBACK[name])
         != viz.COLLISION_FALLBACK[name]
+    )
 
 
 def test_html_is_self_contained_and_leaves_no_server(two_link, tmp_path):
@@ -271,8 +311,18 @@ def test_live_viewer_returns_at_once_and_cleans_up(two_link, capsys):
 
 def test_bad_results_are_refused(two_link, tmp_path):
     robot, result = two_link
-    short = SimulationResult(result.controller, result.ts, result.t[:-1], result.q, result.v,
-                             result.q_ref, result.tau, result.tau_cmd, result.step_time_s, 0.0)
+    short = SimulationResult(
+        result.controller,
+        result.ts,
+        result.t[:-1],
+        result.q,
+        result.v,
+        result.q_ref,
+        result.tau,
+        result.tau_cmd,
+        result.step_time_s,
+        0.0,
+    )
     with pytest.raises(ValueError, match="rows"):
         viz.write_html(robot, short, tmp_path / "x.html")
     with pytest.raises(ValueError, match="fps"):
@@ -317,8 +367,11 @@ def test_page_inlines_each_mesh_once_and_frames_the_arm_from_above(arm_pages, na
     cmds = page_commands(page)
 
     def objects(root: str) -> list[int]:
-        return [len(umsgpack.packb(c["object"])) for c in cmds
-                if c["type"] == "set_object" and c["path"].startswith(root)]
+        return [
+            len(umsgpack.packb(c["object"]))
+            for c in cmds
+            if c["type"] == "set_object" and c["path"].startswith(root)
+        ]
 
     arm_objects, ghost_objects = objects("/meshcat/robot/"), objects("/meshcat/reference/")
     assert len(ghost_objects) == len(arm_objects) > 0
@@ -354,10 +407,16 @@ def test_ur5_ghost_colour_and_camera_in_the_browser(arm_pages, tmp_path):
     assert viz.uses_collision_meshes(robot)
     empty = screenshot(page, tmp_path / "empty.png", EMPTY_SCENE)
     both = screenshot(page, tmp_path / "both.png")
-    arm = screenshot(page, tmp_path / "arm.png", "viewer.delete_path(['meshcat', 'reference']);"
-                                                 "viewer.delete_path(['meshcat', 'paths']);")
-    ghost = screenshot(page, tmp_path / "ghost.png", "viewer.delete_path(['meshcat', 'robot']);"
-                                                     "viewer.delete_path(['meshcat', 'paths']);")
+    arm = screenshot(
+        page,
+        tmp_path / "arm.png",
+        "viewer.delete_path(['meshcat', 'reference']);viewer.delete_path(['meshcat', 'paths']);",
+    )
+    ghost = screenshot(
+        page,
+        tmp_path / "ghost.png",
+        "viewer.delete_path(['meshcat', 'robot']);viewer.delete_path(['meshcat', 'paths']);",
+    )
     # the UR5 is drawn whole from its collision meshes, and so is its ghost (the same geometry)
     arm_px, ghost_px = drawn(arm, empty), drawn(ghost, empty)
     assert arm_px.mean() > 0.03, arm_px.mean()
@@ -373,8 +432,12 @@ def test_ur5_ghost_colour_and_camera_in_the_browser(arm_pages, tmp_path):
     # the whole arm is inside the frame, and fills a fair part of it
     rows, cols = np.nonzero(arm_px | ghost_px)
     h, w = arm_px.shape
-    assert rows.min() > 2 and rows.max() < h - 3 and cols.min() > 2 and cols.max() < w - 3, \
-        (rows.min(), rows.max(), cols.min(), cols.max())
+    assert rows.min() > 2 and rows.max() < h - 3 and cols.min() > 2 and cols.max() < w - 3, (
+        rows.min(),
+        rows.max(),
+        cols.min(),
+        cols.max(),
+    )
     assert max((rows.max() - rows.min()) / h, (cols.max() - cols.min()) / w) > 0.4
     # the camera is above the highest joint: a floor there facing up shows, one facing down not
     top = joint_origins(robot, result)[:, 2].max()

@@ -34,13 +34,23 @@ import scipy.linalg
 
 from npgmv_robotics.loop.interfaces import LinearController
 
-__all__ = ["PlantModel", "closed_loop", "pole_radius", "delay_margin", "inertia_margin",
-           "PoseMargins", "analyse_poses", "poses_to_analyse", "unstable_mode_joints",
-           "MAX_EXTRA_DELAY", "ALPHA_RANGE"]
+__all__ = [
+    "PlantModel",
+    "closed_loop",
+    "pole_radius",
+    "delay_margin",
+    "inertia_margin",
+    "PoseMargins",
+    "analyse_poses",
+    "poses_to_analyse",
+    "unstable_mode_joints",
+    "MAX_EXTRA_DELAY",
+    "ALPHA_RANGE",
+]
 
-MAX_EXTRA_DELAY = 64        # samples: the delay margin is searched up to this
-ALPHA_RANGE = (1e-2, 1e2)   # the inertia gain margin is searched within this range of alpha
-_STABLE = 1.0 - 1e-9        # pole radius below which the loop counts as stable
+MAX_EXTRA_DELAY = 64  # samples: the delay margin is searched up to this
+ALPHA_RANGE = (1e-2, 1e2)  # the inertia gain margin is searched within this range of alpha
+_STABLE = 1.0 - 1e-9  # pole radius below which the loop counts as stable
 
 
 @dataclass(frozen=True)
@@ -55,11 +65,17 @@ class PlantModel:
     delay: int = 0
 
     @classmethod
-    def at_pose(cls, robot, q_star: np.ndarray, ts: float, damping: np.ndarray,
-                delay: int = 0) -> PlantModel:
+    def at_pose(
+        cls, robot, q_star: np.ndarray, ts: float, damping: np.ndarray, delay: int = 0
+    ) -> PlantModel:
         q = robot.configuration(np.asarray(q_star, float))
-        return cls(robot.mass_matrix(q), robot.gravity_jacobian(q),
-                   np.asarray(damping, float) * np.ones(robot.nv), ts, int(delay))
+        return cls(
+            robot.mass_matrix(q),
+            robot.gravity_jacobian(q),
+            np.asarray(damping, float) * np.ones(robot.nv),
+            ts,
+            int(delay),
+        )
 
     def discrete(self, alpha: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         """(Ad, Bd) of the zero-order-hold sampled plant, state [dq, dv], input dtau."""
@@ -71,13 +87,14 @@ class PlantModel:
         Ac[n:, n:] = -Hinv * self.damping  # H^-1 diag(b)
         Bc = np.vstack([np.zeros((n, n)), Hinv])
         M = np.zeros((3 * n, 3 * n))
-        M[:2 * n, :2 * n], M[:2 * n, 2 * n:] = Ac * self.ts, Bc * self.ts
+        M[: 2 * n, : 2 * n], M[: 2 * n, 2 * n :] = Ac * self.ts, Bc * self.ts
         E = scipy.linalg.expm(M)
-        return E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
+        return E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n :]
 
 
-def closed_loop(plant: PlantModel, controller: LinearController, extra_delay: int = 0,
-                alpha: float = 1.0) -> np.ndarray:
+def closed_loop(
+    plant: PlantModel, controller: LinearController, extra_delay: int = 0, alpha: float = 1.0
+) -> np.ndarray:
     """The closed-loop state matrix over [plant (2n), delay line (d n), controller], with the
     loop's order: measure dq(t), the controller gives dtau(t), the actuator applies the command
     of d = plant.delay + extra_delay samples before, held over the sample."""
@@ -99,9 +116,11 @@ def closed_loop(plant: PlantModel, controller: LinearController, extra_delay: in
         A[P, K] = Bd @ cmd_c
         return A
     A[P, P] = Ad
-    A[P, 2 * n:2 * n + n] = Bd  # the oldest command acts now
+    A[P, 2 * n : 2 * n + n] = Bd  # the oldest command acts now
     for j in range(d - 1):  # the line shifts by one
-        A[2 * n + j * n:2 * n + (j + 1) * n, 2 * n + (j + 1) * n:2 * n + (j + 2) * n] = np.eye(n)
+        A[2 * n + j * n : 2 * n + (j + 1) * n, 2 * n + (j + 1) * n : 2 * n + (j + 2) * n] = np.eye(
+            n
+        )
     last = slice(2 * n + (d - 1) * n, 2 * n + d * n)
     A[last, P] = cmd_p
     A[last, K] = cmd_c
@@ -112,11 +131,13 @@ def pole_radius(A: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
 
 
-def delay_margin(plant: PlantModel, controller: LinearController,
-                 max_extra: int = MAX_EXTRA_DELAY) -> int | None:
+def delay_margin(
+    plant: PlantModel, controller: LinearController, max_extra: int = MAX_EXTRA_DELAY
+) -> int | None:
     """The largest extra actuation delay (samples, up to max_extra) with every delay from 0 to it
     stable; None when the loop is unstable without extra delay. Doubling, then bisection (the
     loop is taken to lose stability once as the delay grows)."""
+
     def stable(d: int) -> bool:
         return pole_radius(closed_loop(plant, controller, d)) < _STABLE
 
@@ -142,10 +163,12 @@ def delay_margin(plant: PlantModel, controller: LinearController,
     return good
 
 
-def inertia_margin(plant: PlantModel, controller: LinearController,
-                   search: tuple[float, float] = ALPHA_RANGE) -> tuple[float, float] | None:
+def inertia_margin(
+    plant: PlantModel, controller: LinearController, search: tuple[float, float] = ALPHA_RANGE
+) -> tuple[float, float] | None:
     """(alpha_low, alpha_high): the interval around alpha = 1 on H^-1 within which the loop
     stays stable (the ends of `search` when it is stable that far); None when unstable at 1."""
+
     def stable(alpha: float) -> bool:
         return pole_radius(closed_loop(plant, controller, 0, alpha)) < _STABLE
 
@@ -156,7 +179,7 @@ def inertia_margin(plant: PlantModel, controller: LinearController,
         # geometric steps from 1 towards `far`, then bisection in log alpha
         inside, step = 1.0, 2.0 if far > 1 else 0.5
         a = inside * step
-        while (a < far if far > 1 else a > far):
+        while a < far if far > 1 else a > far:
             if not stable(a):
                 lo, hi = math.log(inside), math.log(a)
                 for _ in range(12):
@@ -172,8 +195,7 @@ def inertia_margin(plant: PlantModel, controller: LinearController,
     return edge(search[0]), edge(search[1])
 
 
-def unstable_mode_joints(A: np.ndarray, n: int, names: list[str], share: float = 0.3
-                         ) -> list[str]:
+def unstable_mode_joints(A: np.ndarray, n: int, names: list[str], share: float = 0.3) -> list[str]:
     """The joints that move in the least stable closed-loop mode: the plant-position part of its
     eigenvector, the joints whose component is at least `share` of the largest."""
     values, vectors = np.linalg.eig(A)
@@ -196,22 +218,25 @@ class PoseMargins:
     mode_joints: list[str] = field(default_factory=list)
 
 
-def poses_to_analyse(robot, reference, samples: int = 8, corners: int = 8, seed: int = 0
-                     ) -> list[tuple[str, np.ndarray]]:
+def poses_to_analyse(
+    robot, reference, samples: int = 8, corners: int = 8, seed: int = 0
+) -> list[tuple[str, np.ndarray]]:
     """(label, joint coordinates): `samples` poses evenly along the reference, the reference
     pose, and up to `corners` corners of the position limits (each joint 5 % of its range inside
     a limit; continuous and unlimited joints at the reference pose), all of them when there are
     at most that many, else a seeded choice."""
     T = reference.n_samples
-    out = [(f"t = {i * reference.ts:.3f} s", reference.q[i].copy())
-           for i in np.unique(np.linspace(0, T - 1, samples).round().astype(int))]
+    out = [
+        (f"t = {i * reference.ts:.3f} s", reference.q[i].copy())
+        for i in np.unique(np.linspace(0, T - 1, samples).round().astype(int))
+    ]
     home = robot.coordinates(robot.reference_pose())
     out.append(("reference pose", home))
     lo, hi = robot.coordinate_limits()
     bounded = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
     if corners and bounded.size:
         inner_lo, inner_hi = lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo)
-        count = 2 ** bounded.size
+        count = 2**bounded.size
         rng = np.random.default_rng(seed)
         picks = range(count) if count <= corners else rng.choice(count, corners, replace=False)
         for c in picks:
@@ -222,9 +247,15 @@ def poses_to_analyse(robot, reference, samples: int = 8, corners: int = 8, seed:
     return out
 
 
-def analyse_poses(controller, plant_robot, poses: list[tuple[str, np.ndarray]], ts: float,
-                  damping: np.ndarray, plant_delay: int = 0, margins: bool = True
-                  ) -> list[PoseMargins]:
+def analyse_poses(
+    controller,
+    plant_robot,
+    poses: list[tuple[str, np.ndarray]],
+    ts: float,
+    damping: np.ndarray,
+    plant_delay: int = 0,
+    margins: bool = True,
+) -> list[PoseMargins]:
     """The margins of `controller` (anything with `linearised`) against the plant arm at each
     pose; margins=False computes the pole radius alone (the start-up check)."""
     out = []
@@ -236,8 +267,13 @@ def analyse_poses(controller, plant_robot, poses: list[tuple[str, np.ndarray]], 
         A = closed_loop(plant, lin)
         poles = np.linalg.eigvals(A)
         radius = float(np.max(np.abs(poles)))
-        result = PoseMargins(label, np.asarray(q, float), radius, poles=poles,
-                             mode_joints=unstable_mode_joints(A, n, names))
+        result = PoseMargins(
+            label,
+            np.asarray(q, float),
+            radius,
+            poles=poles,
+            mode_joints=unstable_mode_joints(A, n, names),
+        )
         if margins:
             result.delay_margin = delay_margin(plant, lin)
             result.inertia_margin = inertia_margin(plant, lin)

@@ -16,22 +16,50 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from npgmv_robotics.errors import ConfigError
 
-__all__ = ["plan_grid", "plan_monte_carlo", "combine", "parse_grid", "parse_vary", "make_tasks",
-           "run_point", "run_serial", "run_on_dask", "write_rows", "ROW_KEYS", "INTEGER_KEYS"]
+__all__ = [
+    "plan_grid",
+    "plan_monte_carlo",
+    "combine",
+    "parse_grid",
+    "parse_vary",
+    "make_tasks",
+    "run_point",
+    "run_serial",
+    "run_on_dask",
+    "write_rows",
+    "ROW_KEYS",
+    "INTEGER_KEYS",
+]
 
 # keys whose values are integers (a Monte Carlo draw is rounded)
-INTEGER_KEYS = ("controller.horizon", "plant.delay", "controller.delay", "plant.substeps",
-                "plant.seed")
-ROW_KEYS = ("index", "status", "error", "rms_error_max_rad", "max_error_rad",
-            "saturated_fraction", "pole_radius", "delay_margin", "inertia_margin_low",
-            "inertia_margin_high", "step_time_us_median", "wall_s")
+INTEGER_KEYS = (
+    "controller.horizon",
+    "plant.delay",
+    "controller.delay",
+    "plant.substeps",
+    "plant.seed",
+)
+ROW_KEYS = (
+    "index",
+    "status",
+    "error",
+    "rms_error_max_rad",
+    "max_error_rad",
+    "saturated_fraction",
+    "pole_radius",
+    "delay_margin",
+    "inertia_margin_low",
+    "inertia_margin_high",
+    "step_time_us_median",
+    "wall_s",
+)
 
 
 # ------------------------------------------------------------------ the planner
@@ -66,14 +94,19 @@ def parse_vary(items: Sequence[str]) -> dict[str, tuple[float, float]]:
             bounds = (float(lo), float(hi))
         except ValueError:
             bounds = None
-        if not sep or not colon or bounds is None or not all(map(math.isfinite, bounds)) \
-                or bounds[0] > bounds[1]:
+        if (
+            not sep
+            or not colon
+            or bounds is None
+            or not all(map(math.isfinite, bounds))
+            or bounds[0] > bounds[1]
+        ):
             raise ConfigError("--vary", f"expected KEY=LO:HI with finite LO <= HI, got {item!r}")
         vary[key] = bounds
     return vary
 
 
-def plan_grid(grid: dict[str, Sequence]) -> list[dict]:
+def plan_grid(grid: Mapping[str, Sequence]) -> list[dict]:
     """Every combination of the grid's values (the first key varies slowest)."""
     if not grid:
         return [{}]
@@ -81,8 +114,9 @@ def plan_grid(grid: dict[str, Sequence]) -> list[dict]:
     return [dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys))]
 
 
-def plan_monte_carlo(vary: dict[str, tuple[float, float]], samples: int, seed: int = 0
-                     ) -> list[dict]:
+def plan_monte_carlo(
+    vary: dict[str, tuple[float, float]], samples: int, seed: int = 0
+) -> list[dict]:
     """`samples` seeded uniform draws of every varied key (integers rounded for
     INTEGER_KEYS)."""
     if not vary:
@@ -113,14 +147,13 @@ def make_tasks(spec: str, overrides: Sequence[str], points: list[dict]) -> list[
     from npgmv_robotics.app.scenario import Setup
 
     flat, source = load_flat(spec, overrides)
-    tasks = []
+    tasks: list[dict[str, Any]] = []
     for i, point in enumerate(points):
         task_flat = dict(flat)
         for key, value in point.items():
             apply_override(task_flat, key, value)
         validate(task_flat, source)
-        tasks.append({"index": i, "point": dict(point), "flat": task_flat,
-                      "source": str(source)})
+        tasks.append({"index": i, "point": dict(point), "flat": task_flat, "source": str(source)})
     if tasks:
         Setup.from_config(validate(tasks[0]["flat"], source))
     return tasks
@@ -146,8 +179,7 @@ def run_point(task: dict, margins: bool = True) -> dict:
     from npgmv_robotics.app.scenario import Setup
     from npgmv_robotics.errors import RunStopped
 
-    row: dict[str, Any] = {"index": task["index"], **task["point"], "status": "ok",
-                           "error": None}
+    row: dict[str, Any] = {"index": task["index"], **task["point"], "status": "ok", "error": None}
     t0 = time.perf_counter()
     with threadpool_limits(limits=1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -161,28 +193,39 @@ def run_point(task: dict, margins: bool = True) -> dict:
 
                 m = analyze(setup, (kind,))["controllers"][0]
                 interval = m["inertia_margin"] or [None, None]
-                row.update(pole_radius=m["worst_radius"], delay_margin=m["delay_margin"],
-                           inertia_margin_low=interval[0], inertia_margin_high=interval[1])
+                row.update(
+                    pole_radius=m["worst_radius"],
+                    delay_margin=m["delay_margin"],
+                    inertia_margin_low=interval[0],
+                    inertia_margin_high=interval[1],
+                )
             record = metrics(setup.run(), setup.loop.tau_limit, horizon=horizon)
-            row.update(rms_error_rad=record["rms_error_rad"],
-                       rms_error_max_rad=max(record["rms_error_rad"]),
-                       max_error_rad=record["max_error_rad"],
-                       saturated_fraction=record["saturated_fraction"],
-                       step_time_us_median=record["step_time_us_median"])
+            row.update(
+                rms_error_rad=record["rms_error_rad"],
+                rms_error_max_rad=max(record["rms_error_rad"]),
+                max_error_rad=record["max_error_rad"],
+                saturated_fraction=record["saturated_fraction"],
+                step_time_us_median=record["step_time_us_median"],
+            )
             if margins and row["pole_radius"] >= 1.0:
                 row["status"] = "unstable"
         except RunStopped as exc:
             row.update(status="unstable", error=_one_line(exc))
         except Exception as exc:  # a failed point is a row, not a crashed sweep
-            row.update(status="error", error=f"{type(exc).__name__}: {_one_line(exc)}"
-                       if not isinstance(exc, ConfigError) else _one_line(exc))
+            row.update(
+                status="error",
+                error=f"{type(exc).__name__}: {_one_line(exc)}"
+                if not isinstance(exc, ConfigError)
+                else _one_line(exc),
+            )
     row["wall_s"] = time.perf_counter() - t0
     return row
 
 
 # ------------------------------------------------------------------ dispatch
-def run_serial(tasks: list[dict], margins: bool = True,
-               progress: Callable[[int, int], None] | None = None) -> list[dict]:
+def run_serial(
+    tasks: list[dict], margins: bool = True, progress: Callable[[int, int], None] | None = None
+) -> list[dict]:
     rows = []
     for i, task in enumerate(tasks):
         rows.append(run_point(task, margins))
@@ -191,9 +234,13 @@ def run_serial(tasks: list[dict], margins: bool = True,
     return rows
 
 
-def run_on_dask(tasks: list[dict], workers: int | None = None, scheduler: str | None = None,
-                margins: bool = True, progress: Callable[[int, int], None] | None = None
-                ) -> tuple[list[dict], bool]:
+def run_on_dask(
+    tasks: list[dict],
+    workers: int | None = None,
+    scheduler: str | None = None,
+    margins: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[dict], bool]:
     """Run the tasks as Dask tasks: on a LocalCluster of `workers` processes (one thread each,
     default 2) or on the cluster at `scheduler`. Returns (rows sorted by index, interrupted):
     Ctrl-C cancels what has not finished and keeps the finished rows."""
@@ -203,15 +250,22 @@ def run_on_dask(tasks: list[dict], workers: int | None = None, scheduler: str | 
         raise ConfigError("--workers", f"must be >= 1, got {workers}")
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=50)
+        cluster = LocalCluster(
+            n_workers=workers or 2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=50,
+        )
         client = Client(cluster)
     else:
         try:
             client = Client(scheduler, timeout=10)
         except (OSError, TimeoutError) as exc:
-            raise ConfigError("--scheduler", f"cannot reach the Dask scheduler at "
-                              f"{scheduler!r} ({_one_line(exc)})") from None
+            raise ConfigError(
+                "--scheduler",
+                f"cannot reach the Dask scheduler at {scheduler!r} ({_one_line(exc)})",
+            ) from None
     rows: list[dict] = []
     interrupted = False
     futures = client.map(run_point, tasks, margins=margins, pure=False)
@@ -243,8 +297,16 @@ def table_columns(rows: list[dict]) -> tuple[list[str], int]:
     n = max((len(r.get("rms_error_rad") or []) for r in rows), default=0)
     swept = [k for r in rows for k in r if k not in ROW_KEYS and k != "rms_error_rad"]
     swept = list(dict.fromkeys(swept))
-    return (["index", *swept, "status", *[f"rms_error_joint{j + 1}_rad" for j in range(n)],
-             *[k for k in ROW_KEYS if k not in ("index", "status")]], n)
+    return (
+        [
+            "index",
+            *swept,
+            "status",
+            *[f"rms_error_joint{j + 1}_rad" for j in range(n)],
+            *[k for k in ROW_KEYS if k not in ("index", "status")],
+        ],
+        n,
+    )
 
 
 def write_rows(rows: list[dict], path: str) -> None:

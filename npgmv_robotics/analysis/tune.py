@@ -28,13 +28,23 @@ import numpy as np
 
 from npgmv_robotics.errors import ConfigError
 
-__all__ = ["tune", "evaluate_trial", "suggest", "robust_samples", "write_scenario",
-           "format_result", "INFEASIBLE"]
+__all__ = [
+    "tune",
+    "evaluate_trial",
+    "suggest",
+    "robust_samples",
+    "write_scenario",
+    "format_result",
+    "INFEASIBLE",
+]
 
 INFEASIBLE = 1e3
 MAX_SATURATION = 0.01
-ROBUST_RANGES = {"plant.mass_scale": (0.8, 1.2), "plant.payload_kg": (0.0, 1.0),
-                 "plant.delay": (0, 1)}
+ROBUST_RANGES = {
+    "plant.mass_scale": (0.8, 1.2),
+    "plant.payload_kg": (0.0, 1.0),
+    "plant.delay": (0, 1),
+}
 
 
 def suggest(trial, controller: str) -> dict[str, Any]:
@@ -51,24 +61,32 @@ def suggest(trial, controller: str) -> dict[str, Any]:
     and above leave none).
     """
     if controller == "computed_torque":
-        return {"controller.kp": trial.suggest_float("controller.kp", 10.0, 1e5, log=True),
-                "controller.kd": trial.suggest_float("controller.kd", 1.0, 1e3, log=True)}
+        return {
+            "controller.kp": trial.suggest_float("controller.kp", 10.0, 1e5, log=True),
+            "controller.kd": trial.suggest_float("controller.kd", 1.0, 1e3, log=True),
+        }
     kd = trial.suggest_float("controller.kd", 2.0, 500.0, log=True)
     ratio = trial.suggest_float("kp_over_kd", 1.0, 500.0, log=True)
-    out = {"controller.rho": trial.suggest_float("controller.rho", 1e-4, 10.0, log=True),
-           "controller.horizon": trial.suggest_int("controller.horizon", 0, 20),
-           "controller.kd": kd, "controller.kp": kd * ratio,
-           "controller.lam": trial.suggest_float("controller.lam", 0.0, 0.5),
-           "estimator.accel_noise_std": trial.suggest_float("estimator.accel_noise_std", 1e-2,
-                                                            1e3, log=True)}
+    out = {
+        "controller.rho": trial.suggest_float("controller.rho", 1e-4, 10.0, log=True),
+        "controller.horizon": trial.suggest_int("controller.horizon", 0, 20),
+        "controller.kd": kd,
+        "controller.kp": kd * ratio,
+        "controller.lam": trial.suggest_float("controller.lam", 0.0, 0.5),
+        "estimator.accel_noise_std": trial.suggest_float(
+            "estimator.accel_noise_std", 1e-2, 1e3, log=True
+        ),
+    }
     if trial.suggest_categorical("filtered_derivative", [False, True]):
         out["controller.derivative_filter_s"] = trial.suggest_float(
-            "controller.derivative_filter_s", 2e-4, 0.05, log=True)
+            "controller.derivative_filter_s", 2e-4, 0.05, log=True
+        )
     else:
         out["controller.derivative_filter_s"] = 0.0
     if trial.suggest_categorical("disturbance_model", [False, True]):
-        out["estimator.disturbance_std"] = trial.suggest_float("estimator.disturbance_std",
-                                                               1e-3, 100.0, log=True)
+        out["estimator.disturbance_std"] = trial.suggest_float(
+            "estimator.disturbance_std", 1e-3, 100.0, log=True
+        )
     else:
         out["estimator.disturbance_std"] = 0.0
     return out
@@ -80,9 +98,13 @@ def robust_samples(samples: int, seed: int = 0) -> list[dict[str, Any]]:
     rng = np.random.default_rng(seed + 7919)
     out = []
     for _ in range(samples):
-        out.append({"plant.mass_scale": float(rng.uniform(*ROBUST_RANGES["plant.mass_scale"])),
-                    "plant.payload_kg": float(rng.uniform(*ROBUST_RANGES["plant.payload_kg"])),
-                    "plant.delay": int(rng.integers(0, 2))})
+        out.append(
+            {
+                "plant.mass_scale": float(rng.uniform(*ROBUST_RANGES["plant.mass_scale"])),
+                "plant.payload_kg": float(rng.uniform(*ROBUST_RANGES["plant.payload_kg"])),
+                "plant.delay": int(rng.integers(0, 2)),
+            }
+        )
     return out
 
 
@@ -99,8 +121,13 @@ def evaluate_trial(task: dict) -> dict:
     from npgmv_robotics.errors import RunStopped
 
     t0 = time.perf_counter()
-    out: dict[str, Any] = {"number": task["number"], "params": task["params"],
-                           "feasible": False, "value": INFEASIBLE * 10, "error": None}
+    out: dict[str, Any] = {
+        "number": task["number"],
+        "params": task["params"],
+        "feasible": False,
+        "value": INFEASIBLE * 10,
+        "error": None,
+    }
     source = Path(task["source"])
     kind = task["controller"]
 
@@ -118,8 +145,9 @@ def evaluate_trial(task: dict) -> dict:
     def score(setup) -> tuple[float, dict]:
         result = setup.run()
         record = metrics(result, setup.loop.tau_limit)
-        value = max(record["rms_error_rad"]) if task["objective"] == "rms" \
-            else record["max_error_rad"]
+        value = (
+            max(record["rms_error_rad"]) if task["objective"] == "rms" else record["max_error_rad"]
+        )
         if not math.isfinite(value):
             raise RunStopped("non-finite error")
         return value, record
@@ -129,9 +157,11 @@ def evaluate_trial(task: dict) -> dict:
         try:
             setup = Setup.from_config(config_for({}))
             m = analyze(setup, (kind,))["controllers"][0]
-            out["margins"] = {"pole_radius": m["worst_radius"],
-                              "delay_margin": m["delay_margin"],
-                              "inertia_margin": m["inertia_margin"]}
+            out["margins"] = {
+                "pole_radius": m["worst_radius"],
+                "delay_margin": m["delay_margin"],
+                "inertia_margin": m["inertia_margin"],
+            }
             F = task["min_inertia_margin"]
             violation = 0.0
             if m["worst_radius"] >= 1.0:
@@ -142,8 +172,9 @@ def evaluate_trial(task: dict) -> dict:
             if interval is None:
                 violation += 1.0
             else:
-                violation += max(0.0, math.log(interval[0] * F)) + max(0.0, -math.log(
-                    interval[1] / F))
+                violation += max(0.0, math.log(interval[0] * F)) + max(
+                    0.0, -math.log(interval[1] / F)
+                )
             if violation > 0:
                 out["value"] = INFEASIBLE + violation
                 out["why"] = "margins"
@@ -183,16 +214,23 @@ class _Dispatcher:
         from dask.distributed import Client, LocalCluster
 
         if scheduler is None:
-            self.cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1,
-                                        processes=True, dashboard_address=None,
-                                        silence_logs=50)
+            self.cluster = LocalCluster(
+                n_workers=workers or 2,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=50,
+            )
             self.client = Client(self.cluster)
         else:
             try:
                 self.client = Client(scheduler, timeout=10)
             except (OSError, TimeoutError) as exc:
-                raise ConfigError("--scheduler", f"cannot reach the Dask scheduler at "
-                                  f"{scheduler!r} ({' '.join(str(exc).split())})") from None
+                raise ConfigError(
+                    "--scheduler",
+                    f"cannot reach the Dask scheduler at "
+                    f"{scheduler!r} ({' '.join(str(exc).split())})",
+                ) from None
 
     def map(self, tasks: list[dict]) -> list[dict]:
         if self.client is None:
@@ -206,12 +244,23 @@ class _Dispatcher:
             self.cluster.close()
 
 
-def tune(spec: str, overrides: Sequence[str] = (), controller: str = "npgmv",
-         trials: int = 100, objective: str = "rms", robust: int = 0, min_delay_margin: int = 0,
-         min_inertia_margin: float = 1.25, seed: int = 0, batch: int = 4,
-         workers: int | None = None, scheduler: str | None = None, serial: bool = False,
-         say: Callable[[str], None] | None = None,
-         progress: Callable[[int, int], None] | None = None) -> dict:
+def tune(
+    spec: str,
+    overrides: Sequence[str] = (),
+    controller: str = "npgmv",
+    trials: int = 100,
+    objective: str = "rms",
+    robust: int = 0,
+    min_delay_margin: int = 0,
+    min_inertia_margin: float = 1.25,
+    seed: int = 0,
+    batch: int = 4,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    serial: bool = False,
+    say: Callable[[str], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
     """Search the design of `controller` on the scenario; returns a JSON-ready dict: the best
     feasible trial (None if none), every trial, and the trade-off front (best score for each
     delay margin reached)."""
@@ -222,8 +271,12 @@ def tune(spec: str, overrides: Sequence[str] = (), controller: str = "npgmv",
 
     if controller not in ("npgmv", "computed_torque"):
         raise ConfigError("--controller", f"must be npgmv or computed_torque, got {controller!r}")
-    for name, value, low in (("--trials", trials, 1), ("--batch", batch, 1),
-                             ("--robust", robust, 0), ("--min-delay-margin", min_delay_margin, 0)):
+    for name, value, low in (
+        ("--trials", trials, 1),
+        ("--batch", batch, 1),
+        ("--robust", robust, 0),
+        ("--min-delay-margin", min_delay_margin, 0),
+    ):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
     if objective not in ("rms", "worst"):
@@ -242,23 +295,39 @@ def tune(spec: str, overrides: Sequence[str] = (), controller: str = "npgmv",
         kd = float(np.max(c["kd"])) if isinstance(c["kd"], list) else float(c["kd"])
         kp = float(np.max(c["kp"])) if isinstance(c["kp"], list) else float(c["kp"])
         if c["bandwidth_rad_s"] is None and 2.0 <= kd <= 500 and 1.0 <= kp / kd <= 500:
-            study.enqueue_trial({"controller.kd": kd, "kp_over_kd": kp / kd,
-                                 "controller.rho": min(max(c["rho"], 1e-4), 10.0),
-                                 "controller.horizon": min(c["horizon"], 20),
-                                 "controller.lam": min(c["lam"], 0.5),
-                                 "estimator.accel_noise_std": 10.0,
-                                 "filtered_derivative": False, "disturbance_model": False})
+            study.enqueue_trial(
+                {
+                    "controller.kd": kd,
+                    "kp_over_kd": kp / kd,
+                    "controller.rho": min(max(c["rho"], 1e-4), 10.0),
+                    "controller.horizon": min(c["horizon"], 20),
+                    "controller.lam": min(c["lam"], 0.5),
+                    "estimator.accel_noise_std": 10.0,
+                    "filtered_derivative": False,
+                    "disturbance_model": False,
+                }
+            )
     dispatcher = _Dispatcher(workers, scheduler, serial)
     results: list[dict] = []
     t0 = time.perf_counter()
     try:
         while len(results) < trials:
             asked = [study.ask() for _ in range(min(batch, trials - len(results)))]
-            tasks = [{"number": t.number, "params": suggest(t, controller), "flat": flat,
-                      "source": str(source), "controller": controller, "objective": objective,
-                      "robust": samples, "min_delay_margin": min_delay_margin,
-                      "controller_delay": base_config.get("controller.delay"),
-                      "min_inertia_margin": min_inertia_margin} for t in asked]
+            tasks = [
+                {
+                    "number": t.number,
+                    "params": suggest(t, controller),
+                    "flat": flat,
+                    "source": str(source),
+                    "controller": controller,
+                    "objective": objective,
+                    "robust": samples,
+                    "min_delay_margin": min_delay_margin,
+                    "controller_delay": base_config.get("controller.delay"),
+                    "min_inertia_margin": min_inertia_margin,
+                }
+                for t in asked
+            ]
             for trial, result in zip(asked, dispatcher.map(tasks)):
                 study.tell(trial, result["value"])
                 results.append(result)
@@ -273,35 +342,60 @@ def tune(spec: str, overrides: Sequence[str] = (), controller: str = "npgmv",
         ok = [r for r in feasible if (r["margins"]["delay_margin"] or 0) >= level]
         if ok:
             b = min(ok, key=lambda r: r["value"])
-            front.append({"delay_margin": level, "value": b["value"], "number": b["number"],
-                          "params": b["params"]})
+            front.append(
+                {
+                    "delay_margin": level,
+                    "value": b["value"],
+                    "number": b["number"],
+                    "params": b["params"],
+                }
+            )
     if say:
-        say(f"tune: {len(results)} trials in {time.perf_counter() - t0:.1f} s, "
-            f"{len(feasible)} feasible")
-    return {"scenario": spec, "overrides": list(overrides), "source": str(source),
-            "flat": flat, "controller": controller, "objective": objective,
-            "robust_samples": samples, "min_delay_margin": min_delay_margin,
-            "min_inertia_margin": min_inertia_margin, "seed": seed, "trials": results,
-            "best": best, "front": front, "wall_s": time.perf_counter() - t0}
+        say(
+            f"tune: {len(results)} trials in {time.perf_counter() - t0:.1f} s, "
+            f"{len(feasible)} feasible"
+        )
+    return {
+        "scenario": spec,
+        "overrides": list(overrides),
+        "source": str(source),
+        "flat": flat,
+        "controller": controller,
+        "objective": objective,
+        "robust_samples": samples,
+        "min_delay_margin": min_delay_margin,
+        "min_inertia_margin": min_inertia_margin,
+        "seed": seed,
+        "trials": results,
+        "best": best,
+        "front": front,
+        "wall_s": time.perf_counter() - t0,
+    }
 
 
 def _fmt_params(params: dict) -> str:
-    return ", ".join(f"{k.split('.')[-1]}={v:.4g}" if isinstance(v, float) else
-                     f"{k.split('.')[-1]}={v}" for k, v in params.items())
+    return ", ".join(
+        f"{k.split('.')[-1]}={v:.4g}" if isinstance(v, float) else f"{k.split('.')[-1]}={v}"
+        for k, v in params.items()
+    )
 
 
 def format_result(result: dict) -> str:
     lines = []
     best = result["best"]
     if best is None:
-        lines.append("no feasible design found: raise --trials, or relax --min-delay-margin / "
-                     "--min-inertia-margin")
+        lines.append(
+            "no feasible design found: raise --trials, or relax --min-delay-margin / "
+            "--min-inertia-margin"
+        )
     else:
         m = best["margins"]
-        lines.append(f"best ({result['controller']}, trial {best['number']}): score "
-                     f"{best['value']:.4g} rad, predicted delay margin {m['delay_margin']} "
-                     f"samples, inertia margin [{m['inertia_margin'][0]:.3g}, "
-                     f"{m['inertia_margin'][1]:.3g}], pole radius {m['pole_radius']:.4f}")
+        lines.append(
+            f"best ({result['controller']}, trial {best['number']}): score "
+            f"{best['value']:.4g} rad, predicted delay margin {m['delay_margin']} "
+            f"samples, inertia margin [{m['inertia_margin'][0]:.3g}, "
+            f"{m['inertia_margin'][1]:.3g}], pole radius {m['pole_radius']:.4f}"
+        )
         lines.append(f"  {_fmt_params(best['params'])}")
     lines.append("trade-off: the best score among the feasible trials reaching each delay margin")
     lines.append(f"{'delay margin':>12s} {'score [rad]':>12s}  design")
@@ -312,9 +406,11 @@ def format_result(result: dict) -> str:
         lines.append("best trials:")
         for r in ranked:
             m = r["margins"]
-            lines.append(f"  #{r['number']:<4d} score {r['value']:.4g}  delay margin "
-                         f"{m['delay_margin']}  radius {m['pole_radius']:.4f}  "
-                         f"{_fmt_params(r['params'])}")
+            lines.append(
+                f"  #{r['number']:<4d} score {r['value']:.4g}  delay margin "
+                f"{m['delay_margin']}  radius {m['pole_radius']:.4f}  "
+                f"{_fmt_params(r['params'])}"
+            )
     return "\n".join(lines)
 
 
@@ -345,26 +441,36 @@ def write_scenario(result: dict, path: str, final_path: str | None = None) -> No
     flat["controller.type"] = result["controller"]
     final = Path(final_path or path)
     flat["name"] = final.stem
-    flat["description"] = (f"{result['controller']} tuned from {result['scenario']} by "
-                           "npgmv-robotics tune (see the comment above)")
+    flat["description"] = (
+        f"{result['controller']} tuned from {result['scenario']} by "
+        "npgmv-robotics tune (see the comment above)"
+    )
     source, here = Path(result["source"]), final.resolve().parent
     for key in ("robot.urdf", "trajectory.file"):
         if key in flat:
             raw = Path(flat[key])
-            if not raw.is_absolute() and not (here / raw).is_file() \
-                    and not (DATA_DIR / raw).is_file() and not (PROJECT_ROOT / raw).is_file():
+            if (
+                not raw.is_absolute()
+                and not (here / raw).is_file()
+                and not (DATA_DIR / raw).is_file()
+                and not (PROJECT_ROOT / raw).is_file()
+            ):
                 flat[key] = str((source.parent / raw).resolve())
     m = best["margins"]
-    header = [f"# tuned by `npgmv-robotics tune {result['scenario']}` "
-              f"({result['controller']}, seed {result['seed']}, {len(result['trials'])} trials, "
-              f"objective {result['objective']})",
-              f"# nominal RMS error (largest joint) {best['nominal_rms_max_rad']:.3e} rad; "
-              f"predicted: pole radius {m['pole_radius']:.4f}, delay margin {m['delay_margin']} "
-              f"samples of unmodelled actuation delay, inertia margin (alpha on H^-1) "
-              f"[{m['inertia_margin'][0]:.3g}, {m['inertia_margin'][1]:.3g}]"]
+    header = [
+        f"# tuned by `npgmv-robotics tune {result['scenario']}` "
+        f"({result['controller']}, seed {result['seed']}, {len(result['trials'])} trials, "
+        f"objective {result['objective']})",
+        f"# nominal RMS error (largest joint) {best['nominal_rms_max_rad']:.3e} rad; "
+        f"predicted: pole radius {m['pole_radius']:.4f}, delay margin {m['delay_margin']} "
+        f"samples of unmodelled actuation delay, inertia margin (alpha on H^-1) "
+        f"[{m['inertia_margin'][0]:.3g}, {m['inertia_margin'][1]:.3g}]",
+    ]
     if best.get("robust_worst") is not None:
-        header.append(f"# worst over {len(result['robust_samples'])} model errors (mass scale "
-                      f"0.8-1.2, payload 0-1 kg, 0-1 sample of delay): {best['robust_worst']:.3e}")
+        header.append(
+            f"# worst over {len(result['robust_samples'])} model errors (mass scale "
+            f"0.8-1.2, payload 0-1 kg, 0-1 sample of delay): {best['robust_worst']:.3e}"
+        )
     sections: dict[str, dict[str, Any]] = {}
     for key, value in flat.items():
         section, _, name = key.rpartition(".")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import warnings
+from typing import Any, cast
 
 import numpy as np
 
@@ -25,20 +26,31 @@ def _unchecked(config: Config) -> Config:
     return Config(source=config.source, sections=sections)
 
 
-def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, margins: bool
-                        ) -> dict:
+def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, margins: bool) -> dict:
     config = _unchecked(setup.config)
+    assert setup.plant_robot is not None  # set by Setup.__post_init__
     controller = build_controller(config, setup.robot, kind, horizon)
-    results = analyse_poses(controller, setup.plant_robot, poses, setup.reference.ts,
-                            plant_damping(setup.config, setup.plant_robot),
-                            setup.loop.actuation_delay, margins=margins)
+    results = analyse_poses(
+        controller,
+        setup.plant_robot,
+        poses,
+        setup.reference.ts,
+        plant_damping(setup.config, setup.plant_robot),
+        setup.loop.actuation_delay,
+        margins=margins,
+    )
     worst = max(results, key=lambda r: r.radius)
-    row = {"controller": kind, "horizon": horizon if kind == "npgmv" else None,
-           "worst_radius": worst.radius, "worst_pose": worst.label,
-           "worst_q": [float(x) for x in worst.q], "mode_joints": worst.mode_joints,
-           "stable": bool(worst.radius < 1.0),
-           "poles_at_worst": [[float(p.real), float(p.imag)] for p in worst.poles],
-           "per_pose": []}
+    row: dict[str, Any] = {
+        "controller": kind,
+        "horizon": horizon if kind == "npgmv" else None,
+        "worst_radius": worst.radius,
+        "worst_pose": worst.label,
+        "worst_q": [float(x) for x in worst.q],
+        "mode_joints": worst.mode_joints,
+        "stable": bool(worst.radius < 1.0),
+        "poles_at_worst": [[float(p.real), float(p.imag)] for p in worst.poles],
+        "per_pose": [],
+    }
     for r in results:
         entry = {"pose": r.label, "radius": r.radius}
         if margins:
@@ -53,22 +65,26 @@ def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, mar
         if any(i is None for i in intervals):
             row["inertia_margin"] = None
         else:
-            row["inertia_margin"] = [max(i[0] for i in intervals), min(i[1] for i in intervals)]
+            bounds = cast("list[tuple[float, float]]", intervals)  # none is None
+            row["inertia_margin"] = [max(i[0] for i in bounds), min(i[1] for i in bounds)]
     return row
 
 
-def analyze(setup: Setup, kinds=KINDS, horizon: int | None = None, margins: bool = True,
-            poses=None) -> dict:
+def analyze(
+    setup: Setup, kinds=KINDS, horizon: int | None = None, margins: bool = True, poses=None
+) -> dict:
     """The margins of each controller kind against the scenario's plant, worst over the poses
     (default `poses_to_analyse`: along the reference, the reference pose, limit corners)."""
     poses = poses_to_analyse(setup.plant_robot, setup.reference) if poses is None else poses
     horizon = setup.config.get("controller.horizon") if horizon is None else horizon
-    return {"robot": setup.robot.name, "ts": setup.reference.ts,
-            "plant_delay": setup.loop.actuation_delay,
-            "controller_delay": setup.config.get("controller.delay"),
-            "poses": [label for label, _ in poses],
-            "controllers": [_controller_margins(setup, k, horizon, poses, margins)
-                            for k in kinds]}
+    return {
+        "robot": setup.robot.name,
+        "ts": setup.reference.ts,
+        "plant_delay": setup.loop.actuation_delay,
+        "controller_delay": setup.config.get("controller.delay"),
+        "poses": [label for label, _ in poses],
+        "controllers": [_controller_margins(setup, k, horizon, poses, margins) for k in kinds],
+    }
 
 
 def _interval(m) -> str:
@@ -76,19 +92,23 @@ def _interval(m) -> str:
 
 
 def format_table(report: dict) -> str:
-    lines = [f"{report['robot']}: Ts = {report['ts']:g} s, plant delay {report['plant_delay']} "
-             f"samples (the controller models {report['controller_delay']}); worst over "
-             f"{len(report['poses'])} poses",
-             f"{'controller':>16s} {'N':>3s} {'pole radius':>11s} {'delay margin':>12s} "
-             f"{'inertia margin (alpha on H^-1)':>30s}  worst pose"]
+    lines = [
+        f"{report['robot']}: Ts = {report['ts']:g} s, plant delay {report['plant_delay']} "
+        f"samples (the controller models {report['controller_delay']}); worst over "
+        f"{len(report['poses'])} poses",
+        f"{'controller':>16s} {'N':>3s} {'pole radius':>11s} {'delay margin':>12s} "
+        f"{'inertia margin (alpha on H^-1)':>30s}  worst pose",
+    ]
     for row in report["controllers"]:
         n = "-" if row["horizon"] is None else str(row["horizon"])
         dm = row.get("delay_margin")
         dm_text = "unstable" if dm is None else f"{dm} samples"
-        lines.append(f"{row['controller']:>16s} {n:>3s} {row['worst_radius']:11.4f} "
-                     f"{dm_text:>12s} {_interval(row.get('inertia_margin')):>30s}  "
-                     f"{row['worst_pose']}" + ("" if row["stable"] else
-                                             f" (mode: {', '.join(row['mode_joints'])})"))
+        lines.append(
+            f"{row['controller']:>16s} {n:>3s} {row['worst_radius']:11.4f} "
+            f"{dm_text:>12s} {_interval(row.get('inertia_margin')):>30s}  "
+            f"{row['worst_pose']}"
+            + ("" if row["stable"] else f" (mode: {', '.join(row['mode_joints'])})")
+        )
     return "\n".join(lines)
 
 
@@ -104,13 +124,20 @@ def plot_margins(report: dict, path: str) -> None:
     for i, row in enumerate(report["controllers"]):
         poles = np.array(row["poles_at_worst"])
         label = row["controller"] + ("" if row["horizon"] is None else f" N={row['horizon']}")
-        axes[0].plot(poles[:, 0], poles[:, 1], markers[i % 4], ms=5, mfc="none",
-                     label=f"{label} ({row['worst_pose']})")
+        axes[0].plot(
+            poles[:, 0],
+            poles[:, 1],
+            markers[i % 4],
+            ms=5,
+            mfc="none",
+            label=f"{label} ({row['worst_pose']})",
+        )
         radius = [p["radius"] for p in row["per_pose"]]
         axes[1].plot(radius, markers[i % 4] + "-", label=label)
         if "delay_margin" in row["per_pose"][0]:
-            dm = [np.nan if p["delay_margin"] is None else p["delay_margin"]
-                  for p in row["per_pose"]]
+            dm = [
+                np.nan if p["delay_margin"] is None else p["delay_margin"] for p in row["per_pose"]
+            ]
             axes[2].plot(dm, markers[i % 4] + "-", label=label)
     axes[0].set_aspect("equal")
     axes[0].set_title("closed-loop poles at the worst pose")
@@ -142,15 +169,21 @@ def check_closed_loop(setup: Setup, kind: str, horizon: int | None, mode: str) -
     row = analyze(setup, (kind,), horizon, margins=False)["controllers"][0]
     if row["stable"]:
         return row["worst_radius"]
-    hint = {"npgmv": "raise controller.rho or controller.horizon, lower the weighting's gains "
-                     "(controller.kd, controller.kp), or model the delay (controller.delay)",
-            "pd": "lower controller.kd and controller.kp",
-            "computed_torque": "lower controller.kd and controller.kp"}[kind]
-    message = (f"{kind}: the closed loop is predicted unstable (pole radius "
-               f"{row['worst_radius']:.4f} >= 1 at the pose {row['worst_pose']}, mode in "
-               f"{', '.join(row['mode_joints']) or 'all joints'}); {hint}")
+    hint = {
+        "npgmv": "raise controller.rho or controller.horizon, lower the weighting's gains "
+        "(controller.kd, controller.kp), or model the delay (controller.delay)",
+        "pd": "lower controller.kd and controller.kp",
+        "computed_torque": "lower controller.kd and controller.kp",
+    }[kind]
+    message = (
+        f"{kind}: the closed loop is predicted unstable (pole radius "
+        f"{row['worst_radius']:.4f} >= 1 at the pose {row['worst_pose']}, mode in "
+        f"{', '.join(row['mode_joints']) or 'all joints'}); {hint}"
+    )
     if mode == "error":
-        raise ConfigError("controller.stability_check", message + ', or set '
-                          'controller.stability_check = "warn" to run it anyway')
+        raise ConfigError(
+            "controller.stability_check",
+            message + ', or set controller.stability_check = "warn" to run it anyway',
+        )
     warnings.warn(message + "; running it anyway", stacklevel=2)
     return row["worst_radius"]

@@ -27,27 +27,42 @@ from __future__ import annotations
 import os
 import platform
 import time
+import types
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.app.config import load_config
-from npgmv_robotics.errors import ConfigError, RunStopped
-from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.app.scenario import Setup, build_controller
+from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.loop.interfaces import Controller
+from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.loop.simulate import simulate
 
-__all__ = ["run_bench", "format_table", "time_aba", "BENCH_ROBOTS",
-           "TUNED_OVERRIDES",
-           "HORIZONS", "QUICK_HORIZONS", "MIN_STEPS", "QUICK_STEPS", "NMPC_CONVERGED_ITERATIONS"]
+if TYPE_CHECKING:
+    from npgmv_robotics.arm.nmpc import CrocoddylNMPC
+
+__all__ = [
+    "run_bench",
+    "format_table",
+    "time_aba",
+    "BENCH_ROBOTS",
+    "TUNED_OVERRIDES",
+    "HORIZONS",
+    "QUICK_HORIZONS",
+    "MIN_STEPS",
+    "QUICK_STEPS",
+    "NMPC_CONVERGED_ITERATIONS",
+]
 
 HORIZONS = (1, 5, 10, 20)
 QUICK_HORIZONS = (1, 10)
-MIN_STEPS = 2000           # steps of a full run, at least (the reference's hold is extended)
-QUICK_STEPS = 400          # steps of a quick run (the reference is cut there)
+MIN_STEPS = 2000  # steps of a full run, at least (the reference's hold is extended)
+QUICK_STEPS = 400  # steps of a quick run (the reference is cut there)
 NMPC_CONVERGED_ITERATIONS = 50
-ABA_CALLS = 20000          # timed pinocchio.aba calls per arm (5000 quick)
+ABA_CALLS = 20000  # timed pinocchio.aba calls per arm (5000 quick)
 
 # bench name -> (shipped scenario, overrides)
 BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -62,11 +77,15 @@ BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...]]] = {
 # with a slow Kalman filter, which buys the margin. The same settings ship as the scenarios
 # paper-two-link-tuned and panda-tuned (on the Panda and UR5, fc_scaling = "inertia" makes them
 # act as accelerations and the design carries over); the bench sets the horizon itself.
-TUNED_OVERRIDES: tuple[str, ...] = ("controller.rho=0.000206", "controller.lam=0.23",
-                                    "controller.kp=181000.0", "controller.kd=465.0",
-                                    "controller.derivative_filter_s=0.0",
-                                    "estimator.accel_noise_std=0.284",
-                                    "estimator.disturbance_std=0.0")
+TUNED_OVERRIDES: tuple[str, ...] = (
+    "controller.rho=0.000206",
+    "controller.lam=0.23",
+    "controller.kp=181000.0",
+    "controller.kd=465.0",
+    "controller.derivative_filter_s=0.0",
+    "estimator.accel_noise_std=0.284",
+    "estimator.disturbance_std=0.0",
+)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -107,9 +126,14 @@ def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str
         setup = _rebuild(config, setup.robot)
     if max_steps is not None and setup.reference.n_samples > max_steps:
         ref = setup.reference
-        setup = Setup(setup.config, setup.robot, Reference(ts=ref.ts, q=ref.q[:max_steps],
-                      v=ref.v[:max_steps], a=ref.a[:max_steps]), setup.loop, setup.plant,
-                      setup.plant_robot)
+        setup = Setup(
+            setup.config,
+            setup.robot,
+            Reference(ts=ref.ts, q=ref.q[:max_steps], v=ref.v[:max_steps], a=ref.a[:max_steps]),
+            setup.loop,
+            setup.plant,
+            setup.plant_robot,
+        )
     text = scenario + "".join(f" --set {o}" for o in overrides)
     return setup, text
 
@@ -150,6 +174,7 @@ def _machine() -> dict:
                     break
     except OSError:
         pass
+    cores: int | None
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:
@@ -158,30 +183,49 @@ def _machine() -> dict:
         load = [round(x, 2) for x in os.getloadavg()]
     except (AttributeError, OSError):
         load = None
-    return {"cpu": cpu, "cores": cores, "platform": platform.platform(),
-            "python": platform.python_version(), "load_average": load}
+    return {
+        "cpu": cpu,
+        "cores": cores,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "load_average": load,
+    }
 
 
 def _versions() -> dict:
     from npgmv_robotics.arm.nmpc import crocoddyl_version
 
-    return {"numpy": np.__version__, "pinocchio": pin.__version__,
-            "crocoddyl": crocoddyl_version()}
+    return {"numpy": np.__version__, "pinocchio": pin.__version__, "crocoddyl": crocoddyl_version()}
 
 
-def _row(robot_name: str, label: str, controller: str, horizon, iterations, result,
-         aba_s: float, extra: dict | None = None) -> dict:
+def _row(
+    robot_name: str,
+    label: str,
+    controller: str,
+    horizon,
+    iterations,
+    result,
+    aba_s: float,
+    extra: dict | None = None,
+) -> dict:
     steps = np.asarray(result.step_time_s, float)
     med, p99 = float(np.median(steps)), float(np.percentile(steps, 99))
     err = np.asarray(result.q_ref, float) - np.asarray(result.q, float)
     rms = np.sqrt(np.mean(err**2, axis=0))
     duration = len(steps) * result.ts
     row = {
-        "robot": robot_name, "label": label, "controller": controller, "horizon": horizon,
-        "iterations": iterations, "n_steps": int(len(steps)),
-        "step_us_median": med * 1e6, "step_us_p99": p99 * 1e6,
-        "step_median_aba": med / aba_s, "step_p99_aba": p99 / aba_s,
-        "rms_error_rad": [float(x) for x in rms], "rms_error_max_rad": float(rms.max()),
+        "robot": robot_name,
+        "label": label,
+        "controller": controller,
+        "horizon": horizon,
+        "iterations": iterations,
+        "n_steps": int(len(steps)),
+        "step_us_median": med * 1e6,
+        "step_us_p99": p99 * 1e6,
+        "step_median_aba": med / aba_s,
+        "step_p99_aba": p99 / aba_s,
+        "rms_error_rad": [float(x) for x in rms],
+        "rms_error_max_rad": float(rms.max()),
         "sim_wall_s": float(result.wall_s),
         "real_time_factor": duration / result.wall_s if result.wall_s > 0 else None,
         "error": None,
@@ -191,11 +235,23 @@ def _row(robot_name: str, label: str, controller: str, horizon, iterations, resu
 
 
 def _failed_row(robot_name, label, controller, horizon, iterations, message) -> dict:
-    return {"robot": robot_name, "label": label, "controller": controller, "horizon": horizon,
-            "iterations": iterations, "n_steps": 0, "step_us_median": None, "step_us_p99": None,
-            "step_median_aba": None, "step_p99_aba": None, "rms_error_rad": None,
-            "rms_error_max_rad": None, "sim_wall_s": None, "real_time_factor": None,
-            "error": message}
+    return {
+        "robot": robot_name,
+        "label": label,
+        "controller": controller,
+        "horizon": horizon,
+        "iterations": iterations,
+        "n_steps": 0,
+        "step_us_median": None,
+        "step_us_p99": None,
+        "step_median_aba": None,
+        "step_p99_aba": None,
+        "rms_error_rad": None,
+        "rms_error_max_rad": None,
+        "sim_wall_s": None,
+        "real_time_factor": None,
+        "error": message,
+    }
 
 
 PLANT_ENGINES = ("rk4", "mujoco")
@@ -213,8 +269,12 @@ def time_plant(plant, robot, ts: float, samples: int, seed: int = 0) -> np.ndarr
     times = np.empty(samples)
     for i in range(samples):
         q, v = plant.state()
-        tau = robot.gravity(robot.configuration(q)) + kp * (theta0 - q) - kd * v \
+        tau = (
+            robot.gravity(robot.configuration(q))
+            + kp * (theta0 - q)
+            - kd * v
             + 5.0 * H * rng.standard_normal(robot.nv)
+        )
         t0 = time.perf_counter()
         plant.apply(tau, ts)
         times[i] = time.perf_counter() - t0
@@ -231,11 +291,20 @@ def _plant_rows(name: str, setup, samples: int, aba_s: float, say) -> list[dict]
     ts = setup.reference.ts
     overrides = BENCH_ROBOTS[name][1]
     for engine in PLANT_ENGINES:
-        row = {"robot": name, "engine": engine, "substeps": setup.config.get("plant.substeps"),
-               "integrator": setup.config.get("plant.mujoco_integrator")
-               if engine == "mujoco" else "rk4 (friction implicit)",
-               "samples": samples, "sample_us_median": None, "sample_us_p99": None,
-               "sample_median_aba": None, "real_time_factor": None, "error": None}
+        row = {
+            "robot": name,
+            "engine": engine,
+            "substeps": setup.config.get("plant.substeps"),
+            "integrator": setup.config.get("plant.mujoco_integrator")
+            if engine == "mujoco"
+            else "rk4 (friction implicit)",
+            "samples": samples,
+            "sample_us_median": None,
+            "sample_us_p99": None,
+            "sample_median_aba": None,
+            "real_time_factor": None,
+            "error": None,
+        }
         try:
             config = load(BENCH_ROBOTS[name][0], [*overrides, f"plant.engine={engine}"])
             plant = build_plant(config, setup.plant_robot)
@@ -246,20 +315,31 @@ def _plant_rows(name: str, setup, samples: int, aba_s: float, say) -> list[dict]
             rows.append(row)
             continue
         med = float(np.median(times))
-        row.update(sample_us_median=med * 1e6,
-                   sample_us_p99=float(np.percentile(times, 99)) * 1e6,
-                   sample_median_aba=med / aba_s, real_time_factor=ts / med)
-        say(f"{name}: {engine} plant: {med * 1e6:.1f} us per sample, RTF "
-            f"{row['real_time_factor']:.0f}")
+        row.update(
+            sample_us_median=med * 1e6,
+            sample_us_p99=float(np.percentile(times, 99)) * 1e6,
+            sample_median_aba=med / aba_s,
+            real_time_factor=ts / med,
+        )
+        say(
+            f"{name}: {engine} plant: {med * 1e6:.1f} us per sample, RTF "
+            f"{row['real_time_factor']:.0f}"
+        )
         rows.append(row)
     return rows
 
 
-def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None, *,
-              robots: Sequence[str] | None = None, horizons: Sequence[int] | None = None,
-              steps: int | None = None, nmpc: bool = True,
-              nmpc_converged_iterations: int = NMPC_CONVERGED_ITERATIONS,
-              aba_calls: int | None = None) -> dict:
+def run_bench(
+    quick: bool = False,
+    progress: Callable[[str], None] | None = None,
+    *,
+    robots: Sequence[str] | None = None,
+    horizons: Sequence[int] | None = None,
+    steps: int | None = None,
+    nmpc: bool = True,
+    nmpc_converged_iterations: int = NMPC_CONVERGED_ITERATIONS,
+    aba_calls: int | None = None,
+) -> dict:
     """Run the benchmark and return its report (a dict of plain Python values, JSON-ready).
 
     quick: horizons QUICK_HORIZONS, runs cut to QUICK_STEPS steps, fewer aba calls timed (a
@@ -280,20 +360,32 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
     names = list(BENCH_ROBOTS) if robots is None else list(robots)
     for name in names:
         if name not in BENCH_ROBOTS:
-            raise ConfigError("bench.robots", f"unknown robot {name!r}; known: "
-                              f"{', '.join(BENCH_ROBOTS)}")
+            raise ConfigError(
+                "bench.robots", f"unknown robot {name!r}; known: {', '.join(BENCH_ROBOTS)}"
+            )
     horizons = list(QUICK_HORIZONS if quick else HORIZONS) if horizons is None else list(horizons)
     if not horizons or any((not isinstance(h, (int, np.integer))) or h < 1 for h in horizons):
         raise ConfigError("bench.horizons", f"must be integers >= 1, got {horizons!r}")
     max_steps = steps if steps is not None else (QUICK_STEPS if quick else None)
     min_steps = 0 if max_steps is not None else MIN_STEPS
     aba_calls = aba_calls or (5000 if quick else ABA_CALLS)
-    report: dict = {"quick": bool(quick), "ts": None, "horizons": horizons,
-                    "machine": _machine(), "versions": _versions(), "robots": {},
-                    "nmpc": {"included": False, "skipped": {},
-                             "converged_max_iterations": int(nmpc_converged_iterations)},
-                    "rows": [], "plants": [], "wall_s": None}
-    nmpc_module = None
+    report: dict = {
+        "quick": bool(quick),
+        "ts": None,
+        "horizons": horizons,
+        "machine": _machine(),
+        "versions": _versions(),
+        "robots": {},
+        "nmpc": {
+            "included": False,
+            "skipped": {},
+            "converged_max_iterations": int(nmpc_converged_iterations),
+        },
+        "rows": [],
+        "plants": [],
+        "wall_s": None,
+    }
+    nmpc_module: types.ModuleType | None = None
     if nmpc:
         from npgmv_robotics.arm import nmpc as nmpc_module
     else:
@@ -307,24 +399,48 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
         report["ts"] = ts
         say(f"{name}: timing pinocchio.aba ({aba_calls} calls)")
         aba_s = time_aba(robot, aba_calls)
-        report["robots"][name] = {"nq": robot.nq, "nv": robot.nv, "aba_us": aba_s * 1e6,
-                                  "n_steps": ref.n_samples, "duration_s": ref.n_samples * ts,
-                                  "scenario": scenario_text}
+        report["robots"][name] = {
+            "nq": robot.nq,
+            "nv": robot.nv,
+            "aba_us": aba_s * 1e6,
+            "n_steps": ref.n_samples,
+            "duration_s": ref.n_samples * ts,
+            "scenario": scenario_text,
+        }
         say(f"{name}: nv = {robot.nv}, {ref.n_samples} steps, aba {aba_s * 1e6:.2f} us")
         report["plants"] += _plant_rows(name, setup, ref.n_samples, aba_s, say)
 
-        runs: list[tuple[str, str, int | None, int | None, Callable[[], object]]] = [
+        runs: list[tuple[str, str, int | None, int | None, Callable[..., Controller]]] = [
             ("PD", "pd", None, None, lambda: build_controller(config, robot, "pd")),
-            ("computed torque", "computed_torque", None, None,
-             lambda: build_controller(config, robot, "computed_torque")),
+            (
+                "computed torque",
+                "computed_torque",
+                None,
+                None,
+                lambda: build_controller(config, robot, "computed_torque"),
+            ),
         ]
         for N in horizons:
-            runs.append((f"NPGMV N={N}", "npgmv", N, None,
-                         lambda N=N: build_controller(config, robot, "npgmv", N)))
+            runs.append(
+                (
+                    f"NPGMV N={N}",
+                    "npgmv",
+                    N,
+                    None,
+                    lambda N=N: build_controller(config, robot, "npgmv", N),
+                )
+            )
         tuned = _tuned_config(name, config)
         for N in horizons:
-            runs.append((f"NPGMV tuned N={N}", "npgmv_tuned", N, None,
-                         lambda N=N: build_controller(tuned, robot, "npgmv", N)))
+            runs.append(
+                (
+                    f"NPGMV tuned N={N}",
+                    "npgmv_tuned",
+                    N,
+                    None,
+                    lambda N=N: build_controller(tuned, robot, "npgmv", N),
+                )
+            )
         nmpc_ok = False
         if nmpc_module is not None:
             try:
@@ -334,15 +450,24 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
                 report["nmpc"]["skipped"][name] = exc.message
                 say(f"{name}: NMPC rows skipped: {exc.message}")
         if nmpc_ok:
+            assert nmpc_module is not None  # nmpc_ok: it was imported
             report["nmpc"]["included"] = True
             weights = _nmpc_weights(name, robot)
             for N in horizons:
                 for iters in (1, int(nmpc_converged_iterations)):
                     label = f"NMPC N={N} " + ("1 it" if iters == 1 else f"<={iters} it")
-                    runs.append((label, "nmpc", N, iters, lambda N=N, iters=iters:
-                                 nmpc_module.CrocoddylNMPC(robot, ts, N, iters, check=False,
-                                                           **weights)))
-        for i, (label, kind, N, iters, make) in enumerate(runs):
+                    runs.append(
+                        (
+                            label,
+                            "nmpc",
+                            N,
+                            iters,
+                            lambda N=N, iters=iters: nmpc_module.CrocoddylNMPC(
+                                robot, ts, N, iters, check=False, **weights
+                            ),
+                        )
+                    )
+        for i, (label, kind, horizon, max_iters, make) in enumerate(runs):
             say(f"{name}: [{i + 1}/{len(runs)}] {label}")
             try:
                 controller = make()
@@ -351,17 +476,20 @@ def run_bench(quick: bool = False, progress: Callable[[str], None] | None = None
                 message = _one_line(exc)
                 if not isinstance(exc, (ConfigError, RunStopped)):
                     message = f"{type(exc).__name__}: {message}"
-                report["rows"].append(_failed_row(name, label, kind, N, iters, message))
+                report["rows"].append(_failed_row(name, label, kind, horizon, max_iters, message))
                 say(f"{name}: {label} failed: {message}")
                 continue
-            extra = None
+            extra: dict | None = None
             if kind == "nmpc":
-                extra = {"mean_iterations": float(np.mean(controller.iterations))}
-            row = _row(name, label, kind, N, iters, result, aba_s, extra)
+                iterations = cast("CrocoddylNMPC", controller).iterations
+                extra = {"mean_iterations": float(np.mean(iterations))}
+            row = _row(name, label, kind, horizon, max_iters, result, aba_s, extra)
             report["rows"].append(row)
-            say(f"{name}: {label}: step {row['step_us_median']:.1f} us median "
+            say(
+                f"{name}: {label}: step {row['step_us_median']:.1f} us median "
                 f"({row['step_median_aba']:.1f} aba), RMS max {row['rms_error_max_rad']:.2e} rad, "
-                f"RTF {row['real_time_factor']:.1f}")
+                f"RTF {row['real_time_factor']:.1f}"
+            )
     report["wall_s"] = time.perf_counter() - wall0
     report["machine"]["load_average_end"] = _machine()["load_average"]
     return report
@@ -380,15 +508,20 @@ def format_table(report: dict) -> str:
         f"pinocchio {v['pinocchio']}, crocoddyl {v['crocoddyl'] or 'not installed'}",
         f"load average (1, 5, 15 min) at start {m.get('load_average')}, at end "
         f"{m.get('load_average_end')}: other work on the machine inflates the times",
-        f"Ts = {_fmt(report['ts'], 'g')} s; " + ("quick run; " if report["quick"] else "")
+        f"Ts = {_fmt(report['ts'], 'g')} s; "
+        + ("quick run; " if report["quick"] else "")
         + "times: controller step (Python call included), also as multiples of one "
-          "pinocchio.aba call on the same arm; RTF: simulated time / wall time of the loop",
+        "pinocchio.aba call on the same arm; RTF: simulated time / wall time of the loop",
     ]
     for name, r in report["robots"].items():
-        lines.append(f"{name}: nv = {r['nv']}, {r['n_steps']} steps ({r['duration_s']:.2f} s), "
-                     f"aba {r['aba_us']:.2f} us; scenario {r['scenario']}")
-    header = (f"{'robot':<9} {'controller':<24} {'step med us':>11} {'p99 us':>9} "
-              f"{'med/aba':>8} {'p99/aba':>8} {'RMS max rad':>11} {'RTF':>7}  RMS per joint [rad]")
+        lines.append(
+            f"{name}: nv = {r['nv']}, {r['n_steps']} steps ({r['duration_s']:.2f} s), "
+            f"aba {r['aba_us']:.2f} us; scenario {r['scenario']}"
+        )
+    header = (
+        f"{'robot':<9} {'controller':<24} {'step med us':>11} {'p99 us':>9} "
+        f"{'med/aba':>8} {'p99/aba':>8} {'RMS max rad':>11} {'RTF':>7}  RMS per joint [rad]"
+    )
     lines += ["", header, "-" * len(header)]
     for row in report["rows"]:
         if row["error"]:
@@ -401,20 +534,30 @@ def format_table(report: dict) -> str:
         lines.append(
             f"{row['robot']:<9} {label:<24} {row['step_us_median']:11.1f} "
             f"{row['step_us_p99']:9.1f} {row['step_median_aba']:8.1f} {row['step_p99_aba']:8.1f} "
-            f"{row['rms_error_max_rad']:11.2e} {_fmt(row['real_time_factor'], '7.1f')}  {rms}")
+            f"{row['rms_error_max_rad']:11.2e} {_fmt(row['real_time_factor'], '7.1f')}  {rms}"
+        )
     if report.get("plants"):
-        head = (f"{'robot':<9} {'plant':<8} {'integrator':<24} {'substeps':>8} "
-                f"{'sample med us':>13} {'p99 us':>9} {'med/aba':>8} {'RTF':>8}")
-        lines += ["", "plants: the cost of one simulated sample (Ts) under a PD hold, side by "
-                  "side in this run", head, "-" * len(head)]
+        head = (
+            f"{'robot':<9} {'plant':<8} {'integrator':<24} {'substeps':>8} "
+            f"{'sample med us':>13} {'p99 us':>9} {'med/aba':>8} {'RTF':>8}"
+        )
+        lines += [
+            "",
+            "plants: the cost of one simulated sample (Ts) under a PD hold, side by "
+            "side in this run",
+            head,
+            "-" * len(head),
+        ]
         for row in report["plants"]:
             if row["error"]:
                 lines.append(f"{row['robot']:<9} {row['engine']:<8} skipped: {row['error']}")
                 continue
-            lines.append(f"{row['robot']:<9} {row['engine']:<8} {row['integrator']:<24} "
-                         f"{row['substeps']:8d} {row['sample_us_median']:13.1f} "
-                         f"{row['sample_us_p99']:9.1f} {row['sample_median_aba']:8.1f} "
-                         f"{row['real_time_factor']:8.0f}")
+            lines.append(
+                f"{row['robot']:<9} {row['engine']:<8} {row['integrator']:<24} "
+                f"{row['substeps']:8d} {row['sample_us_median']:13.1f} "
+                f"{row['sample_us_p99']:9.1f} {row['sample_median_aba']:8.1f} "
+                f"{row['real_time_factor']:8.0f}"
+            )
     skipped = report["nmpc"]["skipped"]
     if skipped:
         lines.append("")
@@ -425,7 +568,9 @@ def format_table(report: dict) -> str:
             for name, reason in skipped.items():
                 lines.append(f"NMPC rows skipped for {name}: {reason}")
     if report["nmpc"]["included"]:
-        lines.append("NMPC '<=K it': FDDP up to K iterations per step (to convergence); the mean "
-                     "iterations taken in parentheses")
+        lines.append(
+            "NMPC '<=K it': FDDP up to K iterations per step (to convergence); the mean "
+            "iterations taken in parentheses"
+        )
     lines.append(f"bench wall time {report['wall_s']:.1f} s")
     return "\n".join(lines)

@@ -20,16 +20,23 @@ import math
 
 from npgmv_robotics.errors import ConfigError, notify
 
-__all__ = ["MEMORY_LIMIT_BYTES", "TIME_LIMIT_S", "WARN_RUN_S", "check_design_sizes",
-           "max_reference_samples", "estimate_run_s", "warn_if_long"]
+__all__ = [
+    "MEMORY_LIMIT_BYTES",
+    "TIME_LIMIT_S",
+    "WARN_RUN_S",
+    "check_design_sizes",
+    "max_reference_samples",
+    "estimate_run_s",
+    "warn_if_long",
+]
 
-MEMORY_LIMIT_BYTES = 2 * 1024**3   # what one run may allocate
-TIME_LIMIT_S = 6 * 3600.0          # what one run may take
+MEMORY_LIMIT_BYTES = 2 * 1024**3  # what one run may allocate
+TIME_LIMIT_S = 6 * 3600.0  # what one run may take
 WARN_RUN_S = 60.0
-MAX_BUILD_S = 60.0                 # the controller's offline design
-_FLOPS = 1e9                       # a conservative dense-algebra rate on one core
-_ABA_S = 3e-6                      # one pinocchio.aba call on a 7-DOF arm, Python included
-_MAX_ANALYSIS_SIZE = 2000          # closed-loop matrices the margins analysis eigen-solves
+MAX_BUILD_S = 60.0  # the controller's offline design
+_FLOPS = 1e9  # a conservative dense-algebra rate on one core
+_ABA_S = 3e-6  # one pinocchio.aba call on a 7-DOF arm, Python included
+_MAX_ANALYSIS_SIZE = 2000  # closed-loop matrices the margins analysis eigen-solves
 
 
 def _gib(b: float) -> str:
@@ -40,8 +47,9 @@ def _duration(s: float) -> str:
     return f"{s:.3g} s" if s < 120 else f"{s / 60:.3g} min" if s < 7200 else f"{s / 3600:.3g} h"
 
 
-def check_design_sizes(config, nv: int, horizon: int | None = None,
-                       key: str = "controller.horizon") -> None:
+def check_design_sizes(
+    config, nv: int, horizon: int | None = None, key: str = "controller.horizon"
+) -> None:
     """Refuse a horizon or delays whose design would not fit the budget (before any allocation)."""
     c, p = config.sections["controller"], config.sections["plant"]
     N = c["horizon"] if horizon is None else horizon
@@ -49,28 +57,40 @@ def check_design_sizes(config, nv: int, horizon: int | None = None,
     memory = 8.0 * size * size * 8
     build_s = _build_s(size, N)
     if memory > MEMORY_LIMIT_BYTES or build_s > MAX_BUILD_S:
-        raise ConfigError(key, f"N = {N} with {nv} joints needs about {_gib(memory)} and "
-                          f"{_duration(build_s)} to build (matrices of size {size}); the limit "
-                          f"is {_gib(MEMORY_LIMIT_BYTES)} and {_duration(MAX_BUILD_S)}: choose "
-                          f"N <= {max_horizon(nv)}")
+        raise ConfigError(
+            key,
+            f"N = {N} with {nv} joints needs about {_gib(memory)} and "
+            f"{_duration(build_s)} to build (matrices of size {size}); the limit "
+            f"is {_gib(MEMORY_LIMIT_BYTES)} and {_duration(MAX_BUILD_S)}: choose "
+            f"N <= {max_horizon(nv)}",
+        )
     n_x = nv * 4
     analysis = 2 * nv + p["delay"] * nv + n_x + c["delay"] * nv
     if analysis > _MAX_ANALYSIS_SIZE:
         room = max(0, (_MAX_ANALYSIS_SIZE - 2 * nv - n_x) // nv)
         if c.get("delay_given", True) or c["delay"] != p["delay"]:
-            name, d = ("plant.delay", p["delay"]) if p["delay"] >= c["delay"] else \
-                ("controller.delay", c["delay"])
+            name, d = (
+                ("plant.delay", p["delay"])
+                if p["delay"] >= c["delay"]
+                else ("controller.delay", c["delay"])
+            )
             advice = f"plant.delay + controller.delay at most {room} samples"
         else:  # controller.delay follows plant.delay
             name, d = "plant.delay", p["delay"]
-            advice = (f"at most {room // 2} samples (controller.delay follows it), or set "
-                      "controller.delay")
-        raise ConfigError(name, f"{d} samples with {nv} joints makes a closed loop of "
-                          f"{analysis} states to analyse; the limit is {_MAX_ANALYSIS_SIZE}: "
-                          f"choose {advice}")
+            advice = (
+                f"at most {room // 2} samples (controller.delay follows it), or set "
+                "controller.delay"
+            )
+        raise ConfigError(
+            name,
+            f"{d} samples with {nv} joints makes a closed loop of "
+            f"{analysis} states to analyse; the limit is {_MAX_ANALYSIS_SIZE}: "
+            f"choose {advice}",
+        )
     if p["substeps"] > 100_000:
-        raise ConfigError("plant.substeps", f"{p['substeps']} integration steps per sample; the "
-                          "limit is 100000")
+        raise ConfigError(
+            "plant.substeps", f"{p['substeps']} integration steps per sample; the limit is 100000"
+        )
 
 
 def _build_s(size: int, N: int) -> float:
@@ -113,6 +133,8 @@ def warn_if_long(config, nv: int, n_samples: int, runs: int = 1) -> float:
     """Notify when the runs are estimated to take more than WARN_RUN_S; returns the estimate."""
     estimate = runs * estimate_run_s(config, nv, n_samples)
     if estimate > WARN_RUN_S:
-        notify(f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "
-               f"{n_samples} samples, {config.get('plant.substeps')} substeps each)")
+        notify(
+            f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "
+            f"{n_samples} samples, {config.get('plant.substeps')} substeps each)"
+        )
     return estimate

@@ -13,60 +13,104 @@ import warnings
 from collections.abc import Iterator, Sequence
 
 from npgmv_robotics.app.config import load_config, scenario_names
-from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.app.scenario import Setup
+from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.simulate import stderr_progress
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="npgmv-robotics",
-        description="Nonlinear Predictive GMV control (Grimble & Majecki) on Pinocchio arms.")
+        description="Nonlinear Predictive GMV control (Grimble & Majecki) on Pinocchio arms.",
+    )
     from npgmv_robotics import __version__
 
     parser.add_argument("--version", action="version", version=f"npgmv-robotics {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("config", help="a scenario TOML file or a shipped scenario name "
-                       f"({', '.join(scenario_names())})")
-        p.add_argument("--set", dest="overrides", action="append", default=[],
-                       metavar="KEY=VALUE", help="override a config key by its dotted path, "
-                       "e.g. controller.horizon=10 (repeatable)")
+        p.add_argument(
+            "config",
+            help=f"a scenario TOML file or a shipped scenario name ({', '.join(scenario_names())})",
+        )
+        p.add_argument(
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override a config key by its dotted path, "
+            "e.g. controller.horizon=10 (repeatable)",
+        )
         p.add_argument("--json", action="store_true", help="print the metrics as JSON")
         p.add_argument("--plot", metavar="FILE.png", help="save a plot")
         p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
-        p.add_argument("--html", metavar="FILE.html", help="write a self-contained meshcat "
-                       "animation (the arm, the reference as a ghost, the end-effector path)")
+        p.add_argument(
+            "--html",
+            metavar="FILE.html",
+            help="write a self-contained meshcat "
+            "animation (the arm, the reference as a ghost, the end-effector path)",
+        )
 
     run = sub.add_parser("run", help="simulate one controller on a scenario")
     common(run)
-    run.add_argument("--meshcat", action="store_true", help="play the motion in a live meshcat "
-                     "viewer after the run (prints its URL); on a terminal the viewer stays open "
-                     "until Enter, otherwise the process waits for the playback to end (about "
-                     "the run's duration) and exits, closing the viewer")
-    run.add_argument("--realtime", action="store_true", help="pace the loop to wall-clock time, "
-                     "one sample every Ts (a dry run of a robot driver), and print its timing on "
-                     "stderr: period and compute time (median, p99, max), deadline misses")
+    run.add_argument(
+        "--meshcat",
+        action="store_true",
+        help="play the motion in a live meshcat "
+        "viewer after the run (prints its URL); on a terminal the viewer stays open "
+        "until Enter, otherwise the process waits for the playback to end (about "
+        "the run's duration) and exits, closing the viewer",
+    )
+    run.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace the loop to wall-clock time, "
+        "one sample every Ts (a dry run of a robot driver), and print its timing on "
+        "stderr: period and compute time (median, p99, max), deadline misses",
+    )
     compare = sub.add_parser("compare", help="PD and NPGMV at several horizons, same reference")
     common(compare)
-    compare.add_argument("--horizons", type=int, nargs="+", default=[0, 1, 5, 10, 20],
-                         metavar="N", help="prediction horizons N (default: 0 1 5 10 20)")
-    compare.add_argument("--html-run", metavar="pd|N", help="the run --html animates: pd or a "
-                         "horizon N (default: the longest horizon); said on stderr")
-    bench = sub.add_parser("bench", help="step time and tracking against PD, computed torque "
-                           "and crocoddyl NMPC, side by side in one run")
+    compare.add_argument(
+        "--horizons",
+        type=int,
+        nargs="+",
+        default=[0, 1, 5, 10, 20],
+        metavar="N",
+        help="prediction horizons N (default: 0 1 5 10 20)",
+    )
+    compare.add_argument(
+        "--html-run",
+        metavar="pd|N",
+        help="the run --html animates: pd or a "
+        "horizon N (default: the longest horizon); said on stderr",
+    )
+    bench = sub.add_parser(
+        "bench",
+        help="step time and tracking against PD, computed torque "
+        "and crocoddyl NMPC, side by side in one run",
+    )
     bench.add_argument("--quick", action="store_true", help="a short smoke run")
     bench.add_argument("--json", action="store_true", help="print the report as JSON")
     bench.add_argument("--quiet", action="store_true", help="no progress output on stderr")
-    analyze = sub.add_parser("analyze", help="closed-loop stability margins of NPGMV, PD and "
-                             "computed torque on the scenario's plant, worst over poses")
+    analyze = sub.add_parser(
+        "analyze",
+        help="closed-loop stability margins of NPGMV, PD and "
+        "computed torque on the scenario's plant, worst over poses",
+    )
     analyze.add_argument("config", help="a scenario TOML file or a shipped scenario name")
-    analyze.add_argument("--set", dest="overrides", action="append", default=[],
-                         metavar="KEY=VALUE", help="override a config key (repeatable)")
+    analyze.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (repeatable)",
+    )
     analyze.add_argument("--json", action="store_true", help="print the margins as JSON")
-    analyze.add_argument("--plot", metavar="FILE.png", help="save the poles and the margins "
-                         "along the reference")
+    analyze.add_argument(
+        "--plot", metavar="FILE.png", help="save the poles and the margins along the reference"
+    )
     from npgmv_robotics.app.sweeps import add_sweep_parser, add_tune_parser
 
     add_sweep_parser(sub)
@@ -86,7 +130,9 @@ def _robots(args) -> int:
         except ConfigError as exc:
             info = {"name": name, "error": str(exc)}
         if name in MODEL_ALIASES:
-            info["note"] = f"loads {MODEL_ALIASES[name]} (example-robot-data's {name} is the UR5 file)"
+            info["note"] = (
+                f"loads {MODEL_ALIASES[name]} (example-robot-data's {name} is the UR5 file)"
+            )
         rows.append(info)
     if args.json:
         print(json.dumps(rows))
@@ -107,16 +153,19 @@ def _robots(args) -> int:
             notes.append("cannot hold its reference pose: " + "; ".join(r["gravity_overload"]))
         if "note" in r:
             notes.append(r["note"])
-        print(f"{r['name']:28s} {r['nq']:3d} {r['nv']:3d} {r['joints']:6d}  "
-              f"{'complete' if r['limits_complete'] else 'partial':9s} {'; '.join(notes)}")
+        print(
+            f"{r['name']:28s} {r['nq']:3d} {r['nv']:3d} {r['joints']:6d}  "
+            f"{'complete' if r['limits_complete'] else 'partial':9s} {'; '.join(notes)}"
+        )
     return 0
 
 
 def _bench(args) -> int:
     from npgmv_robotics.app.bench import format_table, run_bench
 
-    say = None if (args.quiet or args.json) else (lambda msg: print(msg, file=sys.stderr,
-                                                                    flush=True))
+    say = (
+        None if (args.quiet or args.json) else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    )
     report = run_bench(quick=args.quick, progress=say)
     print(json.dumps(report) if args.json else format_table(report))
     return 0
@@ -158,23 +207,30 @@ def _print_table(records: list[dict], robot=None) -> None:
     """A summary line per run, then per joint (with its unit: rad and N·m, or m and N for a
     prismatic joint) the RMS error and the peak torque of every run, aligned for any number of
     joints."""
-    labels = [r["controller"] + ("" if r["horizon"] is None else f" N={r['horizon']}")
-              for r in records]
+    labels = [
+        r["controller"] + ("" if r["horizon"] is None else f" N={r['horizon']}") for r in records
+    ]
     width = max(12, *(len(x) + 1 for x in labels))
-    print(f"{'run':>{width}s} {'RMS max':>9s} {'max err':>9s} {'saturated':>9s} "
-          f"{'step us med/p99':>16s}  status")
+    print(
+        f"{'run':>{width}s} {'RMS max':>9s} {'max err':>9s} {'saturated':>9s} "
+        f"{'step us med/p99':>16s}  status"
+    )
     for label, r in zip(labels, records):
         step = f"{r['step_time_us_median']:.1f}/{r['step_time_us_p99']:.1f}"
         status = r["status"] + ("" if r["status"] == "ok" else f" ({r['cause']})")
-        print(f"{label:>{width}s} {max(r['rms_error_rad']):9.2e} {r['max_error_rad']:9.2e} "
-              f"{r['saturated_fraction']:9.1%} {step:>16s}  {status}")
+        print(
+            f"{label:>{width}s} {max(r['rms_error_rad']):9.2e} {r['max_error_rad']:9.2e} "
+            f"{r['saturated_fraction']:9.1%} {step:>16s}  {status}"
+        )
     n = len(records[0]["rms_error_rad"])
     names = robot.joint_names_v if robot is not None else [f"joint{j + 1}" for j in range(n)]
     kinds = robot.joint_kinds() if robot is not None else ["revolute"] * n
     units = [("m", "N") if k == "prismatic" else ("rad", "N·m") for k in kinds]
     joint_w = max(len("peak torque per joint"), max(len(x) for x in names) + 7) + 1
-    for title, key, which in (("RMS error", "rms_error_rad", 0), ("peak torque",
-                                                                  "peak_torque_Nm", 1)):
+    for title, key, which in (
+        ("RMS error", "rms_error_rad", 0),
+        ("peak torque", "peak_torque_Nm", 1),
+    ):
         print(f"{title + ' per joint':<{joint_w}s}" + "".join(f"{x:>{width}s}" for x in labels))
         for j in range(n):
             name = f"{names[j]} [{units[j][which]}]"
@@ -188,23 +244,35 @@ def _say_slow_steps(records: list[dict], ts: float) -> None:
     for r in records:
         if r["step_time_us_median"] * 1e-6 > ts:
             label = r["controller"] + ("" if r["horizon"] is None else f" N = {r['horizon']}")
-            print(f"npgmv-robotics: warning: {label}: the median step takes "
-                  f"{r['step_time_us_median']:.0f} us, more than Ts = {ts * 1e6:.0f} us: it "
-                  "could not run in real time", file=sys.stderr, flush=True)
+            print(
+                f"npgmv-robotics: warning: {label}: the median step takes "
+                f"{r['step_time_us_median']:.0f} us, more than Ts = {ts * 1e6:.0f} us: it "
+                "could not run in real time",
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 def _say_verdict(record: dict) -> None:
     """One warning line for a run whose verdict is not ok."""
     if record.get("status", "ok") != "ok":
-        label = record["controller"] + ("" if record["horizon"] is None else
-                                        f" N = {record['horizon']}")
-        print(f"npgmv-robotics: warning: {label}: {record['status']}: {record['cause']}",
-              file=sys.stderr, flush=True)
+        label = record["controller"] + (
+            "" if record["horizon"] is None else f" N = {record['horizon']}"
+        )
+        print(
+            f"npgmv-robotics: warning: {label}: {record['status']}: {record['cause']}",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _stopped_record(kind: str, horizon, exc: BaseException) -> dict:
-    return {"controller": kind, "horizon": horizon, "status": "stopped",
-            "cause": " ".join(str(exc).split())}
+    return {
+        "controller": kind,
+        "horizon": horizon,
+        "status": "stopped",
+        "cause": " ".join(str(exc).split()),
+    }
 
 
 def _run(args) -> int:
@@ -216,6 +284,7 @@ def _run(args) -> int:
     _check_outputs(args)
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
+    assert setup.plant_robot is not None  # set by Setup.__post_init__
     if args.html or args.meshcat:  # before the run: a missing mesh must not waste it
         setup.plant_robot.check_meshes()
     _warn_overload(setup)
@@ -229,8 +298,9 @@ def _run(args) -> int:
             from npgmv_robotics.app.scenario import build_controller
             from npgmv_robotics.loop.realtime import run_realtime
 
-            result, timing = run_realtime(setup.plant, build_controller(config, setup.robot),
-                                          setup.reference, setup.loop)
+            result, timing = run_realtime(
+                setup.plant, build_controller(config, setup.robot), setup.reference, setup.loop
+            )
             print(f"npgmv-robotics: {timing.format()}", file=sys.stderr, flush=True)
         else:
             result = setup.run(progress=_progress(args, kind))
@@ -238,16 +308,24 @@ def _run(args) -> int:
         if args.json:
             print(json.dumps(_stopped_record(kind, horizon, exc)))
         raise
-    record = metrics(result, setup.loop.tau_limit, horizon=horizon,
-                     position_limits=setup.plant_robot.coordinate_limits())
+    record = metrics(
+        result,
+        setup.loop.tau_limit,
+        horizon=horizon,
+        position_limits=setup.plant_robot.coordinate_limits(),
+    )
     _say_verdict(record)
     if timing is not None:
         record["realtime"] = timing.as_dict()
     quiet = args.quiet or (args.json and not sys.stderr.isatty())
     if args.plot:
         with atomic_output(args.plot, "--plot") as tmp:
-            plot_run(result, tmp, title=f"{config.name} ({setup.robot.name}): {kind}"
-                     + ("" if horizon is None else f", N = {horizon}"))
+            plot_run(
+                result,
+                tmp,
+                title=f"{config.name} ({setup.robot.name}): {kind}"
+                + ("" if horizon is None else f", N = {horizon}"),
+            )
         say_wrote(args.plot, quiet)
     if args.html:
         from npgmv_robotics.app.viz import write_html
@@ -258,6 +336,7 @@ def _run(args) -> int:
     url = None
     if args.meshcat:
         from npgmv_robotics.app.viz import play_meshcat
+
         url = play_meshcat(setup.plant_robot, result)
         print(f"meshcat viewer: {url}", file=sys.stderr, flush=True)
     _say_slow_steps([record], setup.reference.ts)
@@ -277,10 +356,12 @@ def _warn_overload(setup) -> None:
         overload = arm.gravity_overload()
         if overload:
             extra = f" {what}" if arm is not setup.robot else ""
-            print(f"npgmv-robotics: warning: {setup.robot.name}{extra} cannot hold its "
-                  f"reference pose against gravity within its effort limits "
-                  f"({'; '.join(overload)}); set robot.gravity or plant.tau_limit",
-                  file=sys.stderr)
+            print(
+                f"npgmv-robotics: warning: {setup.robot.name}{extra} cannot hold its "
+                f"reference pose against gravity within its effort limits "
+                f"({'; '.join(overload)}); set robot.gravity or plant.tau_limit",
+                file=sys.stderr,
+            )
 
 
 def _keep_viewer_open() -> None:
@@ -309,8 +390,9 @@ def _html_run(args) -> str:
     try:
         n = int(choice)
     except ValueError:
-        raise ConfigError("--html-run", f"must be pd or one of the horizons {args.horizons}, got "
-                          f"{choice!r}") from None
+        raise ConfigError(
+            "--html-run", f"must be pd or one of the horizons {args.horizons}, got {choice!r}"
+        ) from None
     if n not in args.horizons:
         raise ConfigError("--html-run", f"N = {n} is not among --horizons {args.horizons}")
     return f"N = {n}"
@@ -330,6 +412,7 @@ def _compare(args) -> int:
     html_label = _html_run(args)
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
+    assert setup.plant_robot is not None  # set by Setup.__post_init__
     for n in args.horizons:  # every horizon within the budget before the first run
         check_design_sizes(config, setup.robot.nv, n, key="--horizons")
     warn_if_long(config, setup.robot.nv, setup.reference.n_samples, runs=1 + len(args.horizons))
@@ -341,17 +424,23 @@ def _compare(args) -> int:
     runs = [("PD", None, setup.run("pd", progress=_progress(args, "PD")))]
     for n in args.horizons:
         check_closed_loop(setup, "npgmv", n, check)
-        runs.append((f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}"))))
+        runs.append(
+            (f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}")))
+        )
     limits = setup.plant_robot.coordinate_limits()
-    records = [metrics(r, setup.loop.tau_limit, horizon=n, position_limits=limits)
-               for _, n, r in runs]
+    records = [
+        metrics(r, setup.loop.tau_limit, horizon=n, position_limits=limits) for _, n, r in runs
+    ]
     for record in records:
         _say_verdict(record)
     quiet = args.quiet or (args.json and not sys.stderr.isatty())
     if args.plot:
         with atomic_output(args.plot, "--plot") as tmp:
-            plot_compare([(label, r) for label, _, r in runs], tmp,
-                         title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N")
+            plot_compare(
+                [(label, r) for label, _, r in runs],
+                tmp,
+                title=f"{config.name} ({setup.robot.name}): PD and NPGMV for varying N",
+            )
         say_wrote(args.plot, quiet)
     if args.html:  # the run --html-run names (default: the NPGMV run of the longest horizon)
         from npgmv_robotics.app.viz import write_html
@@ -359,8 +448,9 @@ def _compare(args) -> int:
         label, _, chosen = next(r for r in runs if r[0] == html_label)
         with atomic_output(args.html, "--html") as tmp:
             write_html(setup.plant_robot, chosen, tmp)
-        say_wrote(f"{args.html} (the animation of {'PD' if label == 'PD' else 'NPGMV ' + label})",
-                  quiet)
+        say_wrote(
+            f"{args.html} (the animation of {'PD' if label == 'PD' else 'NPGMV ' + label})", quiet
+        )
     _say_slow_steps(records, setup.reference.ts)
     if args.json:
         print(json.dumps(records))
@@ -384,8 +474,9 @@ def _one_line_warnings() -> None:
         if (kind, text) in seen:
             return
         seen.add((kind, text))
-        print(f"npgmv-robotics: {kind}{text}", file=sys.stderr if file is None else file,
-              flush=True)
+        print(
+            f"npgmv-robotics: {kind}{text}", file=sys.stderr if file is None else file, flush=True
+        )
 
     warnings.showwarning = show
 
@@ -450,9 +541,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             from npgmv_robotics.app.sweeps import sweep_command, tune_command
 
-            code = {"run": _run, "compare": _compare, "robots": _robots, "bench": _bench,
-                    "analyze": _analyze, "sweep": sweep_command,
-                    "tune": tune_command}[args.command](args)
+            code = {
+                "run": _run,
+                "compare": _compare,
+                "robots": _robots,
+                "bench": _bench,
+                "analyze": _analyze,
+                "sweep": sweep_command,
+                "tune": tune_command,
+            }[args.command](args)
         except ConfigError as exc:
             code, message = 2, f"error: {exc}"
         except RunStopped as exc:
@@ -479,8 +576,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             message += f" ({_summary(c_lines)})"
         print(f"npgmv-robotics: {message}", file=sys.stderr, flush=True)
     elif c_lines:
-        print(f"npgmv-robotics: warning: a library said: {_summary(c_lines)}", file=sys.stderr,
-              flush=True)
+        print(
+            f"npgmv-robotics: warning: a library said: {_summary(c_lines)}",
+            file=sys.stderr,
+            flush=True,
+        )
     return code
 
 

@@ -37,7 +37,7 @@ MAX_SHOWN = 60  # characters of a value echoed back in a message
 def show(value: Any) -> str:
     """repr(value), cut to MAX_SHOWN characters (a 10 MB value is not echoed whole)."""
     text = repr(value)
-    return text if len(text) <= MAX_SHOWN else f"{text[:MAX_SHOWN - 15]}... ({len(text)} chars)"
+    return text if len(text) <= MAX_SHOWN else f"{text[: MAX_SHOWN - 15]}... ({len(text)} chars)"
 
 
 def _number(key: str, value: Any) -> float:
@@ -71,12 +71,14 @@ def non_negative(key: str, value: Any, high: float | None = None) -> float:
 def within(low: float, high: float, strict_low: bool = False) -> Callable[[str, Any], float]:
     """A number in [low, high] ((low, high] with strict_low): the range where the numerics hold
     (beyond it matrices overflow or designs are meaningless)."""
+
     def check(key: str, value: Any) -> float:
         x = _number(key, value)
         if x < low or (strict_low and x == low) or x > high:
             lo = "(" if strict_low else "["
             raise ConfigError(key, f"must be in {lo}{low:g}, {high:g}], got {show(value)}")
         return x
+
     return check
 
 
@@ -102,6 +104,7 @@ def count(minimum: int, maximum: int | None = None) -> Callable[[str, Any], int]
         if maximum is not None and value > maximum:
             raise ConfigError(key, f"must be <= {maximum}, got {show(value)}")
         return value
+
     return check
 
 
@@ -118,11 +121,13 @@ def one_of(options: Sequence[str]) -> Callable[[str, Any], str]:
         if value not in options:
             raise ConfigError(key, f"must be one of {', '.join(options)}; got {show(value)}")
         return value
+
     return check
 
 
 def per_joint(item: Callable[[str, Any], float]) -> Callable[[str, Any], float | list[float]]:
     """A scalar for every joint, or one value per joint (length checked against the robot later)."""
+
     def check(key: str, value: Any) -> float | list[float]:
         if isinstance(value, list):
             if not value:
@@ -131,11 +136,12 @@ def per_joint(item: Callable[[str, Any], float]) -> Callable[[str, Any], float |
                 raise ConfigError(key, f"has {len(value)} values; the limit is 1000")
             return [item(f"{key}[{i}]", v) for i, v in enumerate(value)]
         return item(key, value)
+
     return check
 
 
 MATRIX_LIMIT = 1e12  # |entries| of a weighting matrix
-MATRIX_SIZE = 1000   # rows or columns
+MATRIX_SIZE = 1000  # rows or columns
 
 
 def matrix(key: str, value: Any) -> list[list[float]]:
@@ -148,8 +154,9 @@ def matrix(key: str, value: Any) -> list[list[float]]:
     if not value[0]:
         raise ConfigError(key, "rows are empty: give a matrix with at least one column")
     if len(value) > MATRIX_SIZE or len(value[0]) > MATRIX_SIZE:
-        raise ConfigError(key, f"is {len(value)} x {len(value[0])}; the limit is "
-                          f"{MATRIX_SIZE} x {MATRIX_SIZE}")
+        raise ConfigError(
+            key, f"is {len(value)} x {len(value[0])}; the limit is {MATRIX_SIZE} x {MATRIX_SIZE}"
+        )
     check = within(-MATRIX_LIMIT, MATRIX_LIMIT)
     return [[check(f"{key}[{i}][{j}]", v) for j, v in enumerate(r)] for i, r in enumerate(value)]
 
@@ -183,19 +190,28 @@ def targets(key: str, value: Any) -> list[dict[str, Any]]:
 # section -> key -> (checker, default); a default of None means "absent unless given"
 SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     "": {"name": (text, None), "description": (text, None)},
-    "robot": {"urdf": (text, None), "model": (text, None), "package_dirs": (string_list, None),
-              "locked_joints": (string_list, None), "gravity": (vector3, None),
-              # a link whose inertia is not physical: refuse it ("error") or only warn ("warn")
-              "check_inertia": (one_of(("error", "warn")), "error")},
+    "robot": {
+        "urdf": (text, None),
+        "model": (text, None),
+        "package_dirs": (string_list, None),
+        "locked_joints": (string_list, None),
+        "gravity": (vector3, None),
+        # a link whose inertia is not physical: refuse it ("error") or only warn ("warn")
+        "check_inertia": (one_of(("error", "warn")), "error"),
+    },
     # without a file: the default reference (default_reference.py) with these three settings;
     # long references are bounded by the run's budget (budget.py)
-    "trajectory": {"file": (text, None), "settle_s": (within(0, 1e6), 0.5),
-                   "amplitude": (within(0, 100, strict_low=True), 0.3),
-                   "velocity_scale": (fraction, 0.5), "dwell_s": (within(0, 1e6), 0.5),
-                   # timed retargets of an online reference (ruckig's per-cycle update) that
-                   # starts at the first waypoint of trajectory.file (or the default reference's
-                   # start) with its limits; settle_s is held after the last target is reached
-                   "targets": (targets, None)},
+    "trajectory": {
+        "file": (text, None),
+        "settle_s": (within(0, 1e6), 0.5),
+        "amplitude": (within(0, 100, strict_low=True), 0.3),
+        "velocity_scale": (fraction, 0.5),
+        "dwell_s": (within(0, 1e6), 0.5),
+        # timed retargets of an online reference (ruckig's per-cycle update) that
+        # starts at the first waypoint of trajectory.file (or the default reference's
+        # start) with its limits; settle_s is held after the last target is reached
+        "targets": (targets, None),
+    },
     # the ranges keep the numerics sound: beyond them the design's matrices overflow
     "controller": {
         "type": (one_of(CONTROLLER_TYPES), "npgmv"),
@@ -239,11 +255,17 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
     },
     # P_c in state-space form (replaces the PD weighting built from kp, kd): w(t+1) = A w + B y,
     # y_p = C w + D y; A, B, C may be omitted for a static weighting y_p = D y
-    "weighting": {"A": (matrix, None), "B": (matrix, None), "C": (matrix, None),
-                  "D": (matrix, None)},
-    "estimator": {"meas_noise_std": (within(1e-12, 10), 1e-5),
-                  "accel_noise_std": (within(1e-9, 1e9), 10.0),
-                  "disturbance_std": (within(0, 1e9), 0.0)},
+    "weighting": {
+        "A": (matrix, None),
+        "B": (matrix, None),
+        "C": (matrix, None),
+        "D": (matrix, None),
+    },
+    "estimator": {
+        "meas_noise_std": (within(1e-12, 10), 1e-5),
+        "accel_noise_std": (within(1e-9, 1e9), 10.0),
+        "disturbance_std": (within(0, 1e9), 0.0),
+    },
 }
 
 
@@ -268,9 +290,11 @@ class Config:
         folder, the package's shipped data (urdf/, trajectories/), the project root, or the
         working directory."""
         raw = Path(self.get(key)).expanduser()
-        for candidate in ([raw] if raw.is_absolute() else
-                          [self.source.parent / raw, DATA_DIR / raw, PROJECT_ROOT / raw,
-                           Path.cwd() / raw]):
+        for candidate in (
+            [raw]
+            if raw.is_absolute()
+            else [self.source.parent / raw, DATA_DIR / raw, PROJECT_ROOT / raw, Path.cwd() / raw]
+        ):
             if candidate.is_file():
                 return candidate
         raise ConfigError(key, f"file not found: {str(raw)!r}")
@@ -294,9 +318,12 @@ def find_scenario(spec: str) -> Path:
         return shipped
     from npgmv_robotics.arm.robot import KNOWN_MODELS
 
-    raise ConfigError("config", f"no scenario file, shipped scenario or arm named {show(spec)}; "
-                      f"arms: {', '.join(KNOWN_MODELS)}; shipped: "
-                      f"{', '.join(scenario_names())}")
+    raise ConfigError(
+        "config",
+        f"no scenario file, shipped scenario or arm named {show(spec)}; "
+        f"arms: {', '.join(KNOWN_MODELS)}; shipped: "
+        f"{', '.join(scenario_names())}",
+    )
 
 
 def parse_override(item: str) -> tuple[str, Any]:
@@ -319,7 +346,9 @@ def _flatten(data: dict[str, Any]) -> dict[str, Any]:
     for key, value in data.items():
         if isinstance(value, dict):
             if key not in SCHEMA or not key:
-                raise ConfigError(key, f"unknown section; known: {', '.join(s for s in SCHEMA if s)}")
+                raise ConfigError(
+                    key, f"unknown section; known: {', '.join(s for s in SCHEMA if s)}"
+                )
             for sub, v in value.items():
                 if isinstance(v, dict):
                     raise ConfigError(f"{key}.{sub}", "unknown section")
@@ -332,7 +361,8 @@ def _flatten(data: dict[str, Any]) -> dict[str, Any]:
 def validate(flat: dict[str, Any], source: Path) -> Config:
     """Check every key of a flattened scenario against SCHEMA and fill in the defaults."""
     sections: dict[str, dict[str, Any]] = {
-        s: {k: default for k, (_, default) in keys.items()} for s, keys in SCHEMA.items()}
+        s: {k: default for k, (_, default) in keys.items()} for s, keys in SCHEMA.items()
+    }
     for dotted, value in flat.items():
         section, _, key = dotted.rpartition(".")
         if section not in SCHEMA or key not in SCHEMA[section]:
@@ -343,8 +373,10 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
         sections[section][key] = checker(dotted, value)
     robot = sections["robot"]
     if (robot["urdf"] is None) == (robot["model"] is None):
-        raise ConfigError("robot", "give exactly one of robot.urdf (a path) or robot.model "
-                          "(an example-robot-data name)")
+        raise ConfigError(
+            "robot",
+            "give exactly one of robot.urdf (a path) or robot.model (an example-robot-data name)",
+        )
     w = sections["weighting"]
     if any(v is not None for v in w.values()) and w["D"] is None:
         raise ConfigError("weighting.D", "required when a weighting is given in state-space form")
@@ -352,9 +384,12 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
         raise ConfigError("weighting", "give all of A, B, C (a dynamic weighting) or none of them")
     c = sections["controller"]
     if c["damping"] is not None and c["bandwidth_rad_s"] is None:
-        raise ConfigError("controller.damping", "is the damping ratio of "
-                          "controller.bandwidth_rad_s, which is not given (give both, or "
-                          "controller.kp and controller.kd)")
+        raise ConfigError(
+            "controller.damping",
+            "is the damping ratio of "
+            "controller.bandwidth_rad_s, which is not given (give both, or "
+            "controller.kp and controller.kd)",
+        )
     if c["damping"] is None:
         c["damping"] = 1.0
     c["delay_given"] = c["delay"] is not None
@@ -377,8 +412,12 @@ def load_flat(spec: str, overrides: Sequence[str] = ()) -> tuple[dict[str, Any],
         if not any(parse_override(o)[0] in ("robot.urdf", "robot.model") for o in overrides):
             apply_override(flat, "robot.urdf", str(urdf.resolve()))  # any character, no TOML
         return flat, path
-    if not Path(spec).suffix and not (SCENARIO_DIR / f"{spec}.toml").is_file() \
-            and not Path(spec).exists() and _is_model_name(spec):
+    if (
+        not Path(spec).suffix
+        and not (SCENARIO_DIR / f"{spec}.toml").is_file()
+        and not Path(spec).exists()
+        and _is_model_name(spec)
+    ):
         # an example-robot-data arm by name: the shipped `arm` scenario with that robot
         return load_flat("arm", [f"robot.model={json.dumps(spec)}", *overrides])
     path = find_scenario(spec)

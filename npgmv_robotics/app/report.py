@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import cast
 
 import matplotlib
 
@@ -22,6 +23,7 @@ matplotlib.use("Agg")  # headless: this module only ever writes files
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
 
 from npgmv_robotics.errors import ConfigError  # noqa: E402
 from npgmv_robotics.loop.simulate import SimulationResult  # noqa: E402
@@ -81,8 +83,11 @@ def _plain(value):
     return value
 
 
-def verdict(record: dict, result: SimulationResult,
-            position_limits: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[str, str | None]:
+def verdict(
+    record: dict,
+    result: SimulationResult,
+    position_limits: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[str, str | None]:
     """(status, cause) of a finished run: "diverged" when the tracking error exceeds
     DIVERGED_ERROR or a joint left its position limits, "saturated" when the torque was at its
     limit in more than SATURATED_FRACTION of the samples, else "ok" (cause None)."""
@@ -93,20 +98,28 @@ def verdict(record: dict, result: SimulationResult,
         outside = (q < lo - 0.01 * span - 1e-6) | (q > hi + 0.01 * span + 1e-6)
         if outside.any():
             i, j = np.argwhere(outside)[0]
-            return "diverged", (f"joint {j + 1} left its position limits [{lo[j]:.3g}, "
-                                f"{hi[j]:.3g}] at t = {result.t[i]:.3f} s ({q[i, j]:.3g})")
+            return "diverged", (
+                f"joint {j + 1} left its position limits [{lo[j]:.3g}, "
+                f"{hi[j]:.3g}] at t = {result.t[i]:.3f} s ({q[i, j]:.3g})"
+            )
     if record["max_error_rad"] > DIVERGED_ERROR:
-        return "diverged", (f"tracking error up to {record['max_error_rad']:.3g} rad, beyond "
-                            f"{DIVERGED_ERROR:g}")
+        return "diverged", (
+            f"tracking error up to {record['max_error_rad']:.3g} rad, beyond {DIVERGED_ERROR:g}"
+        )
     if record["saturated_fraction"] > SATURATED_FRACTION:
-        return "saturated", (f"the torque is at its limit in {record['saturated_fraction']:.0%} "
-                             "of the samples")
+        return "saturated", (
+            f"the torque is at its limit in {record['saturated_fraction']:.0%} of the samples"
+        )
     return "ok", None
 
 
-def metrics(result: SimulationResult, tau_limit: np.ndarray, horizon: int | None = None,
-            extra: dict | None = None,
-            position_limits: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
+def metrics(
+    result: SimulationResult,
+    tau_limit: np.ndarray | float,
+    horizon: int | None = None,
+    extra: dict | None = None,
+    position_limits: tuple[np.ndarray, np.ndarray] | None = None,
+) -> dict:
     """Summary numbers of one run, as a JSON-serialisable dict of plain Python values.
 
     Keys (see METRIC_KEYS), plus those of `extra` (numpy values in it are converted):
@@ -128,20 +141,25 @@ def metrics(result: SimulationResult, tau_limit: np.ndarray, horizon: int | None
     if T == 0:
         raise ConfigError("result", "empty run (no samples)")
     if tau.shape != tau_cmd.shape or tau.shape[0] != T or steps.shape != (T,):
-        raise ConfigError("result", f"inconsistent shapes: q {err.shape}, tau {tau.shape}, "
-                                    f"tau_cmd {tau_cmd.shape}, step_time_s {steps.shape}")
+        raise ConfigError(
+            "result",
+            f"inconsistent shapes: q {err.shape}, tau {tau.shape}, "
+            f"tau_cmd {tau_cmd.shape}, step_time_s {steps.shape}",
+        )
     nv = tau.shape[1]
     limit = np.asarray(tau_limit, float)
     if limit.shape not in ((), (nv,)) or np.any(~(limit > 0)):
-        raise ConfigError("tau_limit", f"must be a positive scalar or ({nv},) array, got "
-                                       f"{np.asarray(tau_limit)!r}")
+        raise ConfigError(
+            "tau_limit",
+            f"must be a positive scalar or ({nv},) array, got {np.asarray(tau_limit)!r}",
+        )
     saturated = np.any(np.abs(tau_cmd) >= limit * (1.0 - SAT_RTOL), axis=1)
     duration = float(result.t[-1])
     wall = float(result.wall_s)
     out = {
         "controller": str(result.controller),
         "horizon": None if horizon is None else int(horizon),
-        "rms_error_rad": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
+        "rms_error_rad": np.sqrt(np.mean(err**2, axis=0)).tolist(),
         "max_error_rad": float(np.max(np.abs(err))),
         "peak_torque_Nm": np.max(np.abs(tau), axis=0).tolist(),
         "saturated_fraction": float(np.count_nonzero(saturated)) / T,
@@ -178,8 +196,14 @@ def plot_run(result: SimulationResult, path: str | Path, title: str = "") -> Pat
     for j in range(nq):
         ax_q.plot(t, result.q[:, j], color=colours[j], lw=1.8, label=f"$q_{{{j + 1}}}$")
     for j in range(nq):  # on top, dashed black, so that it shows over a close-tracking q
-        ax_q.plot(t, result.q_ref[:, j], color="k", lw=1.0, ls="--",
-                  label="reference $q_d$" if j == 0 else None)
+        ax_q.plot(
+            t,
+            result.q_ref[:, j],
+            color="k",
+            lw=1.0,
+            ls="--",
+            label="reference $q_d$" if j == 0 else None,
+        )
     for j in range(nq):
         ax_e.plot(t, err[:, j], color=colours[j], lw=1.2, label=f"joint {j + 1}")
     for j in range(nv):
@@ -208,8 +232,10 @@ def _is_pd(label: str) -> bool:
 
 def _run_colours(labels: Sequence[str]) -> list:
     """Grey for PD-like labels; the other runs take tab10 colours (grey, index 7, skipped)."""
-    palette = [c for i, c in enumerate(plt.get_cmap("tab10").colors) if i != 7]
-    colours, k = [], 0
+    tab10 = cast(ListedColormap, plt.get_cmap("tab10"))  # its colors: 10 RGB tuples
+    palette = [c for i, c in enumerate(cast(Sequence[tuple], tab10.colors)) if i != 7]
+    colours: list[str | tuple] = []
+    k = 0
     for label in labels:
         if _is_pd(label):
             colours.append(PD_COLOUR)
@@ -224,8 +250,13 @@ def _one_row_legend(fig, handles, names):
     of LEGEND_FONT_SIZES at which the row fits the figure's width, else the smallest one with the
     figure widened to fit."""
     renderer = fig.canvas.get_renderer()
-    options = {"loc": "outside lower center", "ncol": len(names), "frameon": False,
-               "handlelength": 3.0, "columnspacing": 1.5}
+    options = {
+        "loc": "outside lower center",
+        "ncol": len(names),
+        "frameon": False,
+        "handlelength": 3.0,
+        "columnspacing": 1.5,
+    }
     for size in LEGEND_FONT_SIZES:
         legend = fig.legend(handles, names, fontsize=size, **options)
         width = legend.get_window_extent(renderer).width
@@ -245,11 +276,14 @@ def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = ""
     nq = np.asarray(first.q).shape[1]
     for label, res in results:
         if np.asarray(res.q).shape[1] != nq:
-            raise ConfigError("results", f"run {label!r} has {np.asarray(res.q).shape[1]} joints, "
-                                         f"the first has {nq}")
+            raise ConfigError(
+                "results",
+                f"run {label!r} has {np.asarray(res.q).shape[1]} joints, the first has {nq}",
+            )
     colours = _run_colours(labels)
-    fig, axes = plt.subplots(3, nq, sharex=True, squeeze=False, figsize=(5.2 * nq + 1.0, 9.5),
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        3, nq, sharex=True, squeeze=False, figsize=(5.2 * nq + 1.0, 9.5), layout="constrained"
+    )
     t0 = np.asarray(first.t, float)
     errors = [_tracking_error(res) for _, res in results]
     for j in range(nq):
@@ -288,8 +322,9 @@ def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = ""
     return fig
 
 
-def plot_compare(results: list[tuple[str, SimulationResult]], path: str | Path,
-                 title: str = "") -> Path:
+def plot_compare(
+    results: list[tuple[str, SimulationResult]], path: str | Path, title: str = ""
+) -> Path:
     """Several labelled runs ("PD", "N = 10", ...) of the same reference in one PNG (dpi 120), one
     column per joint: row 1 the joint angles with the reference drawn once, dashed black, on top
     (the paper's Fig. 6); row 2 the applied torques (Fig. 7); row 3 the tracking error q_ref - q,

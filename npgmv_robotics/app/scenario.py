@@ -6,18 +6,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npgmv_robotics.arm.controller import ArmNPGMVController
-from npgmv_robotics.arm.plant_input import ManipulatorInput
-from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
 from npgmv_robotics.app.budget import check_design_sizes, max_reference_samples
 from npgmv_robotics.app.config import Config
+from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
+from npgmv_robotics.arm.controller import ArmNPGMVController
 from npgmv_robotics.arm.default_reference import default_trajectory
+from npgmv_robotics.arm.plant_input import ManipulatorInput
+from npgmv_robotics.arm.robot import Robot, usable_limit
 from npgmv_robotics.errors import ConfigError, notify
 from npgmv_robotics.law.linear import Weighting, filtered_pd_weighting
-from npgmv_robotics.loop.online_reference import (OnlineReference, parse_targets,
-                                                  timed_targets_reference)
-from npgmv_robotics.loop.reference import Reference, check_position_limits, generate_reference, load_trajectory
-from npgmv_robotics.arm.robot import Robot, usable_limit
+from npgmv_robotics.loop.online_reference import (
+    OnlineReference,
+    parse_targets,
+    timed_targets_reference,
+)
+from npgmv_robotics.loop.reference import (
+    Reference,
+    check_position_limits,
+    generate_reference,
+    load_trajectory,
+)
 from npgmv_robotics.loop.simulate import LoopOptions, SimulationResult, simulate
 from npgmv_robotics.plants.base import Plant
 from npgmv_robotics.plants.rk4 import RK4Plant
@@ -39,19 +47,24 @@ def load_robot(config: Config) -> Robot:
     section = config.sections["robot"]
     # locked_joints None (not given): the gripper and mimic joints are locked by default
     if section["urdf"] is not None:
-        robot = Robot.from_urdf(config.resolve_path("robot.urdf"), section["package_dirs"],
-                                locked_joints=section["locked_joints"],
-                                check_inertia=section["check_inertia"])
+        robot = Robot.from_urdf(
+            config.resolve_path("robot.urdf"),
+            section["package_dirs"],
+            locked_joints=section["locked_joints"],
+            check_inertia=section["check_inertia"],
+        )
     else:
-        robot = Robot.from_example_robot_data(section["model"], section["locked_joints"],
-                                              check_inertia=section["check_inertia"])
+        robot = Robot.from_example_robot_data(
+            section["model"], section["locked_joints"], check_inertia=section["check_inertia"]
+        )
     if section["gravity"] is not None:
         robot.set_gravity(np.array(section["gravity"]))
     return robot
 
 
-def load_reference(config: Config, robot: Robot, max_samples: int | None = None
-                   ) -> Reference | OnlineReference:
+def load_reference(
+    config: Config, robot: Robot, max_samples: int | None = None
+) -> Reference | OnlineReference:
     """The trajectory file's reference, or the default one; in joint coordinates (nv), checked
     against the position limits by sampling (ruckig does not enforce them)."""
     tr = config.sections["trajectory"]
@@ -60,25 +73,42 @@ def load_reference(config: Config, robot: Robot, max_samples: int | None = None
     else:
         spec = load_trajectory(config.resolve_path("trajectory.file"))
         if spec.n_joints != robot.nv:
-            raise ConfigError("trajectory.waypoints", f"have {spec.n_joints} joints, the robot "
-                              f"has {robot.nv} joint coordinates ({', '.join(robot.joint_names_v)})")
+            raise ConfigError(
+                "trajectory.waypoints",
+                f"have {spec.n_joints} joints, the robot "
+                f"has {robot.nv} joint coordinates ({', '.join(robot.joint_names_v)})",
+            )
     if max_samples is None:
         max_samples = max_reference_samples(config, robot.nv)
     if tr["targets"] is not None:
         limits, names = robot.coordinate_limits(), robot.joint_names_v
-        targets = parse_targets(tr["targets"], robot.nv, "trajectory.targets",
-                                position_limits=limits, joint_names=names,
-                                max_velocity=spec.max_velocity)
+        targets = parse_targets(
+            tr["targets"],
+            robot.nv,
+            "trajectory.targets",
+            position_limits=limits,
+            joint_names=names,
+            max_velocity=spec.max_velocity,
+        )
         if tr["file"] is not None:
-            notify(f"trajectory.targets: the reference starts at the first waypoint of "
-                   f"{tr['file']} and uses its limits; its other waypoints are not used")
-        online = timed_targets_reference(spec, targets, config.get("controller.ts"),
-                                         position_limits=limits, joint_names=names,
-                                         settle_s=tr["settle_s"], max_samples=max_samples)
+            notify(
+                f"trajectory.targets: the reference starts at the first waypoint of "
+                f"{tr['file']} and uses its limits; its other waypoints are not used"
+            )
+        online = timed_targets_reference(
+            spec,
+            targets,
+            config.get("controller.ts"),
+            position_limits=limits,
+            joint_names=names,
+            settle_s=tr["settle_s"],
+            max_samples=max_samples,
+        )
         check_position_limits(online, *limits, names)  # its forecast: every scheduled sample
         return online
-    reference = generate_reference(spec, config.get("controller.ts"), settle_s=tr["settle_s"],
-                                   max_samples=max_samples)
+    reference = generate_reference(
+        spec, config.get("controller.ts"), settle_s=tr["settle_s"], max_samples=max_samples
+    )
     check_position_limits(reference, *robot.coordinate_limits(), robot.joint_names_v)
     return reference
 
@@ -99,8 +129,10 @@ def pd_gains(config: Config, n: int) -> tuple[np.ndarray, np.ndarray]:
     if c["bandwidth_rad_s"] is not None:
         w, zeta = c["bandwidth_rad_s"], c["damping"]
         return w**2 * np.eye(n), 2 * zeta * w * np.eye(n)
-    return (np.diag(per_joint_vector(config, "controller.kp", n)),
-            np.diag(per_joint_vector(config, "controller.kd", n)))
+    return (
+        np.diag(per_joint_vector(config, "controller.kp", n)),
+        np.diag(per_joint_vector(config, "controller.kd", n)),
+    )
 
 
 def torque_scale(config: Config, robot: Robot) -> np.ndarray:
@@ -115,21 +147,26 @@ def torque_scale(config: Config, robot: Robot) -> np.ndarray:
     damping = robot.damping if config.get("controller.model_friction") else None
     x_ref = np.zeros(2 * n)
     x_ref[:n] = robot.coordinates(robot.reference_pose())
-    W_inv, _ = ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), damping,
-                                config.get("controller.ts")).inverse_affine_at(x_ref)
+    W_inv, _ = ManipulatorInput(
+        robot, slice(0, n), slice(n, 2 * n), damping, config.get("controller.ts")
+    ).inverse_affine_at(x_ref)
     scale = np.diag(W_inv)
     bad = np.flatnonzero(~np.isfinite(scale) | (scale <= 0))
     if bad.size:
         key = "robot.urdf" if config.get("robot.urdf") else "robot.model"
         joint = robot.joint_names_v[int(bad[0])]
-        raise ConfigError(key, f"H(q) at the reference pose has a diagonal entry "
-                          f"{scale[bad[0]]:.3g} at joint {joint!r}: the link it moves has no "
-                          "usable inertia (check its <inertial>)")
+        raise ConfigError(
+            key,
+            f"H(q) at the reference pose has a diagonal entry "
+            f"{scale[bad[0]]:.3g} at joint {joint!r}: the link it moves has no "
+            "usable inertia (check its <inertial>)",
+        )
     return np.diag(scale)
 
 
-def build_controller(config: Config, robot: Robot, kind: str | None = None,
-                     horizon: int | None = None):
+def build_controller(
+    config: Config, robot: Robot, kind: str | None = None, horizon: int | None = None
+):
     """The controller named by controller.type (or `kind`), horizon overridable for compare."""
     c = config.sections["controller"]
     n, ts = robot.nv, c["ts"]
@@ -145,48 +182,70 @@ def build_controller(config: Config, robot: Robot, kind: str | None = None,
     if w["D"] is not None:
         rows, cols = len(w["D"]), len(w["D"][0])
         if (rows, cols) != (n, n):  # the arm's size first: then B and C are judged against it
-            raise ConfigError("weighting.D", f"must be {n} x {n} (one weighted error per joint "
-                              f"of {robot.name}), got {rows} x {cols}")
-        Pc = Weighting(Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"],
-                       Dw=w["D"])
+            raise ConfigError(
+                "weighting.D",
+                f"must be {n} x {n} (one weighted error per joint "
+                f"of {robot.name}), got {rows} x {cols}",
+            )
+        Pc = Weighting(
+            Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"], Dw=w["D"]
+        )
     elif c["derivative_filter_s"] > 0:
         Pc = filtered_pd_weighting(Kp, Kd, ts, c["derivative_filter_s"])
     else:
         Pc = None
     return ArmNPGMVController(
-        robot, ts, Kp, Kd, c["horizon"] if horizon is None else horizon, rho=c["rho"],
-        torque_scale=S, gravity_offset=c["gravity_offset"],
-        lam=c["lam"], delay=c["delay"], meas_noise_std=est["meas_noise_std"],
+        robot,
+        ts,
+        Kp,
+        Kd,
+        c["horizon"] if horizon is None else horizon,
+        rho=c["rho"],
+        torque_scale=S,
+        gravity_offset=c["gravity_offset"],
+        lam=c["lam"],
+        delay=c["delay"],
+        meas_noise_std=est["meas_noise_std"],
         accel_noise_std=est["accel_noise_std"],
-        tau_limit=torque_limit(config, robot) if c["knows_tau_limit"] else None, Pc=Pc,
-        disturbance_std=est["disturbance_std"], stability_check=c["stability_check"],
-        antiwindup_gain=c["antiwindup_gain"], damping=damping)
+        tau_limit=torque_limit(config, robot) if c["knows_tau_limit"] else None,
+        Pc=Pc,
+        disturbance_std=est["disturbance_std"],
+        stability_check=c["stability_check"],
+        antiwindup_gain=c["antiwindup_gain"],
+        damping=damping,
+    )
 
 
 def loop_options(config: Config, robot: Robot) -> LoopOptions:
     """What the loop puts between controller and plant: saturation, actuation delay, noise."""
     p = config.sections["plant"]
-    return LoopOptions(tau_limit=torque_limit(config, robot), actuation_delay=p["delay"],
-                       meas_noise_std=p["meas_noise_std"], seed=p["seed"])
+    return LoopOptions(
+        tau_limit=torque_limit(config, robot),
+        actuation_delay=p["delay"],
+        meas_noise_std=p["meas_noise_std"],
+        seed=p["seed"],
+    )
 
 
-def _say_what_the_controller_does_not_model(config: Config, plant_arm: Robot, common: dict
-                                            ) -> None:
+def _say_what_the_controller_does_not_model(config: Config, plant_arm: Robot, common: dict) -> None:
     """One notice for Coulomb friction in the plant (the controller models viscous damping
     only), and one for damping the controller models but the plant does not have."""
     urdf = config.get("plant.urdf_friction")
     coulomb = common["coulomb_friction"] + (plant_arm.coulomb_friction if urdf else 0.0)
     if np.any(coulomb > 0):
         i = int(np.argmax(coulomb))
-        print_notice = f"{plant_arm.name}: the plant has Coulomb joint friction (up to " \
-            f"{coulomb[i]:g} N·m, at {plant_arm.joint_names_v[i]}) that the controller does " \
+        print_notice = (
+            f"{plant_arm.name}: the plant has Coulomb joint friction (up to "
+            f"{coulomb[i]:g} N·m, at {plant_arm.joint_names_v[i]}) that the controller does "
             "not model: expect tracking offsets where the joints stick"
+        )
         notify(print_notice)
-    if (config.get("controller.model_friction") and not urdf
-            and np.any(plant_arm.damping > 0)):
-        notify(f"{plant_arm.name}: controller.model_friction models the URDF damping but "
-               "plant.urdf_friction = false leaves it out of the plant; the controller then "
-               "cancels damping that is not there (set controller.model_friction = false)")
+    if config.get("controller.model_friction") and not urdf and np.any(plant_arm.damping > 0):
+        notify(
+            f"{plant_arm.name}: controller.model_friction models the URDF damping but "
+            "plant.urdf_friction = false leaves it out of the plant; the controller then "
+            "cancels damping that is not there (set controller.model_friction = false)"
+        )
 
 
 def plant_damping(config: Config, plant_arm: Robot) -> np.ndarray:
@@ -202,17 +261,23 @@ def build_plant(config: Config, plant_arm: Robot) -> Plant:
     plant.coulomb_friction."""
     p = config.sections["plant"]
     n = plant_arm.nv
-    common = dict(substeps=p["substeps"], urdf_friction=p["urdf_friction"],
-                  viscous_friction=per_joint_vector(config, "plant.viscous_friction", n),
-                  coulomb_friction=per_joint_vector(config, "plant.coulomb_friction", n))
+    common = dict(
+        substeps=p["substeps"],
+        urdf_friction=p["urdf_friction"],
+        viscous_friction=per_joint_vector(config, "plant.viscous_friction", n),
+        coulomb_friction=per_joint_vector(config, "plant.coulomb_friction", n),
+    )
     _say_what_the_controller_does_not_model(config, plant_arm, common)
     if p["engine"] == "rk4":
         return RK4Plant(plant_arm, **common)
     try:
         from npgmv_robotics.plants.mujoco import MuJoCoPlant
     except ImportError as exc:
-        raise ConfigError("plant.engine", f"mujoco is not importable ({exc}); install it with "
-                          "pip install 'npgmv-robotics[mujoco]'") from None
+        raise ConfigError(
+            "plant.engine",
+            f"mujoco is not importable ({exc}); install it with "
+            "pip install 'npgmv-robotics[mujoco]'",
+        ) from None
     return MuJoCoPlant(plant_arm, integrator=p["mujoco_integrator"], **common)
 
 
@@ -222,9 +287,11 @@ def plant_robot(config: Config, robot: Robot) -> Robot:
     p = config.sections["plant"]
     if not p["payload_kg"] and p["mass_scale"] == 1.0:
         return robot
-    return robot.with_model_error(payload_kg=p["payload_kg"],
-                                  payload_offset=np.array(p["payload_offset_m"]),
-                                  mass_scale=p["mass_scale"])
+    return robot.with_model_error(
+        payload_kg=p["payload_kg"],
+        payload_offset=np.array(p["payload_offset_m"]),
+        mass_scale=p["mass_scale"],
+    )
 
 
 @dataclass
@@ -232,10 +299,10 @@ class Setup:
     """Everything a run needs, built once (a compare reuses it for every controller)."""
 
     config: Config
-    robot: Robot        # the model the controllers use
+    robot: Robot  # the model the controllers use
     reference: Reference | OnlineReference
     loop: LoopOptions
-    plant: Plant | None = None        # None: built from the config (plant.engine)
+    plant: Plant | None = None  # None: built from the config (plant.engine)
     plant_robot: Robot | None = None  # the simulated arm (None: `robot`; differs under plant.*)
 
     def __post_init__(self) -> None:
@@ -248,10 +315,16 @@ class Setup:
     def from_config(cls, config: Config) -> Setup:
         robot = load_robot(config)
         check_design_sizes(config, robot.nv)  # before anything is allocated for them
-        return cls(config, robot, load_reference(config, robot), loop_options(config, robot),
-                   plant_robot=plant_robot(config, robot))
+        return cls(
+            config,
+            robot,
+            load_reference(config, robot),
+            loop_options(config, robot),
+            plant_robot=plant_robot(config, robot),
+        )
 
-    def run(self, kind: str | None = None, horizon: int | None = None,
-            progress=None) -> SimulationResult:
+    def run(
+        self, kind: str | None = None, horizon: int | None = None, progress=None
+    ) -> SimulationResult:
         controller = build_controller(self.config, self.robot, kind, horizon)
         return simulate(self.plant, controller, self.reference, self.loop, progress=progress)

@@ -11,8 +11,14 @@ import numpy as np
 
 from npgmv_robotics.errors import ConfigError
 
-__all__ = ["add_sweep_parser", "add_tune_parser", "sweep_command", "tune_command",
-           "plot_heatmap", "check_output_path"]
+__all__ = [
+    "add_sweep_parser",
+    "add_tune_parser",
+    "sweep_command",
+    "tune_command",
+    "plot_heatmap",
+    "check_output_path",
+]
 
 
 def check_output_path(path: str | None, key: str, suffixes: Sequence[str]) -> None:
@@ -22,59 +28,136 @@ def check_output_path(path: str | None, key: str, suffixes: Sequence[str]) -> No
 
 
 def _dispatch(p) -> None:
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="processes of the local Dask cluster, one thread each (default 2)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on the Dask cluster whose "
-                   "scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786) instead")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes of the local Dask cluster, one thread each (default 2)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on the Dask cluster whose "
+        "scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786) instead",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 
 
 def add_sweep_parser(sub) -> None:
-    p = sub.add_parser("sweep", help="closed-loop runs over a grid and/or Monte Carlo model "
-                       "errors, as Dask tasks; one row per run")
+    p = sub.add_parser(
+        "sweep",
+        help="closed-loop runs over a grid and/or Monte Carlo model "
+        "errors, as Dask tasks; one row per run",
+    )
     p.add_argument("config", help="a scenario TOML file or a shipped scenario name")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key for every point (repeatable)")
-    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="sweep a key over values (repeatable: the grid is their product)")
-    p.add_argument("--vary", action="append", default=[], metavar="KEY=LO:HI",
-                   help="draw a key uniformly in [LO, HI] (repeatable), --samples times")
-    p.add_argument("--samples", type=int, default=10, metavar="N",
-                   help="Monte Carlo samples for --vary (default 10)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key for every point (repeatable)",
+    )
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="sweep a key over values (repeatable: the grid is their product)",
+    )
+    p.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=LO:HI",
+        help="draw a key uniformly in [LO, HI] (repeatable), --samples times",
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=10,
+        metavar="N",
+        help="Monte Carlo samples for --vary (default 10)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo draws")
-    p.add_argument("--no-margins", dest="margins", action="store_false",
-                   help="skip the closed-loop margins of each point (faster)")
+    p.add_argument(
+        "--no-margins",
+        dest="margins",
+        action="store_false",
+        help="skip the closed-loop margins of each point (faster)",
+    )
     p.add_argument("--serial", action="store_true", help="run in this process, without Dask")
     p.add_argument("--out", metavar="FILE", help="write the rows to FILE.parquet or FILE.csv")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
-    p.add_argument("--plot", metavar="FILE.png", help="a heatmap of the worst RMS error over "
-                   "the first two grid keys (a line over one)")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="a heatmap of the worst RMS error over the first two grid keys (a line over one)",
+    )
     _dispatch(p)
 
 
 def add_tune_parser(sub) -> None:
-    p = sub.add_parser("tune", help="search the design (rho, N, K_P, K_D, lambda, ...) with "
-                       "Optuna, trials evaluated on Dask, under margin constraints")
+    p = sub.add_parser(
+        "tune",
+        help="search the design (rho, N, K_P, K_D, lambda, ...) with "
+        "Optuna, trials evaluated on Dask, under margin constraints",
+    )
     p.add_argument("config", help="a scenario TOML file or a shipped scenario name")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key (repeatable)")
-    p.add_argument("--controller", choices=("npgmv", "computed_torque"), default="npgmv",
-                   help="the controller whose design is searched (default npgmv)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (repeatable)",
+    )
+    p.add_argument(
+        "--controller",
+        choices=("npgmv", "computed_torque"),
+        default="npgmv",
+        help="the controller whose design is searched (default npgmv)",
+    )
     p.add_argument("--trials", type=int, default=100, metavar="N", help="Optuna trials")
-    p.add_argument("--objective", choices=("rms", "worst"), default="rms",
-                   help="rms: the largest per-joint RMS error of the nominal run; worst: the "
-                        "largest max error")
-    p.add_argument("--robust", type=int, default=0, metavar="SAMPLES",
-                   help="score each trial by its worst over SAMPLES seeded model errors (mass "
-                        "scale 0.8-1.2, payload 0-1 kg, 0-1 sample of unmodelled delay)")
-    p.add_argument("--min-delay-margin", type=int, default=0, metavar="D",
-                   help="require a predicted delay margin of at least D samples")
-    p.add_argument("--min-inertia-margin", type=float, default=1.25, metavar="F",
-                   help="require the loop to stay stable for plant masses from 1/F to F times "
-                        "nominal (default 1.25)")
+    p.add_argument(
+        "--objective",
+        choices=("rms", "worst"),
+        default="rms",
+        help="rms: the largest per-joint RMS error of the nominal run; worst: the "
+        "largest max error",
+    )
+    p.add_argument(
+        "--robust",
+        type=int,
+        default=0,
+        metavar="SAMPLES",
+        help="score each trial by its worst over SAMPLES seeded model errors (mass "
+        "scale 0.8-1.2, payload 0-1 kg, 0-1 sample of unmodelled delay)",
+    )
+    p.add_argument(
+        "--min-delay-margin",
+        type=int,
+        default=0,
+        metavar="D",
+        help="require a predicted delay margin of at least D samples",
+    )
+    p.add_argument(
+        "--min-inertia-margin",
+        type=float,
+        default=1.25,
+        metavar="F",
+        help="require the loop to stay stable for plant masses from 1/F to F times "
+        "nominal (default 1.25)",
+    )
     p.add_argument("--seed", type=int, default=0, help="Optuna's seed")
-    p.add_argument("--batch", type=int, default=4, metavar="B", help="trials asked and told "
-                   "together (the result does not depend on --workers)")
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=4,
+        metavar="B",
+        help="trials asked and told together (the result does not depend on --workers)",
+    )
     p.add_argument("--out", metavar="FILE.toml", help="write the best design as a scenario")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     _dispatch(p)
@@ -86,8 +169,7 @@ def _progress(args, label: str):
     return None if (args.quiet or args.json) else stderr_progress(label)
 
 
-def plot_heatmap(rows: list[dict], grid: dict, path: str, value: str = "rms_error_max_rad"
-                 ) -> None:
+def plot_heatmap(rows: list[dict], grid: dict, path: str, value: str = "rms_error_max_rad") -> None:
     """The worst per-joint RMS error over the first two grid keys (log colour scale; failed or
     unstable points hatched grey), or against the one grid key."""
     from matplotlib.colors import LogNorm
@@ -100,8 +182,10 @@ def plot_heatmap(rows: list[dict], grid: dict, path: str, value: str = "rms_erro
     fig, ax = plt.subplots(figsize=(7.5, 5.5))
     if len(keys) == 1:
         xs = grid[keys[0]]
-        ys = [np.nanmin([r.get(value) or np.nan for r in rows if r.get(keys[0]) == x] or [np.nan])
-              for x in xs]
+        ys = [
+            np.nanmin([r.get(value) or np.nan for r in rows if r.get(keys[0]) == x] or [np.nan])
+            for x in xs
+        ]
         ax.semilogy(range(len(xs)), ys, "o-")
         ax.set_xticks(range(len(xs)))
         ax.set_xticklabels([str(x) for x in xs])
@@ -112,21 +196,35 @@ def plot_heatmap(rows: list[dict], grid: dict, path: str, value: str = "rms_erro
         xs, ys = grid[kx], grid[ky]
         Z = np.full((len(ys), len(xs)), np.nan)
         for r in rows:
-            if r.get(kx) in xs and r.get(ky) in ys and r.get("status") == "ok" \
-                    and r.get(value) is not None:
+            if (
+                r.get(kx) in xs
+                and r.get(ky) in ys
+                and r.get("status") == "ok"
+                and r.get(value) is not None
+            ):
                 i, j = ys.index(r[ky]), xs.index(r[kx])
                 Z[i, j] = np.nanmax([Z[i, j], r[value]])
         finite = Z[np.isfinite(Z)]
-        norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size and \
-            finite.min() > 0 else None
+        norm = (
+            LogNorm(vmin=finite.min(), vmax=finite.max())
+            if finite.size and finite.min() > 0
+            else None
+        )
         ax.set_facecolor("0.85")
         im = ax.imshow(Z, origin="lower", aspect="auto", norm=norm, cmap="viridis")
         for i in range(len(ys)):
             for j in range(len(xs)):
                 z = Z[i, j]
                 light = not np.isfinite(z) or (norm is not None and norm(z) > 0.6)
-                ax.text(j, i, "x" if not np.isfinite(z) else f"{z:.1e}", ha="center",
-                        va="center", fontsize=7, color="k" if light else "w")
+                ax.text(
+                    j,
+                    i,
+                    "x" if not np.isfinite(z) else f"{z:.1e}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="k" if light else "w",
+                )
         ax.set_xticks(range(len(xs)))
         ax.set_xticklabels([str(x) for x in xs])
         ax.set_yticks(range(len(ys)))
@@ -142,8 +240,9 @@ def plot_heatmap(rows: list[dict], grid: dict, path: str, value: str = "rms_erro
 
 def _sweep_table(rows: list[dict], keys: list[str]) -> str:
     head = " ".join(f"{k:>22s}" for k in keys)
-    lines = [f"{'#':>4s} {head} {'status':>9s} {'RMS max rad':>11s} {'radius':>7s} "
-             f"{'delay m.':>8s}"]
+    lines = [
+        f"{'#':>4s} {head} {'status':>9s} {'RMS max rad':>11s} {'radius':>7s} {'delay m.':>8s}"
+    ]
     for r in rows:
         vals = " ".join(f"{str(r.get(k)):>22s}" for k in keys)
         rms = "-" if r.get("rms_error_max_rad") is None else f"{r['rms_error_max_rad']:.3e}"
@@ -157,10 +256,17 @@ def _sweep_table(rows: list[dict], keys: list[str]) -> str:
 
 
 def sweep_command(args) -> int:
-    from npgmv_robotics.analysis.sweep import (combine, make_tasks, parse_grid, parse_vary,
-                                               plan_grid, plan_monte_carlo, run_on_dask,
-                                               run_serial, write_rows)
-
+    from npgmv_robotics.analysis.sweep import (
+        combine,
+        make_tasks,
+        parse_grid,
+        parse_vary,
+        plan_grid,
+        plan_monte_carlo,
+        run_on_dask,
+        run_serial,
+        write_rows,
+    )
     from npgmv_robotics.app.outputs import atomic_output, plot_formats
 
     check_output_path(args.out, "--out", (".parquet", ".csv"))
@@ -170,18 +276,25 @@ def sweep_command(args) -> int:
         raise ConfigError("--plot", "needs at least one --grid key")
     points = combine(plan_grid(grid), plan_monte_carlo(vary, args.samples, args.seed))
     tasks = make_tasks(args.config, args.overrides, points)
-    say = None if (args.quiet or args.json) else (
-        lambda msg: print(f"npgmv-robotics: {msg}", file=sys.stderr, flush=True))
+    say = (
+        None
+        if (args.quiet or args.json)
+        else (lambda msg: print(f"npgmv-robotics: {msg}", file=sys.stderr, flush=True))
+    )
     if say:
-        where = ("in this process" if args.serial else f"on the Dask cluster at {args.scheduler}"
-                 if args.scheduler else f"on a local Dask cluster of {args.workers or 2} workers")
+        where = (
+            "in this process"
+            if args.serial
+            else f"on the Dask cluster at {args.scheduler}"
+            if args.scheduler
+            else f"on a local Dask cluster of {args.workers or 2} workers"
+        )
         say(f"sweep: {len(tasks)} runs {where}")
     progress = _progress(args, "sweep")
     if args.serial:
         rows, interrupted = run_serial(tasks, args.margins, progress), False
     else:
-        rows, interrupted = run_on_dask(tasks, args.workers, args.scheduler, args.margins,
-                                        progress)
+        rows, interrupted = run_on_dask(tasks, args.workers, args.scheduler, args.margins, progress)
     if interrupted and say:
         say(f"sweep interrupted: {len(rows)} of {len(tasks)} runs finished, kept")
     if args.out:
@@ -203,14 +316,27 @@ def tune_command(args) -> int:
     from npgmv_robotics.analysis.tune import format_result, tune
 
     check_output_path(args.out, "--out", (".toml",))
-    say = None if (args.quiet or args.json) else (
-        lambda msg: print(f"npgmv-robotics: {msg}", file=sys.stderr, flush=True))
-    result = tune(args.config, args.overrides, controller=args.controller, trials=args.trials,
-                  objective=args.objective, robust=args.robust,
-                  min_delay_margin=args.min_delay_margin,
-                  min_inertia_margin=args.min_inertia_margin, seed=args.seed, batch=args.batch,
-                  workers=args.workers, scheduler=args.scheduler, say=say,
-                  progress=_progress(args, "tune"))
+    say = (
+        None
+        if (args.quiet or args.json)
+        else (lambda msg: print(f"npgmv-robotics: {msg}", file=sys.stderr, flush=True))
+    )
+    result = tune(
+        args.config,
+        args.overrides,
+        controller=args.controller,
+        trials=args.trials,
+        objective=args.objective,
+        robust=args.robust,
+        min_delay_margin=args.min_delay_margin,
+        min_inertia_margin=args.min_inertia_margin,
+        seed=args.seed,
+        batch=args.batch,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        say=say,
+        progress=_progress(args, "tune"),
+    )
     if args.out and result["best"] is not None:
         from npgmv_robotics.analysis.tune import write_scenario
         from npgmv_robotics.app.outputs import atomic_output

@@ -150,8 +150,9 @@ def end_effector_frame(model: pin.Model) -> int:
     return bodies[-1] if bodies else len(model.frames) - 1
 
 
-def camera_placement(points, pad: float = 0.02, aspect: float = _ASPECT,
-                     fov_deg: float = _DEFAULT_FOV_DEG) -> tuple[np.ndarray, np.ndarray]:
+def camera_placement(
+    points, pad: float = 0.02, aspect: float = _ASPECT, fov_deg: float = _DEFAULT_FOV_DEG
+) -> tuple[np.ndarray, np.ndarray]:
     """Where the camera looks from, to see every one of `points` (world frame, the arm's base at
     the origin; each grown by `pad` metres): returns (target, position), both in the world frame.
 
@@ -172,7 +173,7 @@ def camera_placement(points, pad: float = 0.02, aspect: float = _ASPECT,
     extent = hi - lo
     width = max(float(extent[0]), float(extent[1]))
     reach = target[:2]
-    heading = (math.atan2(reach[1], reach[0]) if math.hypot(*reach) > 0.1 * width else 0.0)
+    heading = math.atan2(reach[1], reach[0]) if math.hypot(*reach) > 0.1 * width else 0.0
     azimuth = heading - math.radians(CAMERA_SIDE_DEG)
     flat = extent[2] < 0.3 * width
     tan_v = math.tan(math.radians(fov_deg / 2)) * 0.85
@@ -181,14 +182,23 @@ def camera_placement(points, pad: float = 0.02, aspect: float = _ASPECT,
     start = CAMERA_FLAT_ELEVATION_DEG if flat else CAMERA_ELEVATION_DEG
     for elevation_deg in np.arange(start, 85.0 + 1e-9, 5.0):
         elevation = math.radians(elevation_deg)
-        back = np.array([math.cos(elevation) * math.cos(azimuth),
-                         math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+        back = np.array(
+            [
+                math.cos(elevation) * math.cos(azimuth),
+                math.cos(elevation) * math.sin(azimuth),
+                math.sin(elevation),
+            ]
+        )
         right = np.cross([0.0, 0.0, 1.0], back)
         right /= np.linalg.norm(right)
         up = np.cross(back, right)
         # A point at depth (d - rel.back) is in view when its lateral offsets fit the half-angles.
-        need = np.concatenate([rel @ back + (np.abs(rel @ right) + pad) / tan_h,
-                               rel @ back + (np.abs(rel @ up) + pad) / tan_v])
+        need = np.concatenate(
+            [
+                rel @ back + (np.abs(rel @ right) + pad) / tan_h,
+                rel @ back + (np.abs(rel @ up) + pad) / tan_v,
+            ]
+        )
         distance = max(float(need.max()), 0.3)
         position = target + distance * back
         if position[2] >= hi[2] + pad:
@@ -219,11 +229,13 @@ def dae_draws_in_part(path: str) -> bool:
     primitives = {}
     for el in root.iter():
         if local(el.tag) == "geometry":
-            count = sum(1 for m in el if local(m.tag) == "mesh"
-                        for p in m if local(p.tag) in _PRIMITIVES)
+            count = sum(
+                1 for m in el if local(m.tag) == "mesh" for p in m if local(p.tag) in _PRIMITIVES
+            )
             primitives[el.get("id")] = count
-    instances = [el.get("url", "").lstrip("#") for el in root.iter()
-                 if local(el.tag) == "instance_geometry"]
+    instances = [
+        el.get("url", "").lstrip("#") for el in root.iter() if local(el.tag) == "instance_geometry"
+    ]
     return len(instances) > 1 and any(primitives.get(i, 0) > 1 for i in instances)
 
 
@@ -251,8 +263,10 @@ def uses_collision_meshes(robot, use_collision: bool | None = None) -> bool:
         return bool(use_collision)
     if robot.name in COLLISION_FALLBACK:
         return COLLISION_FALLBACK[robot.name]
-    return any(g.meshPath.lower().endswith(".dae") and dae_draws_in_part(g.meshPath)
-               for g in visual.geometryObjects)
+    return any(
+        g.meshPath.lower().endswith(".dae") and dae_draws_in_part(g.meshPath)
+        for g in visual.geometryObjects
+    )
 
 
 # ---------------------------------------------------------------------------------- the scene
@@ -304,8 +318,13 @@ def _ghost_material():
 
     r, g, b, a = GHOST_RGBA
     return mg.MeshPhongMaterial(
-        color=int(r * 255) * 65536 + int(g * 255) * 256 + int(b * 255), opacity=float(a),
-        transparent=True, polygonOffset=True, polygonOffsetFactor=1.0, polygonOffsetUnits=4.0)
+        color=int(r * 255) * 65536 + int(g * 255) * 256 + int(b * 255),
+        opacity=float(a),
+        transparent=True,
+        polygonOffset=True,
+        polygonOffsetFactor=1.0,
+        polygonOffsetUnits=4.0,
+    )
 
 
 def _pin_meshcat():
@@ -314,7 +333,7 @@ def _pin_meshcat():
     from pinocchio.visualize import MeshcatVisualizer
 
     class Arm(MeshcatVisualizer):
-        def __init__(self, *args, **kwargs):
+        def __init__(self, *args, **kwargs) -> None:
             super().__init__(*args, **kwargs)
             #: Names of the geometry objects whose mesh file was loaded (the ghost shares them).
             self.loaded_meshes: set[str] = set()
@@ -372,8 +391,10 @@ def _configurations(robot, rows, name: str) -> np.ndarray:
     model = robot.model
     rows = np.asarray(rows, float)
     if rows.ndim != 2 or rows.shape[1] not in (model.nq, model.nv):
-        raise ValueError(f"{name} has shape {rows.shape}; expected (T, nv = {model.nv}) joint "
-                         f"coordinates or (T, nq = {model.nq}) configurations")
+        raise ValueError(
+            f"{name} has shape {rows.shape}; expected (T, nv = {model.nv}) joint "
+            f"coordinates or (T, nq = {model.nq}) configurations"
+        )
     if rows.shape[1] == model.nq:
         return rows
     to_q = getattr(robot, "configuration", None)
@@ -393,9 +414,17 @@ class _Scene:
     the ghost's mesh files are sent as placeholders, and ``shared`` lists the (ghost node, arm
     node) paths whose geometry the page is to share."""
 
-    def __init__(self, viewer, robot, result: SimulationResult, use_collision: bool | None,
-                 ee_frame: int | str | None = None, *, ghost: bool = True,
-                 share_geometry: bool = False) -> None:
+    def __init__(
+        self,
+        viewer,
+        robot,
+        result: SimulationResult,
+        use_collision: bool | None,
+        ee_frame: int | str | None = None,
+        *,
+        ghost: bool = True,
+        share_geometry: bool = False,
+    ) -> None:
         import meshcat.geometry as mg
 
         Arm, Ghost = _pin_meshcat()
@@ -403,8 +432,9 @@ class _Scene:
         q = _configurations(robot, result.q, "result.q")
         q_ref = _configurations(robot, result.q_ref, "result.q_ref")
         if len(q_ref) != len(q) or len(result.t) != len(q):
-            raise ValueError(f"result.t, q and q_ref have {len(result.t)}, {len(q)} and "
-                             f"{len(q_ref)} rows")
+            raise ValueError(
+                f"result.t, q and q_ref have {len(result.t)}, {len(q)} and {len(q_ref)} rows"
+            )
         self.collision = uses_collision_meshes(robot, use_collision)
         geometry = robot.collision_model if self.collision else robot.visual_model
         if geometry is None:
@@ -419,20 +449,23 @@ class _Scene:
             self.arm = Arm(model, None, geometry.copy())
             self.arm.initViewer(viewer=viewer)
             self.arm.loadViewerModel(
-                rootNodeName="robot", visual_color=list(FALLBACK_RGBA) if self.collision else None)
+                rootNodeName="robot", visual_color=list(FALLBACK_RGBA) if self.collision else None
+            )
             self.ghost = None
             if ghost:
                 share = self.arm.loaded_meshes if share_geometry else ()
                 self.ghost = Ghost(model, None, geometry.copy(), share=share)
                 self.ghost.initViewer(viewer=viewer)
-                self.ghost.loadViewerModel(rootNodeName="reference",
-                                           visual_color=list(GHOST_RGBA))
+                self.ghost.loadViewerModel(rootNodeName="reference", visual_color=list(GHOST_RGBA))
                 visual = pin.GeometryType.VISUAL
                 for g in geometry.geometryObjects:
                     if g.name in share:
                         self.shared.append(
-                            (viewer[self.ghost.getViewerNodeName(g, visual)].path.lower(),
-                             viewer[self.arm.getViewerNodeName(g, visual)].path.lower()))
+                            (
+                                viewer[self.ghost.getViewerNodeName(g, visual)].path.lower(),
+                                viewer[self.arm.getViewerNodeName(g, visual)].path.lower(),
+                            )
+                        )
 
         if isinstance(ee_frame, str):
             if not model.existFrame(ee_frame):
@@ -441,14 +474,20 @@ class _Scene:
         self.ee_frame = end_effector_frame(model) if ee_frame is None else int(ee_frame)
         ee = self._frame_path(q)
         ee_ref = self._frame_path(q_ref)
-        for name, pts, colour in (("actual", ee, PATH_COLOUR),
-                                  ("reference", ee_ref, REF_PATH_COLOUR)):
-            viewer["paths"][name].set_object(mg.Line(
-                mg.PointsGeometry(pts.T.astype(np.float32)),
-                mg.LineBasicMaterial(color=colour, linewidth=2)))
+        for name, pts, colour in (
+            ("actual", ee, PATH_COLOUR),
+            ("reference", ee_ref, REF_PATH_COLOUR),
+        ):
+            viewer["paths"][name].set_object(
+                mg.Line(
+                    mg.PointsGeometry(pts.T.astype(np.float32)),
+                    mg.LineBasicMaterial(color=colour, linewidth=2),
+                )
+            )
 
-        self._frame_camera(np.vstack([ee, ee_ref, self._geometry_points(q),
-                                      self._geometry_points(q_ref)]))
+        self._frame_camera(
+            np.vstack([ee, ee_ref, self._geometry_points(q), self._geometry_points(q_ref)])
+        )
         self.display(0)
 
     # -- kinematics
@@ -472,8 +511,9 @@ class _Scene:
                 box = g.geometry.aabb_local
                 lo, hi = np.asarray(box.min_), np.asarray(box.max_)
                 if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo):
-                    corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)]
-                                        for k in range(8)])
+                    corners = np.array(
+                        [[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)]
+                    )
             boxes.append(corners)
         pts = []
         for qi in qs[np.linspace(0, len(qs) - 1, min(samples, len(qs))).astype(int)]:
@@ -532,7 +572,8 @@ class _Scene:
                     # Position and rotation only: the mesh scale stays from display()'s transform
                     # (a scaled matrix would give a wrong quaternion).
                     frame[vis.getViewerNodeName(g, pin.GeometryType.VISUAL)].set_transform(
-                        M.homogeneous)
+                        M.homogeneous
+                    )
         return anim
 
 
@@ -569,7 +610,7 @@ def _check_server(zmq_url: str, timeout_s: float = 5.0) -> None:
     wait for one forever)."""
     import zmq
 
-    socket = zmq.Context.instance().socket(zmq.REQ)
+    socket: zmq.Socket[bytes] = zmq.Context.instance().socket(zmq.REQ)
     socket.setsockopt(zmq.LINGER, 0)
     socket.setsockopt(zmq.RCVTIMEO, int(timeout_s * 1000))
     socket.setsockopt(zmq.SNDTIMEO, int(timeout_s * 1000))
@@ -578,8 +619,10 @@ def _check_server(zmq_url: str, timeout_s: float = 5.0) -> None:
         socket.send(b"url")
         socket.recv()
     except zmq.ZMQError as exc:
-        raise RuntimeError(f"no meshcat-server answers at {zmq_url} ({exc}); start one with "
-                           "`meshcat-server` or leave zmq_url out") from None
+        raise RuntimeError(
+            f"no meshcat-server answers at {zmq_url} ({exc}); start one with "
+            "`meshcat-server` or leave zmq_url out"
+        ) from None
     finally:
         socket.close(linger=0)
 
@@ -609,10 +652,17 @@ _LIVE_LOCK = threading.Lock()
 _atexit_registered = False
 
 
-def play_meshcat(robot, result: SimulationResult, zmq_url: str | None = None,
-                 open_browser: bool = False, realtime: bool = True, *,
-                 use_collision: bool | None = None, fps: float = 30.0,
-                 ee_frame: int | str | None = None) -> str:
+def play_meshcat(
+    robot,
+    result: SimulationResult,
+    zmq_url: str | None = None,
+    open_browser: bool = False,
+    realtime: bool = True,
+    *,
+    use_collision: bool | None = None,
+    fps: float = 30.0,
+    ee_frame: int | str | None = None,
+) -> str:
     """Play the run in a live meshcat viewer and return its URL at once.
 
     The scene (arm, ghost reference, end-effector paths, camera) is loaded before returning; the
@@ -756,22 +806,34 @@ def _ordered_html(html: str, shared: Sequence[tuple[str, str]] = ()) -> str:
 
     animation = [is_animation(b) for b in blobs]
     listing = "".join(
-        f"var {name} = [\n" + ",\n".join(f'"{b}"' for b, a in zip(blobs, animation) if a == last)
-        + "\n];\n" for name, last in (("npgmv_commands", False), ("npgmv_animations", True)))
+        f"var {name} = [\n"
+        + ",\n".join(f'"{b}"' for b, a in zip(blobs, animation) if a == last)
+        + "\n];\n"
+        for name, last in (("npgmv_commands", False), ("npgmv_animations", True))
+    )
     listing += f"var npgmv_shared = {json.dumps([list(pair) for pair in shared])};\n"
     first = _FETCH.search(html)
-    rest = _FETCH.sub("", html[first.end():])
-    return html[:first.start()] + listing + _ORDERED_RUNNER + rest
+    assert first is not None  # blobs is not empty
+    rest = _FETCH.sub("", html[first.end() :])
+    return html[: first.start()] + listing + _ORDERED_RUNNER + rest
 
 
-def _static_page(robot, result: SimulationResult, fps: float, use_collision: bool | None,
-                 ee_frame, animate: bool, pose_index: int | None = None,
-                 ghost: bool = True) -> str:
+def _static_page(
+    robot,
+    result: SimulationResult,
+    fps: float,
+    use_collision: bool | None,
+    ee_frame,
+    animate: bool,
+    pose_index: int | None = None,
+    ghost: bool = True,
+) -> str:
     _require_meshes(robot)  # before a meshcat-server is started
     viewer = _new_visualizer()
     try:
-        scene = _Scene(viewer, robot, result, use_collision, ee_frame, ghost=ghost,
-                       share_geometry=True)
+        scene = _Scene(
+            viewer, robot, result, use_collision, ee_frame, ghost=ghost, share_geometry=True
+        )
         if animate:
             _set_animation_last(viewer, scene.animation(fps), play=True)
         elif pose_index is not None:
@@ -782,9 +844,16 @@ def _static_page(robot, result: SimulationResult, fps: float, use_collision: boo
     return _ordered_html(html, scene.shared)
 
 
-def write_html(robot, result: SimulationResult, path, fps: float = 30, *,
-               use_collision: bool | None = None, ee_frame: int | str | None = None,
-               ghost: bool = True) -> Path:
+def write_html(
+    robot,
+    result: SimulationResult,
+    path,
+    fps: float = 30,
+    *,
+    use_collision: bool | None = None,
+    ee_frame: int | str | None = None,
+    ghost: bool = True,
+) -> Path:
     """Write a self-contained HTML animation of the run to `path` and return it as a Path.
 
     The page (meshcat's ``static_html()``; each mesh inlined once, the ghost drawing the arm's
@@ -801,15 +870,23 @@ def write_html(robot, result: SimulationResult, path, fps: float = 30, *,
     return out
 
 
-def pose_html(robot, result: SimulationResult, path, index: int = -1, *,
-              use_collision: bool | None = None, ee_frame: int | str | None = None,
-              ghost: bool = True) -> Path:
+def pose_html(
+    robot,
+    result: SimulationResult,
+    path,
+    index: int = -1,
+    *,
+    use_collision: bool | None = None,
+    ee_frame: int | str | None = None,
+    ghost: bool = True,
+) -> Path:
     """Write a static HTML snapshot (no animation) of the scene with the arm and ghost (unless
     `ghost` is False) at sample `index` of the run."""
     n = len(result.t)
     index = index % n
-    html = _static_page(robot, result, 30, use_collision, ee_frame, animate=False,
-                        pose_index=index, ghost=ghost)
+    html = _static_page(
+        robot, result, 30, use_collision, ee_frame, animate=False, pose_index=index, ghost=ghost
+    )
     out = Path(path)
     out.write_text(html, encoding="utf-8")
     return out

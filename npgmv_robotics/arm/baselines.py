@@ -22,8 +22,13 @@ class PDController:
 
     def __init__(self, Kp, Kd, ts: float, n: int | None = None) -> None:
         """Kp, Kd: scalars (with n, the number of joints), per-joint vectors or matrices."""
-        size = n if n is not None else np.asarray(Kp).shape[0] if np.ndim(Kp) else (
-            np.asarray(Kd).shape[0] if np.ndim(Kd) else None)
+        size = (
+            n
+            if n is not None
+            else np.asarray(Kp).shape[0]
+            if np.ndim(Kp)
+            else (np.asarray(Kd).shape[0] if np.ndim(Kd) else None)
+        )
         if size is None:
             raise ConfigError("Kp", "scalar gains need n, the number of joints")
         self.Kp, self.Kd, self.ts = as_gain(Kp, size, "Kp"), as_gain(Kd, size, "Kd"), ts
@@ -36,8 +41,7 @@ class PDController:
         """State e(t-1) = -dq(t-1): tau = -(K_P + K_D/Ts) dq + (K_D/Ts) dq(t-1)."""
         n = self.Kp.shape[0]
         Kd_ts = self.Kd / self.ts
-        return LinearController(A=np.zeros((n, n)), B=-np.eye(n), C=-Kd_ts,
-                                D=-(self.Kp + Kd_ts))
+        return LinearController(A=np.zeros((n, n)), B=-np.eye(n), C=-Kd_ts, D=-(self.Kp + Kd_ts))
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         e = preview.q[0] - q_measured
@@ -57,11 +61,13 @@ class ComputedTorqueController:
     name = "computed_torque"
     preview_samples = 0
 
-    def __init__(self, robot, Kp: np.ndarray, Kd: np.ndarray, ts: float,
-                 damping: np.ndarray | None = None) -> None:
+    def __init__(
+        self, robot, Kp: np.ndarray, Kd: np.ndarray, ts: float, damping: np.ndarray | None = None
+    ) -> None:
         self.robot, self.ts = robot, ts
-        self.damping = None if damping is None or not np.any(damping) else np.asarray(damping,
-                                                                                       float)
+        self.damping = (
+            None if damping is None or not np.any(damping) else np.asarray(damping, float)
+        )
         self.Kp, self.Kd = np.asarray(Kp, float), np.asarray(Kd, float)
         self._q_prev: np.ndarray | None = None
 
@@ -76,8 +82,7 @@ class ComputedTorqueController:
         H, dg = robot.mass_matrix(q), robot.gravity_jacobian(q)
         b = np.zeros(n) if self.damping is None else self.damping
         Kv = (H @ self.Kd - np.diag(b)) / self.ts  # dtau = ... - Kv (dq - dq(t-1))
-        return LinearController(A=np.zeros((n, n)), B=np.eye(n), C=Kv,
-                                D=-H @ self.Kp + dg - Kv)
+        return LinearController(A=np.zeros((n, n)), B=np.eye(n), C=Kv, D=-H @ self.Kp + dg - Kv)
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         robot = self.robot

@@ -12,27 +12,40 @@ from __future__ import annotations
 import copy
 import math
 import warnings
+from typing import cast
 
 import numpy as np
 import pinocchio as pin
 import scipy.linalg
 
+from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
-from npgmv_robotics.loop.interfaces import LinearController, Preview
-from npgmv_robotics.law.linear import (LinearSubsystem, Weighting, as_gain, augment_weighting,
-                                       double_integrator, pd_weighting)
+from npgmv_robotics.law.linear import (
+    LinearSubsystem,
+    Weighting,
+    as_gain,
+    augment_weighting,
+    double_integrator,
+    pd_weighting,
+)
 from npgmv_robotics.law.npgmv import NPGMV
-from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
+from npgmv_robotics.loop.interfaces import LinearController, Preview
 
 
-def arm_linear_model(n_joints: int, ts: float, Pc: Weighting, delay: int = 0,
-                     accel_noise_std: float = 1.0, disturbance_std: float = 0.0
-                     ) -> LinearSubsystem:
+def arm_linear_model(
+    n_joints: int,
+    ts: float,
+    Pc: Weighting,
+    delay: int = 0,
+    accel_noise_std: float = 1.0,
+    disturbance_std: float = 0.0,
+) -> LinearSubsystem:
     """The arm's weighted linear subsystem (eq. 5): state [q, q_dot, (d), w], w the state of P_c
     and d the input disturbance when disturbance_std > 0."""
-    return augment_weighting(double_integrator(n_joints, ts, delay, accel_noise_std,
-                                               disturbance_std), Pc)
+    return augment_weighting(
+        double_integrator(n_joints, ts, delay, accel_noise_std, disturbance_std), Pc
+    )
 
 
 class ArmNPGMVController:
@@ -63,13 +76,27 @@ class ArmNPGMVController:
 
     name = "npgmv"
 
-    def __init__(self, robot, ts: float, Kp: np.ndarray, Kd: np.ndarray, horizon: int,
-                 rho: float = 1.0, lam: float = 0.0, delay: int = 0,
-                 meas_noise_std: float = 1e-5, accel_noise_std: float = 10.0,
-                 tau_limit: np.ndarray | None = None, Pc: Weighting | None = None,
-                 torque_scale: np.ndarray | None = None, gravity_offset: bool = True,
-                 disturbance_std: float = 0.0, stability_check: str = "error",
-                 antiwindup_gain: float = 0.0, damping: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        robot,
+        ts: float,
+        Kp: np.ndarray,
+        Kd: np.ndarray,
+        horizon: int,
+        rho: float = 1.0,
+        lam: float = 0.0,
+        delay: int = 0,
+        meas_noise_std: float = 1e-5,
+        accel_noise_std: float = 10.0,
+        tau_limit: np.ndarray | None = None,
+        Pc: Weighting | None = None,
+        torque_scale: np.ndarray | None = None,
+        gravity_offset: bool = True,
+        disturbance_std: float = 0.0,
+        stability_check: str = "error",
+        antiwindup_gain: float = 0.0,
+        damping: np.ndarray | None = None,
+    ) -> None:
         n = robot.nv
         Kp, Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
         if not np.isfinite(rho) or rho <= 0:
@@ -78,26 +105,36 @@ class ArmNPGMVController:
         self.Pc = pd_weighting(Kp, Kd, ts) if Pc is None else Pc
         self._memoryless_weighting = not np.any(self.Pc.Aw)  # w(t+1) = Bw y(t), as the PD
         if self.Pc.Dw.shape != (n, n):
-            raise ConfigError("weighting.D", f"must be {n} x {n} (one weighted error per joint), "
-                              f"got {self.Pc.Dw.shape}")
+            raise ConfigError(
+                "weighting.D",
+                f"must be {n} x {n} (one weighted error per joint), got {self.Pc.Dw.shape}",
+            )
         self.linear = arm_linear_model(n, ts, self.Pc, delay, accel_noise_std, disturbance_std)
         self._d_slice = slice(2 * n, 3 * n) if disturbance_std else None
         S = np.eye(n) if torque_scale is None else np.asarray(torque_scale, float)
-        self.law = NPGMV(self.linear, horizon, lam=lam, Fc=-rho * np.diag(1.0 / np.diag(S)),
-                         plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n),
-                                                     damping, ts, horizon),
-                         control_offset=self._gravity if gravity_offset else None,
-                         saturation=None if not antiwindup_gain or tau_limit is None
-                         else (np.where(np.isfinite(tau_limit), tau_limit, 1e300),
-                               antiwindup_gain))
+        self.law = NPGMV(
+            self.linear,
+            horizon,
+            lam=lam,
+            Fc=-rho * np.diag(1.0 / np.diag(S)),
+            plant_input=ManipulatorInput(robot, slice(0, n), slice(n, 2 * n), damping, ts, horizon),
+            control_offset=self._gravity if gravity_offset else None,
+            saturation=None
+            if not antiwindup_gain or tau_limit is None
+            else (np.where(np.isfinite(tau_limit), tau_limit, 1e300), antiwindup_gain),
+        )
         self.horizon, self.delay, self.rho = horizon, delay, rho
         self.preview_samples = self.law.preview_offset + horizon
         self.filter = SteadyStateKalmanFilter(self.linear, meas_noise_std)
         if stability_check not in ("error", "warn", "off"):
-            raise ConfigError("controller.stability_check", "must be error, warn or off, got "
-                              f"{stability_check!r}")
-        self.stability_radius = None if stability_check == "off" else self.check_stability(
-            warn_only=stability_check == "warn")
+            raise ConfigError(
+                "controller.stability_check", f"must be error, warn or off, got {stability_check!r}"
+            )
+        self.stability_radius = (
+            None
+            if stability_check == "off"
+            else self.check_stability(warn_only=stability_check == "warn")
+        )
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
         self.reset()
 
@@ -108,13 +145,16 @@ class ArmNPGMVController:
         inverse's poles and refuses (or warns about) a design where it is >= 1."""
         x_ref = np.zeros(self.linear.n_states)
         x_ref[: self.n] = self.robot.coordinates(self.robot.reference_pose())
-        W0, _ = self.law.plant_input.affine_at(x_ref)  # H(q_ref)^-1, damping included
+        plant_input = cast(ManipulatorInput, self.law.plant_input)  # built in __init__
+        W0, _ = plant_input.affine_at(x_ref)  # H(q_ref)^-1, damping included
         radius = float(np.abs(self.law.inverse_operator_poles(W0)).max())
         if radius >= 1.0:
-            message = (f"the design fails the stability condition of Theorem 4.1 at the reference "
-                       f"pose: (C_I0 (Y_1 + C_phi Phi B) W_1k - F_ck) has no stable inverse "
-                       f"(pole radius {radius:.4f} >= 1); change the weighting P_c, raise rho "
-                       "or the horizon")
+            message = (
+                f"the design fails the stability condition of Theorem 4.1 at the reference "
+                f"pose: (C_I0 (Y_1 + C_phi Phi B) W_1k - F_ck) has no stable inverse "
+                f"(pole radius {radius:.4f} >= 1); change the weighting P_c, raise rho "
+                "or the horizon"
+            )
             if not warn_only:
                 raise ConfigError("controller", message)
             warnings.warn(message, stacklevel=3)
@@ -128,8 +168,12 @@ class ArmNPGMVController:
         g = pin.computeGeneralizedGravity(self.robot.model, self.robot.data, q)
         if self._d_slice is None:
             return g
-        H = self.law.plant_input.inverse_affine_at(x_pred)[0] if \
-            self.law.plant_input.damping is not None else self.robot.mass_matrix(q)
+        plant_input = cast(ManipulatorInput, self.law.plant_input)  # built in __init__
+        H = (
+            plant_input.inverse_affine_at(x_pred)[0]
+            if plant_input.damping is not None
+            else self.robot.mass_matrix(q)
+        )
         return g - H @ x_pred[self._d_slice]
 
     def reset(self) -> None:
@@ -149,9 +193,9 @@ class ArmNPGMVController:
         rest[:n] = q0
         self.filter.reset(np.concatenate([rest, self.Pc.rest_state(q0)]))
         rp, self._w_ref = self.Pc.run(preview.q)
-        current = rp[self.law.preview_offset:]
+        current = rp[self.law.preview_offset :]
         self._rp_ring[: self.horizon + 1] = current
-        self._rp_ring[self.horizon + 1:] = current
+        self._rp_ring[self.horizon + 1 :] = current
         self._rp_head = 0
         self._started = True
 
@@ -159,13 +203,14 @@ class ArmNPGMVController:
         """Push r_p(t + L) for the newest preview sample and return the N+1 current values."""
         Pc, N1 = self.Pc, self.horizon + 1
         rp = Pc.Cw @ self._w_ref + Pc.Dw @ newest
-        self._w_ref = Pc.Bw @ newest if self._memoryless_weighting else (
-            Pc.Aw @ self._w_ref + Pc.Bw @ newest)
+        self._w_ref = (
+            Pc.Bw @ newest if self._memoryless_weighting else (Pc.Aw @ self._w_ref + Pc.Bw @ newest)
+        )
         head = self._rp_head
         self._rp_ring[head] = rp
         self._rp_ring[head + N1] = rp
         self._rp_head = head = (head + 1) % N1
-        return self._rp_ring[head:head + N1]
+        return self._rp_ring[head : head + N1]
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         """One sample of the law (Theorem 4.1): the Kalman measurement update with q_measured
@@ -175,12 +220,17 @@ class ArmNPGMVController:
         Returns the joint torques (nv,), N·m or N."""
         if not self._started:
             q_measured = np.asarray(q_measured, dtype=float)
-            if q_measured.shape != (self.n,) or np.shape(preview.q) != (self.preview_samples + 1,
-                                                                          self.n):
-                raise ConfigError("preview", f"expected q_measured ({self.n},) and preview.q "
-                                  f"({self.preview_samples + 1}, {self.n}) in joint "
-                                  f"coordinates (nv), got {q_measured.shape} and "
-                                  f"{np.shape(preview.q)}")
+            if q_measured.shape != (self.n,) or np.shape(preview.q) != (
+                self.preview_samples + 1,
+                self.n,
+            ):
+                raise ConfigError(
+                    "preview",
+                    f"expected q_measured ({self.n},) and preview.q "
+                    f"({self.preview_samples + 1}, {self.n}) in joint "
+                    f"coordinates (nv), got {q_measured.shape} and "
+                    f"{np.shape(preview.q)}",
+                )
         delayed = self._past_u0[0] if self.delay else self._zeros
         if not self._started:
             self._start(q_measured, preview)
@@ -189,8 +239,9 @@ class ArmNPGMVController:
             references = self._advance_references(preview.q[-1])
         x_hat = self.filter.update(q_measured, delayed)
         if not math.isfinite(x_hat.sum()):
-            raise RunStopped(f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the "
-                             "run was stopped")
+            raise RunStopped(
+                f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the run was stopped"
+            )
         tau = self.law.control(x_hat, references, self._past_u0)
         u0 = self._applied_u0(tau)
         if self.delay:
@@ -209,7 +260,7 @@ class ArmNPGMVController:
         its differences on unit vectors (exact, not a finite-difference approximation). The
         torque limit is left out (it is not active at rest)."""
         n, k, law, f = self.n, self.delay, self.law, self.filter
-        lin = LinearisedInput(law.plant_input, q_star)
+        lin = LinearisedInput(cast(ManipulatorInput, law.plant_input), q_star)
         frozen = copy.copy(law)
         frozen.plant_input = lin
         if law.control_offset is not None:
@@ -218,13 +269,14 @@ class ArmNPGMVController:
             def offset(x_pred):
                 g = lin.gravity(x_pred)
                 return g if d_slice is None else g - lin.H @ x_pred[d_slice]
+
             frozen.control_offset = offset
         q_star = np.asarray(q_star, float)
         nx = self.linear.n_states
         x_star = np.zeros(nx)
         x_star[:n] = q_star
         w_star = self.Pc.rest_state(q_star)
-        x_star[nx - self.Pc.n_states:] = w_star
+        x_star[nx - self.Pc.n_states :] = w_star
         references = np.tile(self.Pc.Cw @ w_star + self.Pc.Dw @ q_star, (self.horizon + 1, 1))
         has_E = bool(np.any(f.E))
 
@@ -234,6 +286,7 @@ class ArmNPGMVController:
             innovation = y - f.C @ x - (f.E @ delayed if has_E else 0.0)
             x = x + f.gain @ innovation
             tau = frozen.control(x, references, past)
+            assert frozen.last_U0 is not None  # set by control
             u0 = frozen.last_U0[0]
             if k:
                 return np.concatenate([f.A @ x + f.B @ delayed, past[1:].ravel(), u0]), tau
@@ -255,12 +308,15 @@ class ArmNPGMVController:
     def _applied_u0(self, tau: np.ndarray) -> np.ndarray:
         """u0(t) the model believes was applied: through the torque limit the controller knows."""
         law = self.law
+        assert law.last_U0 is not None  # set by law.control
         clipped = self.tau_limit is not None and (np.abs(tau) > self.tau_limit).any()
         if not clipped:
             return law.last_U0[0]
+        assert self.tau_limit is not None  # clipped
         applied = np.clip(tau, -self.tau_limit, self.tau_limit)
         if law.last_inverse is not None and law.is_structured:
             H, n = law.last_inverse
             return scipy.linalg.solve(H, applied - n, assume_a="pos")
-        G, w = law.last_affine
+        # future_controls ran, with the arm's input: G and w are arrays
+        G, w = cast("tuple[np.ndarray, np.ndarray]", law.last_affine)
         return G @ applied + w

@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from npgmv_robotics.arm.robot import usable_limit
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.loop.reference import TrajectorySpec
-from npgmv_robotics.arm.robot import usable_limit
 
 DEFAULT_VELOCITY = 1.0  # rad/s (m/s): where the URDF gives no usable velocity limit
-ACCEL_TIME_S = 0.2      # s from rest to the velocity limit at the acceleration limit
-JERK_TIME_S = 0.1       # s from zero to the acceleration limit at the jerk limit
-LIMIT_MARGIN = 0.05     # rad (m) kept from each position limit
+ACCEL_TIME_S = 0.2  # s from rest to the velocity limit at the acceleration limit
+JERK_TIME_S = 0.1  # s from zero to the acceleration limit at the jerk limit
+LIMIT_MARGIN = 0.05  # rad (m) kept from each position limit
 
 
 def reference_velocity_limit(robot, scale: float) -> np.ndarray:
@@ -28,8 +28,9 @@ def reference_velocity_limit(robot, scale: float) -> np.ndarray:
     return np.where(usable, scale * np.where(usable, vel, 1.0), DEFAULT_VELOCITY)
 
 
-def default_trajectory(robot, amplitude: float = 0.3, velocity_scale: float = 0.5,
-                       dwell_s: float = 0.5) -> TrajectorySpec:
+def default_trajectory(
+    robot, amplitude: float = 0.3, velocity_scale: float = 0.5, dwell_s: float = 0.5
+) -> TrajectorySpec:
     """Reference pose -> pose moved by `amplitude` inside the limits -> reference pose."""
     start = robot.coordinates(robot.reference_pose())
     lo, hi = robot.coordinate_limits()
@@ -37,16 +38,24 @@ def default_trajectory(robot, amplitude: float = 0.3, velocity_scale: float = 0.
     if np.any(start < lo_m - 1e-12) or np.any(start > hi_m + 1e-12):
         start = np.clip(start, lo_m, hi_m)
     room_up, room_down = hi_m - start, start - lo_m
-    step = np.where(room_up >= room_down, np.minimum(amplitude, room_up),
-                    -np.minimum(amplitude, room_down))
+    step = np.where(
+        room_up >= room_down, np.minimum(amplitude, room_up), -np.minimum(amplitude, room_down)
+    )
     if np.any(np.abs(step) < 1e-3):
         bad = [robot.joint_names_v[i] for i in np.flatnonzero(np.abs(step) < 1e-3)]
-        raise ConfigError("trajectory", f"joint range too small for a default reference: "
-                          f"{', '.join(bad)}; lock them with robot.locked_joints or give "
-                          "trajectory.file")
+        raise ConfigError(
+            "trajectory",
+            f"joint range too small for a default reference: "
+            f"{', '.join(bad)}; lock them with robot.locked_joints or give "
+            "trajectory.file",
+        )
     v = reference_velocity_limit(robot, velocity_scale)
     a = v / ACCEL_TIME_S
-    return TrajectorySpec(np.vstack([start, start + step, start]),
-                          dwell_s=np.array([0.2, dwell_s, dwell_s]), max_velocity=v,
-                          max_acceleration=a, max_jerk=a / JERK_TIME_S,
-                          name=f"default reference of {robot.name}")
+    return TrajectorySpec(
+        np.vstack([start, start + step, start]),
+        dwell_s=np.array([0.2, dwell_s, dwell_s]),
+        max_velocity=v,
+        max_acceleration=a,
+        max_jerk=a / JERK_TIME_S,
+        name=f"default reference of {robot.name}",
+    )

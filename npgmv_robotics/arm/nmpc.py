@@ -25,6 +25,7 @@ random states and refuses, with a ConfigError, when they disagree
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -61,8 +62,9 @@ def _import_crocoddyl():
     try:
         import crocoddyl
     except ImportError as exc:
-        raise ConfigError("nmpc", f"crocoddyl is not importable ({' '.join(str(exc).split())}); "
-                          f"{EXTRA_HINT}") from None
+        raise ConfigError(
+            "nmpc", f"crocoddyl is not importable ({' '.join(str(exc).split())}); {EXTRA_HINT}"
+        ) from None
     return crocoddyl
 
 
@@ -88,10 +90,15 @@ def _random_states(robot, samples: int, seed: int):
         yield q, v, tau
 
 
-def check_forward_dynamics(fd_candidate: Callable[[np.ndarray, np.ndarray, np.ndarray],
-                                                  np.ndarray],
-                           robot, *, what: str = "the candidate", samples: int = 6,
-                           tolerance: float = CHECK_TOLERANCE, seed: int = 0) -> float:
+def check_forward_dynamics(
+    fd_candidate: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    robot,
+    *,
+    what: str = "the candidate",
+    samples: int = 6,
+    tolerance: float = CHECK_TOLERANCE,
+    seed: int = 0,
+) -> float:
     """Compare `fd_candidate(q, v, tau) -> a` with pinocchio.aba on `robot.model`.
 
     The states are random (q in the limits, a state at rest with tau = 0 first). Returns the
@@ -107,20 +114,29 @@ def check_forward_dynamics(fd_candidate: Callable[[np.ndarray, np.ndarray, np.nd
         try:
             got = np.asarray(fd_candidate(q, v, tau), dtype=float).reshape(-1)
         except Exception as exc:  # the candidate itself is broken
-            raise ConfigError("nmpc", f"{what} failed to compute forward dynamics "
-                              f"({' '.join(str(exc).split()) or type(exc).__name__}); "
-                              f"{EXTRA_HINT}") from None
+            raise ConfigError(
+                "nmpc",
+                f"{what} failed to compute forward dynamics "
+                f"({' '.join(str(exc).split()) or type(exc).__name__}); "
+                f"{EXTRA_HINT}",
+            ) from None
         if got.shape != expected.shape:
-            raise ConfigError("nmpc", f"{what} returned accelerations of shape {got.shape}, "
-                              f"expected {expected.shape}; {EXTRA_HINT}")
+            raise ConfigError(
+                "nmpc",
+                f"{what} returned accelerations of shape {got.shape}, "
+                f"expected {expected.shape}; {EXTRA_HINT}",
+            )
         err = np.abs(got - expected)
         err = np.where(np.isfinite(err), err, np.inf)
         worst_abs = max(worst_abs, float(err.max()))
         worst_rel = max(worst_rel, float((err / (1.0 + np.abs(expected))).max()))
     if not worst_rel <= tolerance:
-        raise ConfigError("nmpc", f"{what} computes wrong forward dynamics (max error "
-                          f"{worst_abs:.3g} rad/s^2 against pinocchio.aba over {samples} random "
-                          f"states of {getattr(robot, 'name', 'the robot')}); {EXTRA_HINT}")
+        raise ConfigError(
+            "nmpc",
+            f"{what} computes wrong forward dynamics (max error "
+            f"{worst_abs:.3g} rad/s^2 against pinocchio.aba over {samples} random "
+            f"states of {getattr(robot, 'name', 'the robot')}); {EXTRA_HINT}",
+        )
     return worst_abs
 
 
@@ -170,20 +186,28 @@ def _check_derivatives(fd_derivatives, robot, what: str, samples: int, seed: int
         try:
             Fx, Fu = fd_derivatives(q, v, tau)
         except Exception as exc:
-            raise ConfigError("nmpc", f"{what} failed to compute forward dynamics derivatives "
-                              f"({' '.join(str(exc).split()) or type(exc).__name__}); "
-                              f"{EXTRA_HINT}") from None
+            raise ConfigError(
+                "nmpc",
+                f"{what} failed to compute forward dynamics derivatives "
+                f"({' '.join(str(exc).split()) or type(exc).__name__}); "
+                f"{EXTRA_HINT}",
+            ) from None
         pin.computeABADerivatives(model, data, q, v, tau)
         expected = np.hstack([data.ddq_dq, data.ddq_dv])
         Minv = np.array(data.Minv)
         Minv = np.triu(Minv) + np.triu(Minv, 1).T
-        err = max(float(np.abs(np.asarray(Fx) - expected).max()),
-                  float(np.abs(np.asarray(Fu) - Minv).max()))
+        err = max(
+            float(np.abs(np.asarray(Fx) - expected).max()),
+            float(np.abs(np.asarray(Fu) - Minv).max()),
+        )
         scale = 1.0 + max(float(np.abs(expected).max()), float(np.abs(Minv).max()))
         if not (np.isfinite(err) and err / scale <= 1e-6):
-            raise ConfigError("nmpc", f"{what} computes wrong forward dynamics derivatives "
-                              f"(max error {err:.3g} against pinocchio.computeABADerivatives on "
-                              f"{getattr(robot, 'name', 'the robot')}); {EXTRA_HINT}")
+            raise ConfigError(
+                "nmpc",
+                f"{what} computes wrong forward dynamics derivatives "
+                f"(max error {err:.3g} against pinocchio.computeABADerivatives on "
+                f"{getattr(robot, 'name', 'the robot')}); {EXTRA_HINT}",
+            )
         worst = max(worst, err)
     return worst
 
@@ -204,10 +228,10 @@ def check_crocoddyl(robot, samples: int = 6, seed: int = 0) -> float:
     worst = 0.0
     for arm in (_SampleArm(), robot):
         fd, fd_derivatives = crocoddyl_forward_dynamics(arm)
-        worst = max(worst, check_forward_dynamics(fd, arm, what=what, samples=samples,
-                                                  seed=seed))
-        worst = max(worst, _check_derivatives(fd_derivatives, arm, what, max(2, samples // 2),
-                                              seed + 1))
+        worst = max(worst, check_forward_dynamics(fd, arm, what=what, samples=samples, seed=seed))
+        worst = max(
+            worst, _check_derivatives(fd_derivatives, arm, what, max(2, samples // 2), seed + 1)
+        )
     return worst
 
 
@@ -241,12 +265,22 @@ class CrocoddylNMPC:
 
     name = "nmpc"
 
-    def __init__(self, robot, ts: float, horizon: int, max_iterations: int = 1, *,
-                 q_weight=DEFAULT_WEIGHTS["q_weight"], v_weight=DEFAULT_WEIGHTS["v_weight"],
-                 u_weight=DEFAULT_WEIGHTS["u_weight"],
-                 terminal_factor: float = DEFAULT_WEIGHTS["terminal_factor"],
-                 integrator: str = "euler", stop_threshold: float = 1e-9, threads: int = 1,
-                 check: bool = True) -> None:
+    def __init__(
+        self,
+        robot,
+        ts: float,
+        horizon: int,
+        max_iterations: int = 1,
+        *,
+        q_weight=DEFAULT_WEIGHTS["q_weight"],
+        v_weight=DEFAULT_WEIGHTS["v_weight"],
+        u_weight=DEFAULT_WEIGHTS["u_weight"],
+        terminal_factor: float = DEFAULT_WEIGHTS["terminal_factor"],
+        integrator: str = "euler",
+        stop_threshold: float = 1e-9,
+        threads: int = 1,
+        check: bool = True,
+    ) -> None:
         if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
             raise ConfigError("controller.horizon", f"NMPC needs a horizon >= 1, got {horizon!r}")
         if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 1):
@@ -276,23 +310,35 @@ class CrocoddylNMPC:
         state = crocoddyl.StateMultibody(model)
         actuation = crocoddyl.ActuationModelFull(state)
         x_rest = np.concatenate([pin.neutral(model), np.zeros(nv)])
-        self._residuals = []  # the state residual of knot k, whose reference is x_d,k
+        self._residuals: list[Any] = []  # the state residual of knot k, whose reference is x_d,k
 
         def knot(terminal: bool):
             costs = crocoddyl.CostModelSum(state, actuation.nu)
             residual = crocoddyl.ResidualModelState(state, x_rest, actuation.nu)
             w = np.concatenate([wq, wv]) * (terminal_factor if terminal else 1.0)
-            costs.addCost("track", crocoddyl.CostModelResidual(
-                state, crocoddyl.ActivationModelWeightedQuad(w), residual), 1.0)
+            costs.addCost(
+                "track",
+                crocoddyl.CostModelResidual(
+                    state, crocoddyl.ActivationModelWeightedQuad(w), residual
+                ),
+                1.0,
+            )
             if not terminal:
-                costs.addCost("u_reg", crocoddyl.CostModelResidual(
-                    state, crocoddyl.ActivationModelWeightedQuad(wu),
-                    crocoddyl.ResidualModelControlGrav(state, actuation.nu)), 1.0)
+                costs.addCost(
+                    "u_reg",
+                    crocoddyl.CostModelResidual(
+                        state,
+                        crocoddyl.ActivationModelWeightedQuad(wu),
+                        crocoddyl.ResidualModelControlGrav(state, actuation.nu),
+                    ),
+                    1.0,
+                )
             dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
             self._residuals.append(costs.costs["track"].cost.residual)
             if integrator == "rk4":
                 return crocoddyl.IntegratedActionModelRK(
-                    dam, crocoddyl.RKType.four, 0.0 if terminal else self.ts)
+                    dam, crocoddyl.RKType.four, 0.0 if terminal else self.ts
+                )
             return crocoddyl.IntegratedActionModelEuler(dam, 0.0 if terminal else self.ts)
 
         try:
@@ -303,10 +349,13 @@ class CrocoddylNMPC:
                 self.problem.nthreads = int(threads)
             self.solver = crocoddyl.SolverFDDP(self.problem)
         except Exception as exc:  # a crocoddyl built against another pinocchio fails here
-            raise ConfigError("nmpc", f"crocoddyl {self.crocoddyl_version} with pinocchio "
-                              f"{pin.__version__} could not build the problem "
-                              f"({' '.join(str(exc).split()) or type(exc).__name__}); "
-                              f"{EXTRA_HINT}") from None
+            raise ConfigError(
+                "nmpc",
+                f"crocoddyl {self.crocoddyl_version} with pinocchio "
+                f"{pin.__version__} could not build the problem "
+                f"({' '.join(str(exc).split()) or type(exc).__name__}); "
+                f"{EXTRA_HINT}",
+            ) from None
         self.solver.th_stop = float(stop_threshold)
         self._x_ref = np.zeros((self.horizon + 1, nq + nv))
         self.iterations: list[int] = []  # FDDP iterations taken at each step (since reset)
@@ -351,6 +400,7 @@ class CrocoddylNMPC:
         else:
             xs = self._xs[1:] + [self._xs[-1]]
             xs[0] = x0
+            assert self._us is not None  # set with self._xs
             us = self._us[1:] + [self._us[-1]]
         self.solver.solve(xs, us, self.max_iterations, False)
         self._xs, self._us = list(self.solver.xs), list(self.solver.us)

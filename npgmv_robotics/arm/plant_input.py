@@ -46,17 +46,24 @@ class ManipulatorInput:
     pose, and frozen otherwise (its effect over the horizon is then small).
     """
 
-    def __init__(self, robot, q_slice: slice, v_slice: slice,
-                 damping: np.ndarray | None = None, ts: float | None = None,
-                 horizon: int = 0) -> None:
+    def __init__(
+        self,
+        robot,
+        q_slice: slice,
+        v_slice: slice,
+        damping: np.ndarray | None = None,
+        ts: float | None = None,
+        horizon: int = 0,
+    ) -> None:
         self.robot = robot
         self.q_slice, self.v_slice = q_slice, v_slice
         self._model, self._data = robot.model, robot.model.createData()
         nv = robot.nv
         self._lower = np.tril(np.ones((nv, nv), dtype=bool), -1)
         damping = None if damping is None else np.asarray(damping, float)
-        if damping is not None and (damping.shape != (nv,) or np.any(damping < 0)
-                                    or not np.all(np.isfinite(damping))):
+        if damping is not None and (
+            damping.shape != (nv,) or np.any(damping < 0) or not np.all(np.isfinite(damping))
+        ):
             raise ValueError(f"damping must be ({nv},) finite and >= 0, got {damping}")
         self.damping = None if damping is None or not np.any(damping) else damping
         self.exact_damping = False

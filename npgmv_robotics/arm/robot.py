@@ -22,17 +22,34 @@ import contextlib
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from npgmv_robotics.arm.urdf_checks import (
+    GRIPPER_WORDS,
+    TINY_PRISMATIC_RANGE_M,
+    check_bodies,
+    check_inertias,
+    check_limits,
+    check_structure,
+    default_locked_joints,
+    mimics,
+    read_urdf,
+)
 from npgmv_robotics.errors import ConfigError, notify
-from npgmv_robotics.arm.urdf_checks import (GRIPPER_WORDS, TINY_PRISMATIC_RANGE_M, check_bodies,
-                                             check_inertias, check_limits, check_structure,
-                                             default_locked_joints, mimics, read_urdf)
 
-__all__ = ["Robot", "DEFAULT_LOCKED_JOINTS", "MODEL_ALIASES", "KNOWN_MODELS", "usable_limit",
-           "default_locked_joints", "GRIPPER_WORDS", "TINY_PRISMATIC_RANGE_M"]
+__all__ = [
+    "Robot",
+    "DEFAULT_LOCKED_JOINTS",
+    "MODEL_ALIASES",
+    "KNOWN_MODELS",
+    "usable_limit",
+    "default_locked_joints",
+    "GRIPPER_WORDS",
+    "TINY_PRISMATIC_RANGE_M",
+]
 
 # What `default_locked_joints` gives for the example-robot-data arms that have a gripper (checked
 # by tests/test_urdf_checks.py): the joints that are not part of the arm, locked by default at the
@@ -46,8 +63,21 @@ DEFAULT_LOCKED_JOINTS: dict[str, tuple[str, ...]] = {
 }
 # The example-robot-data arms the project is tested on, and a few more fixed-base ones it knows.
 KNOWN_MODELS: tuple[str, ...] = (
-    "double_pendulum", "double_pendulum_continuous", "ur3", "ur3_limited", "ur5", "ur5_limited",
-    "ur10", "ur10_limited", "panda", "kinova", "z1", "xarm7", "so100", "so101", "talos_arm",
+    "double_pendulum",
+    "double_pendulum_continuous",
+    "ur3",
+    "ur3_limited",
+    "ur5",
+    "ur5_limited",
+    "ur10",
+    "ur10_limited",
+    "panda",
+    "kinova",
+    "z1",
+    "xarm7",
+    "so100",
+    "so101",
+    "talos_arm",
     "bravo7_no_ee",
 )
 # example-robot-data's "ur3" loads the UR5 file; the UR3 model is "ur3_limited".
@@ -71,11 +101,11 @@ def _missing_meshes(root: ET.Element, urdf_path: str, package_dirs: Sequence[str
     for mesh in root.iter("mesh"):
         name = mesh.get("filename", "")
         if name.startswith("package://"):
-            rest = name[len("package://"):]
+            rest = name[len("package://") :]
             candidates = [os.path.join(d, rest) for d in package_dirs]
             candidates += [os.path.join(d, rest.split("/", 1)[-1]) for d in package_dirs]
         elif name.startswith("file://"):
-            candidates = [name[len("file://"):]]
+            candidates = [name[len("file://") :]]
         else:
             candidates = [name if os.path.isabs(name) else os.path.join(here, name)]
         if name and not any(os.path.isfile(c) for c in candidates) and name not in missing:
@@ -100,7 +130,9 @@ def inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
             continue
         i = joint.idx_q
         if hi[i] > lo[i] and not lo[i] <= q[i] <= hi[i]:
-            q[i] = 0.5 * (lo[i] + hi[i]) if np.isfinite(lo[i] + hi[i]) else np.clip(q[i], lo[i], hi[i])
+            q[i] = (
+                0.5 * (lo[i] + hi[i]) if np.isfinite(lo[i] + hi[i]) else np.clip(q[i], lo[i], hi[i])
+            )
     return q
 
 
@@ -198,10 +230,13 @@ class Robot:
         if self.missing_meshes:
             first, more = self.missing_meshes[0], len(self.missing_meshes) - 1
             dirs = self.package_dirs if self.package_dirs is not None else []
-            raise ConfigError(self.source_key, f"mesh not found: {first!r}"
-                              + (f" (and {more} more)" if more else "")
-                              + f" (looked beside the URDF and in {list(dirs)}); set "
-                              "robot.package_dirs")
+            raise ConfigError(
+                self.source_key,
+                f"mesh not found: {first!r}"
+                + (f" (and {more} more)" if more else "")
+                + f" (looked beside the URDF and in {list(dirs)}); set "
+                "robot.package_dirs",
+            )
 
     # ------------------------------------------------------------------ loading
 
@@ -255,15 +290,34 @@ class Robot:
             model = pin.buildModelFromUrdf(path)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with multi-line text
             raise ConfigError("robot.urdf", f"cannot parse {path!r}: {_one_line(exc)}") from None
-        return cls._assemble(model, path, package_dirs, name or model.name, locked_joints,
-                             reference_pose, root=root, key="robot.urdf",
-                             check_inertia=check_inertia, announce_defaults=True)
+        return cls._assemble(
+            model,
+            path,
+            package_dirs,
+            name or model.name,
+            locked_joints,
+            reference_pose,
+            root=root,
+            key="robot.urdf",
+            check_inertia=check_inertia,
+            announce_defaults=True,
+        )
 
     @classmethod
-    def _assemble(cls, model: pin.Model, urdf_path: str, package_dirs: list[str], name: str,
-                  locked_joints: Sequence[str] | None, reference_pose: np.ndarray | None, *,
-                  root: ET.Element | None = None, key: str = "robot.urdf",
-                  check_inertia: str = "error", announce_defaults: bool = False) -> Robot:
+    def _assemble(
+        cls,
+        model: pin.Model,
+        urdf_path: str,
+        package_dirs: list[str],
+        name: str,
+        locked_joints: Sequence[str] | None,
+        reference_pose: np.ndarray | None,
+        *,
+        root: ET.Element | None = None,
+        key: str = "robot.urdf",
+        check_inertia: str = "error",
+        announce_defaults: bool = False,
+    ) -> Robot:
         """Lock joints (pinocchio.buildReducedModel), check that the result is what the
         controller can control, and attach lazily built geometry.
 
@@ -273,52 +327,77 @@ class Robot:
         notified with `check_inertia` "warn") and the bodies each joint moves (mass > 0 and a
         positive-definite rotational inertia, always: else H(q) is singular)."""
         if check_inertia not in _CHECK_INERTIA:
-            raise ConfigError("robot.check_inertia", f"must be one of {list(_CHECK_INERTIA)}, "
-                              f"got {check_inertia!r}")
+            raise ConfigError(
+                "robot.check_inertia",
+                f"must be one of {list(_CHECK_INERTIA)}, got {check_inertia!r}",
+            )
         mimic = {n: leader for n, leader in mimics(root).items() if model.existJointName(n)}
         notices = []  # issued once every check has passed: a refusal stays one line
         if locked_joints is None:
             locked_joints = default_locked_joints(model, root)
             if locked_joints and announce_defaults:
-                kinds = "gripper and mimic joints" if set(mimic) & set(locked_joints) else \
-                    "gripper joints"
-                notices.append(f"{name}: {kinds} locked by default at the reference pose (set "
-                               f"robot.locked_joints to choose): {', '.join(locked_joints)}")
+                kinds = (
+                    "gripper and mimic joints"
+                    if set(mimic) & set(locked_joints)
+                    else "gripper joints"
+                )
+                notices.append(
+                    f"{name}: {kinds} locked by default at the reference pose (set "
+                    f"robot.locked_joints to choose): {', '.join(locked_joints)}"
+                )
         locked_joints = list(locked_joints)
         for joint in locked_joints:
             if joint == model.names[0]:
-                raise ConfigError("robot.locked_joints", f"{joint!r} is Pinocchio's root (the "
-                                  f"fixed world), not a joint of {name}: remove it")
+                raise ConfigError(
+                    "robot.locked_joints",
+                    f"{joint!r} is Pinocchio's root (the "
+                    f"fixed world), not a joint of {name}: remove it",
+                )
             if not model.existJointName(joint):
                 joints = ", ".join(list(model.names)[1:])
                 if len(joints) > 300:
                     joints = joints[:290] + "..."
-                raise ConfigError("robot.locked_joints", f"no joint named {joint!r} in "
-                                  f"{name}; its joints: {joints}")
+                raise ConfigError(
+                    "robot.locked_joints",
+                    f"no joint named {joint!r} in {name}; its joints: {joints}",
+                )
         if len(set(locked_joints)) != len(locked_joints):
             raise ConfigError("robot.locked_joints", "names a joint twice")
         for follower, leader in mimic.items():
             if follower not in locked_joints:
-                notices.append(f"{name}: mimic joint {follower!r} (it follows {leader!r}) is "
-                               "driven as an independent joint: robot.locked_joints leaves it "
-                               "free")
+                notices.append(
+                    f"{name}: mimic joint {follower!r} (it follows {leader!r}) is "
+                    "driven as an independent joint: robot.locked_joints leaves it "
+                    "free"
+                )
         check_limits(model, key, skip=locked_joints)
 
         def geometry():
             try:
-                return (pin.buildGeomFromUrdf(model, urdf_path, pin.GeometryType.VISUAL,
-                                              package_dirs=package_dirs),
-                        pin.buildGeomFromUrdf(model, urdf_path, pin.GeometryType.COLLISION,
-                                              package_dirs=package_dirs))
+                return (
+                    pin.buildGeomFromUrdf(
+                        model, urdf_path, pin.GeometryType.VISUAL, package_dirs=package_dirs
+                    ),
+                    pin.buildGeomFromUrdf(
+                        model, urdf_path, pin.GeometryType.COLLISION, package_dirs=package_dirs
+                    ),
+                )
             except Exception:  # missing meshes or no collision support: dynamics only
                 return None, None
 
         missing = [] if root is None else _missing_meshes(root, urdf_path, package_dirs)
-        q_full = inside_limits(model, pin.neutral(model) if reference_pose is None
-                               else np.asarray(reference_pose, float))
+        q_full = inside_limits(
+            model,
+            pin.neutral(model) if reference_pose is None else np.asarray(reference_pose, float),
+        )
         ids = [model.getJointId(joint) for joint in locked_joints]
-        common = dict(name=name, urdf_path=os.path.abspath(urdf_path), package_dirs=package_dirs,
-                      missing_meshes=missing, source_key=key)
+        common: dict[str, Any] = dict(
+            name=name,
+            urdf_path=os.path.abspath(urdf_path),
+            package_dirs=package_dirs,
+            missing_meshes=missing,
+            source_key=key,
+        )
         if ids:
             # buildReducedModel looks frames up by the joint's name and refuses a link of the
             # same name (so100's "gripper"): rename such body frames, in a copy (the geometry is
@@ -331,8 +410,9 @@ class Robot:
             try:
                 reduced = pin.buildReducedModel(renamed, ids, q_full)
             except Exception as exc:
-                raise ConfigError("robot.locked_joints", f"cannot lock {list(locked_joints)}: "
-                                  f"{_one_line(exc)}") from None
+                raise ConfigError(
+                    "robot.locked_joints", f"cannot lock {list(locked_joints)}: {_one_line(exc)}"
+                ) from None
         else:
             reduced = model
         check_structure(reduced, root, key, locked_joints, name)
@@ -350,19 +430,36 @@ class Robot:
             _, geoms = pin.buildReducedModel(renamed, [visual, collision], ids, q_full)
             return geoms[0], geoms[1]
 
-        q_reduced = np.concatenate([
-            q_full[model.joints[model.getJointId(n)].idx_q:][:reduced.joints[j].nq]
-            for j, n in enumerate(reduced.names) if j > 0]) if reduced.nq else np.zeros(0)
+        q_reduced = (
+            np.concatenate(
+                [
+                    q_full[model.joints[model.getJointId(n)].idx_q :][: reduced.joints[j].nq]
+                    for j, n in enumerate(reduced.names)
+                    if j > 0
+                ]
+            )
+            if reduced.nq
+            else np.zeros(0)
+        )
         locked_configuration = {
-            model.names[j]: q_full[model.joints[j].idx_q:model.joints[j].idx_q + model.joints[j].nq]
-            .copy() for j in ids}
-        return cls(reduced, reference_pose=q_reduced, locked_joints=locked_joints,
-                   geometry_loader=reduced_geometry, locked_configuration=locked_configuration,
-                   **common)
+            model.names[j]: q_full[
+                model.joints[j].idx_q : model.joints[j].idx_q + model.joints[j].nq
+            ].copy()
+            for j in ids
+        }
+        return cls(
+            reduced,
+            reference_pose=q_reduced,
+            locked_joints=locked_joints,
+            geometry_loader=reduced_geometry,
+            locked_configuration=locked_configuration,
+            **common,
+        )
 
     @classmethod
-    def from_example_robot_data(cls, name: str, locked_joints: Sequence[str] | None = None,
-                                check_inertia: str = "error") -> Robot:
+    def from_example_robot_data(
+        cls, name: str, locked_joints: Sequence[str] | None = None, check_inertia: str = "error"
+    ) -> Robot:
         """Load a model shipped by example-robot-data, by its name (e.g. ``"ur5"``, ``"panda"``),
         always fixed-base (the loader's free flyer, for so100/so101, is not added).
 
@@ -394,8 +491,9 @@ class Robot:
         try:
             root = loader.model_path or getModelPath(sub)
         except OSError as exc:
-            raise ConfigError("robot.model", f"example-robot-data files for {name!r} not found: "
-                              f"{_one_line(exc)}") from None
+            raise ConfigError(
+                "robot.model", f"example-robot-data files for {name!r} not found: {_one_line(exc)}"
+            ) from None
         urdf = os.path.normpath(os.path.join(root, sub))
         xml = read_urdf(urdf, "robot.model")
         model = pin.buildModelFromUrdf(urdf)
@@ -404,22 +502,40 @@ class Robot:
             srdf = os.path.join(root, loader.path, loader.srdf_subpath, loader.srdf_filename)
             try:
                 with _quiet():
-                    pose = readParamsFromSrdf(model, srdf, False, loader.has_rotor_parameters,
-                                              loader.ref_posture)
+                    pose = readParamsFromSrdf(
+                        model, srdf, False, loader.has_rotor_parameters, loader.ref_posture
+                    )
             except Exception:  # a posture naming joints this model lacks: use neutral
                 pose = None
-        return cls._assemble(model, urdf, [os.path.normpath(os.path.join(root, "../..")), root],
-                             name, locked_joints, pose, root=xml, key="robot.model",
-                             check_inertia=check_inertia)
+        return cls._assemble(
+            model,
+            urdf,
+            [os.path.normpath(os.path.join(root, "../..")), root],
+            name,
+            locked_joints,
+            pose,
+            root=xml,
+            key="robot.model",
+            check_inertia=check_inertia,
+        )
 
     @classmethod
-    def load(cls, spec: str | os.PathLike[str], package_dirs: Sequence[str] | str | None = None,
-             locked_joints: Sequence[str] | None = None, check_inertia: str = "error") -> Robot:
+    def load(
+        cls,
+        spec: str | os.PathLike[str],
+        package_dirs: Sequence[str] | str | None = None,
+        locked_joints: Sequence[str] | None = None,
+        check_inertia: str = "error",
+    ) -> Robot:
         """A path ending in ``.urdf`` → :meth:`from_urdf`; anything else → an example-robot-data name."""
         text = os.fspath(spec)
         if text.lower().endswith(".urdf"):
-            return cls.from_urdf(text, package_dirs=package_dirs, locked_joints=locked_joints,
-                                 check_inertia=check_inertia)
+            return cls.from_urdf(
+                text,
+                package_dirs=package_dirs,
+                locked_joints=locked_joints,
+                check_inertia=check_inertia,
+            )
         return cls.from_example_robot_data(text, locked_joints, check_inertia=check_inertia)
 
     # --------------------------------------------------------------- description
@@ -530,28 +646,46 @@ class Robot:
             names.extend([self.model.names[j]] * joint.nv)
         return names
 
-    def with_model_error(self, payload_kg: float = 0.0, payload_offset: np.ndarray | None = None,
-                         mass_scale: float = 1.0) -> Robot:
+    def with_model_error(
+        self,
+        payload_kg: float = 0.0,
+        payload_offset: np.ndarray | None = None,
+        mass_scale: float = 1.0,
+    ) -> Robot:
         """A copy whose dynamics differ: every link's mass and inertia scaled by `mass_scale`,
         and a point mass `payload_kg` at `payload_offset` (m) in the frame of the last joint."""
         model = pin.Model(self.model)
         for j in range(1, model.njoints):
             inertia = model.inertias[j]
-            model.inertias[j] = pin.Inertia(mass_scale * inertia.mass, inertia.lever,
-                                            mass_scale * inertia.inertia)
+            model.inertias[j] = pin.Inertia(
+                mass_scale * inertia.mass, inertia.lever, mass_scale * inertia.inertia
+            )
         if payload_kg:
             offset = np.zeros(3) if payload_offset is None else np.asarray(payload_offset, float)
             last = model.njoints - 1
             model.inertias[last] = model.inertias[last] + pin.Inertia(
-                payload_kg, offset, 1e-6 * payload_kg * np.eye(3))
-        error = {"payload_kg": float(payload_kg), "mass_scale": float(mass_scale),
-                 "payload_offset_m": [0.0, 0.0, 0.0] if payload_offset is None
-                 else [float(x) for x in payload_offset]}
-        return Robot(model, name=f"{self.name} (model error)", urdf_path=self.urdf_path,
-                     package_dirs=self.package_dirs, reference_pose=self._reference_pose,
-                     locked_joints=self.locked_joints, geometry_loader=self._load_geometry_pair,
-                     locked_configuration=self.locked_configuration, model_error=error,
-                     missing_meshes=self.missing_meshes, source_key=self.source_key)
+                payload_kg, offset, 1e-6 * payload_kg * np.eye(3)
+            )
+        error = {
+            "payload_kg": float(payload_kg),
+            "mass_scale": float(mass_scale),
+            "payload_offset_m": [0.0, 0.0, 0.0]
+            if payload_offset is None
+            else [float(x) for x in payload_offset],
+        }
+        return Robot(
+            model,
+            name=f"{self.name} (model error)",
+            urdf_path=self.urdf_path,
+            package_dirs=self.package_dirs,
+            reference_pose=self._reference_pose,
+            locked_joints=self.locked_joints,
+            geometry_loader=self._load_geometry_pair,
+            locked_configuration=self.locked_configuration,
+            model_error=error,
+            missing_meshes=self.missing_meshes,
+            source_key=self.source_key,
+        )
 
     def _load_geometry_pair(self):
         return self.visual_model, self.collision_model
@@ -566,30 +700,47 @@ class Robot:
         g = np.abs(self.gravity(self.reference_pose() if q is None else q))
         limit = self.effort_limit
         over = usable_limit(limit) & (g > limit)
-        return [f"{self.joint_names_v[i]} needs {g[i]:.2f} N·m > {limit[i]:g}"
-                for i in np.flatnonzero(over)]
+        return [
+            f"{self.joint_names_v[i]} needs {g[i]:.2f} N·m > {limit[i]:g}"
+            for i in np.flatnonzero(over)
+        ]
 
     def describe(self) -> dict:
         """A summary for `npgmv-robotics robots`: sizes, locked joints, missing limits."""
         eff, vel = self.effort_limit, self.velocity_limit
         lo, hi = self.coordinate_limits()
-        missing = [n for n, e, v in zip(self.joint_names_v, usable_limit(eff), usable_limit(vel))
-                   if not (e and v)]
-        return {"name": self.name, "nq": self.nq, "nv": self.nv,
-                "joints": self.model.njoints - 1, "locked": list(self.locked_joints),
-                "continuous": sum(k == "continuous" for k in self.joint_kinds()),
-                "limits_complete": not missing, "missing_limits": missing,
-                "unbounded_positions": int(np.sum(~np.isfinite(lo) | ~np.isfinite(hi))),
-                "gravity_overload": self.gravity_overload()}
+        missing = [
+            n
+            for n, e, v in zip(self.joint_names_v, usable_limit(eff), usable_limit(vel))
+            if not (e and v)
+        ]
+        return {
+            "name": self.name,
+            "nq": self.nq,
+            "nv": self.nv,
+            "joints": self.model.njoints - 1,
+            "locked": list(self.locked_joints),
+            "continuous": sum(k == "continuous" for k in self.joint_kinds()),
+            "limits_complete": not missing,
+            "missing_limits": missing,
+            "unbounded_positions": int(np.sum(~np.isfinite(lo) | ~np.isfinite(hi))),
+            "gravity_overload": self.gravity_overload(),
+        }
 
     def joint_kinds(self) -> list[str]:
         """Per velocity coordinate: 'revolute', 'prismatic' or 'continuous' (or the joint type)."""
         kinds = []
         for joint in self.model.joints[1:]:
             short = joint.shortname()
-            kind = ("continuous" if "RUB" in short or "Unbounded" in short
-                    else "prismatic" if "JointModelP" in short and "Planar" not in short
-                    else "revolute" if "JointModelR" in short else short)
+            kind = (
+                "continuous"
+                if "RUB" in short or "Unbounded" in short
+                else "prismatic"
+                if "JointModelP" in short and "Planar" not in short
+                else "revolute"
+                if "JointModelR" in short
+                else short
+            )
             kinds.extend([kind] * joint.nv)
         return kinds
 

@@ -15,8 +15,17 @@ import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError
 
-__all__ = ["default_locked_joints", "read_urdf", "mimics", "check_structure", "check_limits",
-           "check_inertias", "check_bodies", "GRIPPER_WORDS", "TINY_PRISMATIC_RANGE_M"]
+__all__ = [
+    "default_locked_joints",
+    "read_urdf",
+    "mimics",
+    "check_structure",
+    "check_limits",
+    "check_inertias",
+    "check_bodies",
+    "GRIPPER_WORDS",
+    "TINY_PRISMATIC_RANGE_M",
+]
 
 # The default-locking rule (see `default_locked_joints`).
 GRIPPER_WORDS: tuple[str, ...] = ("finger", "gripper", "knuckle")
@@ -30,7 +39,6 @@ def _one_line(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
-
 def read_urdf(path: str, key: str) -> ET.Element:
     """The URDF's XML root, checked here first: the message is clearer than urdfdom's (which
     would also print to stderr)."""
@@ -41,8 +49,9 @@ def read_urdf(path: str, key: str) -> ET.Element:
     except OSError as exc:
         raise ConfigError(key, f"cannot read {path!r} ({_one_line(exc)})") from None
     if root.tag != "robot":
-        raise ConfigError(key, f"{path!r} is not a URDF (root element <{root.tag}>, expected "
-                          "<robot>)")
+        raise ConfigError(
+            key, f"{path!r} is not a URDF (root element <{root.tag}>, expected <robot>)"
+        )
     return root
 
 
@@ -110,7 +119,7 @@ def default_locked_joints(model: pin.Model, root: ET.Element | None) -> list[str
         return False
 
     locked = {j for j in range(1, model.njoints) if gripper(j)} | mimic_ids
-    leaders = {}
+    leaders: dict[int, list[int]] = {}
     for follower, leader in mimic.items():
         if model.existJointName(leader):
             leaders.setdefault(model.getJointId(leader), []).append(model.getJointId(follower))
@@ -130,11 +139,15 @@ def default_locked_joints(model: pin.Model, root: ET.Element | None) -> list[str
 
 def _joint_kind(model: pin.Model, j: int, joints: dict[str, ET.Element]) -> str:
     element = joints.get(model.names[j])
-    if element is not None and element.get("type"):
-        return element.get("type")
+    kind = element.get("type") if element is not None else None
+    if kind:
+        return kind
     short = model.joints[j].shortname()
-    return {"JointModelFreeFlyer": "floating", "JointModelPlanar": "planar",
-            "JointModelSpherical": "spherical"}.get(short, short)
+    return {
+        "JointModelFreeFlyer": "floating",
+        "JointModelPlanar": "planar",
+        "JointModelSpherical": "spherical",
+    }.get(short, short)
 
 
 def _child_links(root: ET.Element | None) -> dict[str, str]:
@@ -147,22 +160,29 @@ def _child_links(root: ET.Element | None) -> dict[str, str]:
     return out
 
 
-def check_structure(model: pin.Model, root: ET.Element | None, key: str,
-                     locked: Sequence[str], name: str) -> None:
+def check_structure(
+    model: pin.Model, root: ET.Element | None, key: str, locked: Sequence[str], name: str
+) -> None:
     """Refuse what the controller cannot control: no joint at all, a joint of more than one
     degree of freedom (floating, planar), or a branched tree of actuated joints."""
     joints = _urdf_joints(root)
     if model.nv == 0:
-        raise ConfigError(key, f"{name} has no joint to control (every joint is fixed"
-                          + (" or locked by robot.locked_joints)" if locked else ")"))
+        raise ConfigError(
+            key,
+            f"{name} has no joint to control (every joint is fixed"
+            + (" or locked by robot.locked_joints)" if locked else ")"),
+        )
     for j in range(1, model.njoints):
         joint = model.joints[j]
         if joint.nv != 1:
             kind = _joint_kind(model, j, joints)
-            raise ConfigError(key, f"joint {model.names[j]!r} is {kind} ({joint.nv} degrees of "
-                              "freedom); the controller drives a fixed-base serial chain of "
-                              "1-DOF joints (revolute, prismatic, continuous): lock it with "
-                              f"robot.locked_joints = {json.dumps(list(locked) + [model.names[j]])}")
+            raise ConfigError(
+                key,
+                f"joint {model.names[j]!r} is {kind} ({joint.nv} degrees of "
+                "freedom); the controller drives a fixed-base serial chain of "
+                "1-DOF joints (revolute, prismatic, continuous): lock it with "
+                f"robot.locked_joints = {json.dumps(list(locked) + [model.names[j]])}",
+            )
     below = _descendants(model)
     for j in range(1, model.njoints):
         if model.parents[j] == j - 1:
@@ -174,10 +194,13 @@ def check_structure(model: pin.Model, root: ET.Element | None, key: str,
         others = [n for i, b in enumerate(branches) if i != keep for n in b]
         where = "the base" if parent == 0 else f"joint {model.names[parent]!r}"
         listing = " and ".join("[" + ", ".join(b) + "]" for b in branches)
-        raise ConfigError(key, f"branched tree: after {where} the joints split into {listing}; "
-                          "the controller drives one serial chain: choose it with "
-                          f"robot.locked_joints (e.g. robot.locked_joints = "
-                          f"{json.dumps(list(locked) + others)} keeps {branches[keep][0]!r})")
+        raise ConfigError(
+            key,
+            f"branched tree: after {where} the joints split into {listing}; "
+            "the controller drives one serial chain: choose it with "
+            f"robot.locked_joints (e.g. robot.locked_joints = "
+            f"{json.dumps(list(locked) + others)} keeps {branches[keep][0]!r})",
+        )
 
 
 def check_limits(model: pin.Model, key: str, skip: Sequence[str] = ()) -> None:
@@ -190,26 +213,30 @@ def check_limits(model: pin.Model, key: str, skip: Sequence[str] = ()) -> None:
         lo = model.lowerPositionLimit[joint.idx_q]
         hi = model.upperPositionLimit[joint.idx_q]
         if lo > hi:
-            raise ConfigError(key, f"joint {model.names[j]!r}: position limits lower = {lo:g} > "
-                              f"upper = {hi:g}; fix its <limit> in the URDF (lower = upper means "
-                              "no limits)")
+            raise ConfigError(
+                key,
+                f"joint {model.names[j]!r}: position limits lower = {lo:g} > "
+                f"upper = {hi:g}; fix its <limit> in the URDF (lower = upper means "
+                "no limits)",
+            )
 
 
-def _floats(element: ET.Element | None, names: Sequence[str], link: str, key: str
-            ) -> list[float]:
+def _floats(element: ET.Element | None, names: Sequence[str], link: str, key: str) -> list[float]:
     values = []
     for n in names:
         text = "0" if element is None else element.get(n, "0")
         try:
             values.append(float(text))
         except ValueError:
-            raise ConfigError(key, f"link {link!r}: <inertial> {n}={text!r} is not a number"
-                              ) from None
+            raise ConfigError(
+                key, f"link {link!r}: <inertial> {n}={text!r} is not a number"
+            ) from None
     return values
 
 
-def _inertia_problems(root: ET.Element | None, locked: Sequence[str], key: str = "robot.urdf"
-                      ) -> list[str]:
+def _inertia_problems(
+    root: ET.Element | None, locked: Sequence[str], key: str = "robot.urdf"
+) -> list[str]:
     """Per URDF link with an <inertial>: what is not physical, one message per link.
 
     A link that moves (some joint between it and the root is neither fixed nor locked) must have
@@ -220,20 +247,23 @@ def _inertia_problems(root: ET.Element | None, locked: Sequence[str], key: str =
     """
     if root is None:
         return []
-    locked = set(locked)
+    locked_set = set(locked)
     parent_of: dict[str, tuple[str, str, str]] = {}  # child link -> (joint, type, parent link)
     for jname, joint in _urdf_joints(root).items():
         child, parent = joint.find("child"), joint.find("parent")
         if child is not None and parent is not None:
-            parent_of[child.get("link", "")] = (jname, joint.get("type", ""),
-                                                parent.get("link", ""))
+            parent_of[child.get("link", "")] = (
+                jname,
+                joint.get("type", ""),
+                parent.get("link", ""),
+            )
 
     def moves(link: str) -> bool:
         seen = set()
         while link in parent_of and link not in seen:
             seen.add(link)
             jname, kind, link = parent_of[link]
-            if kind != "fixed" and jname not in locked:
+            if kind != "fixed" and jname not in locked_set:
                 return True
         return False
 
@@ -244,15 +274,15 @@ def _inertia_problems(root: ET.Element | None, locked: Sequence[str], key: str =
             continue
         name = link.get("name", "")
         (mass,) = _floats(inertial.find("mass"), ["value"], name, key)
-        ixx, ixy, ixz, iyy, iyz, izz = _floats(inertial.find("inertia"),
-                                               ["ixx", "ixy", "ixz", "iyy", "iyz", "izz"],
-                                               name, key)
+        ixx, ixy, ixz, iyy, iyz, izz = _floats(
+            inertial.find("inertia"), ["ixx", "ixy", "ixz", "iyy", "iyz", "izz"], name, key
+        )
         tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
         if not (np.isfinite(mass) and np.all(np.isfinite(tensor))):
             problems.append(f"link {name!r}: mass or inertia is not finite")
             continue
-        joint = parent_of.get(name)
-        rigid = joint is None or joint[1] == "fixed" or joint[0] in locked
+        via = parent_of.get(name)  # (joint, type, parent link) attaching this link
+        rigid = via is None or via[1] == "fixed" or via[0] in locked_set
         zero = not np.any(tensor)
         if mass < 0:
             problems.append(f"link {name!r}: negative mass ({mass:g} kg)")
@@ -260,31 +290,40 @@ def _inertia_problems(root: ET.Element | None, locked: Sequence[str], key: str =
             problems.append(f"link {name!r}: mass 0 on a link that moves (it must be > 0)")
         elif zero:
             if not rigid:
-                problems.append(f"link {name!r}: inertia is zero on a link that moves with its "
-                                "own joint (it must be positive definite)")
+                problems.append(
+                    f"link {name!r}: inertia is zero on a link that moves with its "
+                    "own joint (it must be positive definite)"
+                )
         else:
             moments = np.linalg.eigvalsh(tensor)
             a, b, c = moments
             if a <= 0:
-                problems.append(f"link {name!r}: inertia is not positive definite (principal "
-                                f"moments {a:.6g}, {b:.6g}, {c:.6g})")
+                problems.append(
+                    f"link {name!r}: inertia is not positive definite (principal "
+                    f"moments {a:.6g}, {b:.6g}, {c:.6g})"
+                )
             elif a + b < c - _TRIANGLE_RTOL * (a + b + c):
-                problems.append(f"link {name!r}: inertia violates A + B >= C "
-                                f"({a:.6g} + {b:.6g} < {c:.6g})")
+                problems.append(
+                    f"link {name!r}: inertia violates A + B >= C ({a:.6g} + {b:.6g} < {c:.6g})"
+                )
     return problems
 
 
-def check_inertias(root: ET.Element | None, locked: Sequence[str], key: str,
-                    check_inertia: str) -> list[str]:
+def check_inertias(
+    root: ET.Element | None, locked: Sequence[str], key: str, check_inertia: str
+) -> list[str]:
     """Refuse (check_inertia = "error") what `_inertia_problems` finds, or return it as notices
     to issue ("warn")."""
     problems = _inertia_problems(root, locked, key)
     if problems and check_inertia == "error":
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        raise ConfigError(key, f"{problems[0]}{more}; fix the URDF or set "
-                          'robot.check_inertia = "warn"')
-    return [f'warning: {key}: {problem} (loaded anyway: robot.check_inertia = "warn")'
-            for problem in problems]
+        raise ConfigError(
+            key, f'{problems[0]}{more}; fix the URDF or set robot.check_inertia = "warn"'
+        )
+    return [
+        f'warning: {key}: {problem} (loaded anyway: robot.check_inertia = "warn")'
+        for problem in problems
+    ]
 
 
 def check_bodies(model: pin.Model, root: ET.Element | None, key: str) -> None:
@@ -299,15 +338,23 @@ def check_bodies(model: pin.Model, root: ET.Element | None, key: str) -> None:
         body = f"the body it moves (link {child!r} and the links fixed to it)"
         mass, rot = float(inertia.mass), np.asarray(inertia.inertia, float)
         if not (np.isfinite(mass) and np.all(np.isfinite(rot))):
-            raise ConfigError(key, f"joint {name!r}: {body} has a mass or inertia that is not "
-                              "finite; fix the URDF")
+            raise ConfigError(
+                key,
+                f"joint {name!r}: {body} has a mass or inertia that is not finite; fix the URDF",
+            )
         if mass <= 0:
-            raise ConfigError(key, f"joint {name!r}: {body} has mass {mass:g} kg, so H(q) is "
-                              f"singular; give link {child!r} a mass > 0 in the URDF or lock the "
-                              "joint with robot.locked_joints")
+            raise ConfigError(
+                key,
+                f"joint {name!r}: {body} has mass {mass:g} kg, so H(q) is "
+                f"singular; give link {child!r} a mass > 0 in the URDF or lock the "
+                "joint with robot.locked_joints",
+            )
         moments = np.linalg.eigvalsh(0.5 * (rot + rot.T))
         if moments[0] <= 0:
-            raise ConfigError(key, f"joint {name!r}: {body} has a rotational inertia that is not "
-                              f"positive definite (principal moments "
-                              f"{', '.join(f'{m:.6g}' for m in moments)}), so H(q) can be "
-                              f"singular; fix the <inertial> of link {child!r} in the URDF")
+            raise ConfigError(
+                key,
+                f"joint {name!r}: {body} has a rotational inertia that is not "
+                f"positive definite (principal moments "
+                f"{', '.join(f'{m:.6g}' for m in moments)}), so H(q) can be "
+                f"singular; fix the <inertial> of link {child!r} in the URDF",
+            )

@@ -51,15 +51,17 @@ class SteadyStateKalmanFilter:
         r = C.shape[0]
         std = np.broadcast_to(np.asarray(meas_noise_std, dtype=float), (r,))
         if not np.all(np.isfinite(std)) or np.any(std <= 0):
-            raise ConfigError("estimator.meas_noise_std",
-                              f"must be finite and > 0 (rad), got {meas_noise_std!r}")
+            raise ConfigError(
+                "estimator.meas_noise_std", f"must be finite and > 0 (rad), got {meas_noise_std!r}"
+            )
         Q = linear.D @ linear.D.T
         R = np.diag(std**2)
         try:
             P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
         except (np.linalg.LinAlgError, ValueError) as exc:
-            raise ConfigError("estimator", f"no steady-state Kalman gain for this model ({exc})") \
-                from None
+            raise ConfigError(
+                "estimator", f"no steady-state Kalman gain for this model ({exc})"
+            ) from None
         S = C @ P @ C.T + R
         self.gain = scipy.linalg.solve(S, C @ P, assume_a="pos").T  # K = P C^T S^-1
         self.covariance = P

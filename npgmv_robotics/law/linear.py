@@ -71,10 +71,14 @@ class LinearSubsystem:
             C_meas, E_meas = C, E
         else:
             C_meas = as_matrix(C_meas, None, n, "linear.C_meas")
-            E_meas = (np.zeros((C_meas.shape[0], m)) if E_meas is None
-                      else as_matrix(E_meas, C_meas.shape[0], m, "linear.E_meas"))
-        for name, value in dict(A=A, B=B, C=C, D=D, E=E, delay=int(delay), C_meas=C_meas,
-                                E_meas=E_meas).items():
+            E_meas = (
+                np.zeros((C_meas.shape[0], m))
+                if E_meas is None
+                else as_matrix(E_meas, C_meas.shape[0], m, "linear.E_meas")
+            )
+        for name, value in dict(
+            A=A, B=B, C=C, D=D, E=E, delay=int(delay), C_meas=C_meas, E_meas=E_meas
+        ).items():
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)
             object.__setattr__(self, name, value)
@@ -111,12 +115,15 @@ class Weighting:
         Dw = as_matrix(self.Dw, None, None, "weighting.D")
         p_out, p_in = Dw.shape
         object.__setattr__(self, "Dw", Dw)
-        object.__setattr__(self, "Aw", as_matrix(self.Aw, nw, nw, "weighting.A") if nw
-                           else np.zeros((0, 0)))
-        object.__setattr__(self, "Bw", as_matrix(self.Bw, nw, p_in, "weighting.B") if nw
-                           else np.zeros((0, p_in)))
-        object.__setattr__(self, "Cw", as_matrix(self.Cw, p_out, nw, "weighting.C") if nw
-                           else np.zeros((p_out, 0)))
+        object.__setattr__(
+            self, "Aw", as_matrix(self.Aw, nw, nw, "weighting.A") if nw else np.zeros((0, 0))
+        )
+        object.__setattr__(
+            self, "Bw", as_matrix(self.Bw, nw, p_in, "weighting.B") if nw else np.zeros((0, p_in))
+        )
+        object.__setattr__(
+            self, "Cw", as_matrix(self.Cw, p_out, nw, "weighting.C") if nw else np.zeros((p_out, 0))
+        )
 
     @property
     def n_states(self) -> int:
@@ -127,8 +134,9 @@ class Weighting:
         signal[0], i.e. the signal held at its first value for all earlier times)."""
         return self.run(signal, w0)[0]
 
-    def run(self, signal: np.ndarray, w0: np.ndarray | None = None
-            ) -> tuple[np.ndarray, np.ndarray]:
+    def run(
+        self, signal: np.ndarray, w0: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """`filter`, also returning the filter state after the last sample."""
         signal = np.asarray(signal, dtype=float)
         w = self.rest_state(signal[0]) if w0 is None else np.array(w0, dtype=float)
@@ -158,8 +166,10 @@ def as_gain(K, n: int, name: str) -> np.ndarray:
     elif K.ndim == 1 and K.shape == (n,):
         K = np.diag(K)
     elif K.shape != (n, n):
-        raise ConfigError(name, f"must be a scalar, {n} per-joint values or an {n} x {n} matrix, "
-                          f"got shape {K.shape}")
+        raise ConfigError(
+            name,
+            f"must be a scalar, {n} per-joint values or an {n} x {n} matrix, got shape {K.shape}",
+        )
     if not np.all(np.isfinite(K)):
         raise ConfigError(name, "contains NaN or infinite entries")
     return K
@@ -192,13 +202,22 @@ def filtered_pd_weighting(Kp, Kd, ts: float, tf: float) -> Weighting:
         return pd_weighting(Kp, Kd, ts)
     n = Kp.shape[0]
     a, c = tf / (ts + tf), Kd / (ts + tf)
-    I, Z = np.eye(n), np.zeros((n, n))
-    return Weighting(Aw=np.block([[Z, Z], [-c, a * I]]), Bw=np.vstack([I, c]),
-                     Cw=np.hstack([-c, a * I]), Dw=Kp + c)
+    eye, Z = np.eye(n), np.zeros((n, n))
+    return Weighting(
+        Aw=np.block([[Z, Z], [-c, a * eye]]),
+        Bw=np.vstack([eye, c]),
+        Cw=np.hstack([-c, a * eye]),
+        Dw=Kp + c,
+    )
 
 
-def double_integrator(n_joints: int, ts: float, delay: int = 0, accel_noise_std: float = 1.0,
-                      disturbance_std: float = 0.0) -> LinearSubsystem:
+def double_integrator(
+    n_joints: int,
+    ts: float,
+    delay: int = 0,
+    accel_noise_std: float = 1.0,
+    disturbance_std: float = 0.0,
+) -> LinearSubsystem:
     """One zero-order-hold double integrator per joint: the arm's linear part with u0 = q_ddot.
 
     State x = [q (n), v (n)]; x(t+1) = [[I, Ts I], [0, I]] x(t) + [Ts^2/2 I; Ts I] u0(t-k);
@@ -219,8 +238,7 @@ def double_integrator(n_joints: int, ts: float, delay: int = 0, accel_noise_std:
     if not disturbance_std:
         return LinearSubsystem(A, B, C, D=accel_noise_std * B, delay=delay)
     A = np.block([[A, B], [np.zeros((n, 2 * n)), eye]])
-    D = np.block([[accel_noise_std * B, np.zeros((2 * n, n))],
-                  [zero, disturbance_std * eye]])
+    D = np.block([[accel_noise_std * B, np.zeros((2 * n, n))], [zero, disturbance_std * eye]])
     return LinearSubsystem(A, np.vstack([B, zero]), np.hstack([C, zero]), D=D, delay=delay)
 
 
@@ -231,13 +249,15 @@ def augment_weighting(plant: LinearSubsystem, Pc: Weighting) -> LinearSubsystem:
     """
     n, nw = plant.n_states, Pc.n_states
     if Pc.Dw.shape[1] != plant.n_outputs:
-        raise ConfigError("weighting", f"weights {Pc.Dw.shape[1]} outputs, the plant has "
-                          f"{plant.n_outputs}")
+        raise ConfigError(
+            "weighting", f"weights {Pc.Dw.shape[1]} outputs, the plant has {plant.n_outputs}"
+        )
     A = np.block([[plant.A, np.zeros((n, nw))], [Pc.Bw @ plant.C, Pc.Aw]])
     B = np.vstack([plant.B, Pc.Bw @ plant.E])
     D = np.vstack([plant.D, np.zeros((nw, plant.D.shape[1]))])
     Cp = np.hstack([Pc.Dw @ plant.C, Pc.Cw])
     Ep = Pc.Dw @ plant.E
     C_meas = np.hstack([plant.C_meas, np.zeros((plant.C_meas.shape[0], nw))])
-    return LinearSubsystem(A, B, Cp, D=D, E=Ep, delay=plant.delay, C_meas=C_meas,
-                           E_meas=plant.E_meas)
+    return LinearSubsystem(
+        A, B, Cp, D=D, E=Ep, delay=plant.delay, C_meas=C_meas, E_meas=plant.E_meas
+    )

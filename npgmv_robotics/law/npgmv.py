@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 import scipy.linalg
@@ -27,7 +27,6 @@ from scipy.linalg import lapack
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.law.estimation import KStepPredictor
 from npgmv_robotics.law.linear import LinearSubsystem, as_matrix
-
 
 MAX_STACKED_SIZE = 20_000  # m (N+1): the dense design matrices are its square
 
@@ -50,6 +49,12 @@ class PlantInput(Protocol):
         ...
 
 
+class _InvertiblePlantInput(PlantInput, Protocol):
+    """A `PlantInput` that also offers `inverse_affine_at` (u = H u0 + n)."""
+
+    def inverse_affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
 @dataclass(frozen=True)
 class _KroneckerStructure:
     """Offline data of the structured solve: Y = Y_s (x) I_m, F_ck = -diag(d), d > 0.
@@ -58,13 +63,13 @@ class _KroneckerStructure:
     the eigenvalues mu_i: T + diag(mu) (x) I = the m triangular systems (Y_s + mu_i I) z_i = c_i.
     """
 
-    T: np.ndarray            # (m(N+1), m(N+1)) Fortran-ordered, written online on its diagonal
-    T_diag: np.ndarray       # the diagonal of I (x) Y_s
+    T: np.ndarray  # (m(N+1), m(N+1)) Fortran-ordered, written online on its diagonal
+    T_diag: np.ndarray  # the diagonal of I (x) Y_s
     T_diag_view: np.ndarray  # a strided view of T's diagonal
-    sqrt_d: np.ndarray       # (m,)
-    inv_sqrt_d: np.ndarray   # (m,)
+    sqrt_d: np.ndarray  # (m,)
+    inv_sqrt_d: np.ndarray  # (m,)
     outer_sqrt_d: np.ndarray  # (m, m)
-    d: np.ndarray            # (m,)
+    d: np.ndarray  # (m,)
 
 
 def controllable_subspace(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -94,8 +99,11 @@ def relative_degree(linear: LinearSubsystem) -> int:
         if np.any(np.abs(linear.C @ AiB) > 1e-14 * max(1.0, np.abs(linear.C).max())):
             return d
         AiB = linear.A @ AiB
-    raise ConfigError("weighting", "the input u0 never reaches the weighted output (all Markov "
-                      "parameters are zero): V_N = 0 in eq. (7)")
+    raise ConfigError(
+        "weighting",
+        "the input u0 never reaches the weighted output (all Markov "
+        "parameters are zero): V_N = 0 in eq. (7)",
+    )
 
 
 class NPGMV:
@@ -127,20 +135,28 @@ class NPGMV:
     with Lambda = 0 gives Y = V_N, P_CN = I and collapses the law to N = 0.
     """
 
-    def __init__(self, linear: LinearSubsystem, horizon: int, lam: float | Sequence[float] = 0.0,
-                 Fc: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
-                 plant_input: PlantInput | None = None,
-                 control_offset: Callable[[np.ndarray], np.ndarray] | None = None,
-                 saturation: tuple[np.ndarray, float] | None = None) -> None:
+    def __init__(
+        self,
+        linear: LinearSubsystem,
+        horizon: int,
+        lam: float | Sequence[float] = 0.0,
+        Fc: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
+        plant_input: PlantInput | None = None,
+        control_offset: Callable[[np.ndarray], np.ndarray] | None = None,
+        saturation: tuple[np.ndarray, float] | None = None,
+    ) -> None:
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ConfigError("controller.horizon", f"must be an integer >= 0, got {horizon!r}")
         self.linear = linear
         self.horizon = N = int(horizon)
         m, p = linear.n_inputs, linear.n_outputs
         if (N + 1) * max(m, p) > MAX_STACKED_SIZE:
-            raise ConfigError("controller.horizon", f"N = {N} stacks {(N + 1) * max(m, p)} "
-                              f"values (N+1 blocks of {max(m, p)}); the limit is "
-                              f"{MAX_STACKED_SIZE}")
+            raise ConfigError(
+                "controller.horizon",
+                f"N = {N} stacks {(N + 1) * max(m, p)} "
+                f"values (N+1 blocks of {max(m, p)}); the limit is "
+                f"{MAX_STACKED_SIZE}",
+            )
         self.n_inputs, self.n_outputs = m, p
         self.delay = linear.delay
         self.lead = relative_degree(linear)
@@ -148,8 +164,9 @@ class NPGMV:
         A, B = linear.A, linear.B
         Ad = np.linalg.matrix_power(A, self.lead)
         C_out = linear.C @ Ad
-        E_out = linear.E if self.lead == 0 else linear.C @ np.linalg.matrix_power(
-            A, self.lead - 1) @ B
+        E_out = (
+            linear.E if self.lead == 0 else linear.C @ np.linalg.matrix_power(A, self.lead - 1) @ B
+        )
 
         # eq. (7): C_N A_N = [C; C A; ...; C A^N], V_N block lower triangular Toeplitz
         CA = [C_out]
@@ -160,14 +177,20 @@ class NPGMV:
         V = np.zeros(((N + 1) * p, (N + 1) * m))
         for i in range(N + 1):
             for j in range(i + 1):
-                V[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[i - j]
+                V[i * p : (i + 1) * p, j * m : (j + 1) * m] = markov[i - j]
         self.V_N = V
 
-        lam_arr = np.broadcast_to(np.asarray(lam, dtype=float), (N + 1,)) \
-            if np.ndim(lam) == 0 else np.asarray(lam, dtype=float)
+        lam_arr = (
+            np.broadcast_to(np.asarray(lam, dtype=float), (N + 1,))
+            if np.ndim(lam) == 0
+            else np.asarray(lam, dtype=float)
+        )
         if lam_arr.shape != (N + 1,) or not np.all(np.isfinite(lam_arr)):
-            raise ConfigError("controller.lam", f"must be a finite scalar or {N + 1} values "
-                              f"(one per step of the horizon), got {lam!r}")
+            raise ConfigError(
+                "controller.lam",
+                f"must be a finite scalar or {N + 1} values "
+                f"(one per step of the horizon), got {lam!r}",
+            )
         self.Lambda2 = np.kron(np.diag(lam_arr**2), np.eye(m))
 
         # eq. (20): Y^T Y = V_N^T V_N + Lambda_N^2, Y = L^T upper triangular
@@ -182,10 +205,14 @@ class NPGMV:
             rcond = rcond if info == 0 else 0.0
         if rcond < 1e-14:
             key = "controller.horizon" if np.all(lam_arr == 0) and N > 0 else "controller.lam"
-            raise ConfigError(key, f"V_N^T V_N + Lambda_N^2 (eq. 20) is numerically singular "
-                              f"(reciprocal condition {rcond:.2g} < 1e-14) at N = {N}: give "
-                              "controller.lam > 0, a shorter horizon, or a model whose input "
-                              "reaches the weighted output")
+            raise ConfigError(
+                key,
+                f"V_N^T V_N + Lambda_N^2 (eq. 20) is numerically singular "
+                f"(reciprocal condition {rcond:.2g} < 1e-14) at N = {N}: give "
+                "controller.lam > 0, a shorter horizon, or a model whose input "
+                "reaches the weighted output",
+            )
+        assert L is not None  # else rcond = 0 and the design was refused above
         self.Y = L.T
         # Theorem 3.1: P_CN = Y^-T V_N^T, F_CN^0 = -Y^-T Lambda_N^2; eq. (39): C_phi = P_CN C_N A_N
         self.P_CN = scipy.linalg.solve_triangular(L, V.T, lower=True)
@@ -197,15 +224,20 @@ class NPGMV:
         self.control_offset = control_offset
         self._Fc_callable = callable(Fc)
         if (control_offset is not None or saturation is not None) and (
-                Fc is None or self._Fc_callable):
-            raise ConfigError("controller.Fc", "a control offset or saturation needs Fc as a matrix")
-        self.saturation = None
+            Fc is None or self._Fc_callable
+        ):
+            raise ConfigError(
+                "controller.Fc", "a control offset or saturation needs Fc as a matrix"
+            )
+        self.saturation: tuple[np.ndarray, float] | None = None
         if saturation is not None:
             u_max, kappa = saturation
             u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (m,)).copy()
             if np.any(~(u_max > 0)) or not (np.isfinite(kappa) and kappa >= 0):
                 raise ConfigError("controller.antiwindup_gain", "needs limits > 0 and a gain >= 0")
             self.saturation = (u_max, float(kappa))
+        # an (m, m) matrix, or a callable u -> F_ck(u) when self._Fc_callable
+        self.Fc: Any
         if Fc is None:
             self.Fc = np.zeros((m, m))
         elif self._Fc_callable:
@@ -222,13 +254,14 @@ class NPGMV:
             K = as_matrix(coupling, m, m, "input_coupling")
             self.input_coupling = K
             self._SK = np.kron(np.tril(np.ones((N + 1, N + 1)), -1), K)
-            self._coupled_const = self.Y - np.kron(np.tril(np.ones((N + 1, N + 1)), -1),
-                                                   self.Fc @ K)
+            self._coupled_const = self.Y - np.kron(
+                np.tril(np.ones((N + 1, N + 1)), -1), self.Fc @ K
+            )
         # block views of Y for the back-substitution: diagonal blocks and the strip to their right
-        self._Y_diag = [self.Y[i * m:(i + 1) * m, i * m:(i + 1) * m] for i in range(N + 1)]
-        self._Y_right = [self.Y[i * m:(i + 1) * m, (i + 1) * m:] for i in range(N + 1)]
+        self._Y_diag = [self.Y[i * m : (i + 1) * m, i * m : (i + 1) * m] for i in range(N + 1)]
+        self._Y_right = [self.Y[i * m : (i + 1) * m, (i + 1) * m :] for i in range(N + 1)]
         self.last_U0: np.ndarray | None = None
-        self.last_affine: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_affine: tuple[np.ndarray | None, np.ndarray | None] | None = None
         self.last_inverse: tuple[np.ndarray, np.ndarray] | None = None
         self._kron = self._kronecker_structure()
 
@@ -237,8 +270,12 @@ class NPGMV:
         (Y = Y_s (x) I_m, true for one double integrator per joint with the same weighting),
         a negative diagonal F_ck and an input with `inverse_affine_at`."""
         m = self.n_inputs
-        if (self._Fc_callable or self.saturation is not None or self.input_coupling is not None
-                or not hasattr(self.plant_input, "inverse_affine_at")):
+        if (
+            self._Fc_callable
+            or self.saturation is not None
+            or self.input_coupling is not None
+            or not hasattr(self.plant_input, "inverse_affine_at")
+        ):
             return None
         d = -np.diag(self.Fc)
         if np.any(self.Fc - np.diag(np.diag(self.Fc))) or np.any(d <= 0):
@@ -250,18 +287,24 @@ class NPGMV:
         diag_view = T.reshape(-1, order="F")[:: T.shape[0] + 1]
         assert np.shares_memory(diag_view, T)
         sqrt_d = np.sqrt(d)
-        return _KroneckerStructure(T=T, T_diag=np.diag(T).copy(), T_diag_view=diag_view,
-                                   sqrt_d=sqrt_d,
-                                   inv_sqrt_d=1.0 / sqrt_d, outer_sqrt_d=np.outer(sqrt_d, sqrt_d),
-                                   d=d)
+        return _KroneckerStructure(
+            T=T,
+            T_diag=np.diag(T).copy(),
+            T_diag_view=diag_view,
+            sqrt_d=sqrt_d,
+            inv_sqrt_d=1.0 / sqrt_d,
+            outer_sqrt_d=np.outer(sqrt_d, sqrt_d),
+            d=d,
+        )
 
     @property
     def is_structured(self) -> bool:
         """True when `control` uses the structured solve (see `_kronecker_structure`)."""
         return self._kron is not None
 
-    def control(self, x_hat: np.ndarray, references: np.ndarray,
-                past_u0: np.ndarray | None = None) -> np.ndarray:
+    def control(
+        self, x_hat: np.ndarray, references: np.ndarray, past_u0: np.ndarray | None = None
+    ) -> np.ndarray:
         """u(t), the first block of the solution of condition (40) (eq. 44); equal to
         `future_controls(...)[0]`, and cheaper when the design is structured.
 
@@ -276,13 +319,16 @@ class NPGMV:
         if S is None:
             return self.future_controls(x_hat, references, past_u0)[0]
         N1 = self.horizon + 1
-        x_pred = self.predictor.predict(x_hat, past_u0) if self.delay else x_hat
+        past = np.zeros((self.delay, self.n_inputs)) if past_u0 is None else past_u0
+        x_pred = self.predictor.predict(x_hat, past) if self.delay else x_hat
         b = self.weighted_error_term(x_pred, references)
-        H, n = self.plant_input.inverse_affine_at(x_pred)
+        # S is not None: the input has inverse_affine_at (_kronecker_structure)
+        H, n = cast(_InvertiblePlantInput, self.plant_input).inverse_affine_at(x_pred)
         self.last_inverse = (H, n)
         # C_j = b_j - F_ck (n - u_bar) for every block j, since F_ck u = F_ck (H u0 + n - u_bar)
-        shift = S.d * (self.control_offset(x_pred) - n) if self.control_offset is not None \
-            else -S.d * n
+        shift = (
+            S.d * (self.control_offset(x_pred) - n) if self.control_offset is not None else -S.d * n
+        )
         mu, Q, info = lapack.dsyev(H * S.outer_sqrt_d)
         if info:
             raise np.linalg.LinAlgError("eigendecomposition of the weighted inertia failed")
@@ -301,8 +347,9 @@ class NPGMV:
         """b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_phi x^(t+k|t)  (eqs. 17, 39)."""
         return self.P_CN @ references.ravel() - self.C_phi @ x_pred
 
-    def future_controls(self, x_hat: np.ndarray, references: np.ndarray,
-                        past_u0: np.ndarray | None = None) -> np.ndarray:
+    def future_controls(
+        self, x_hat: np.ndarray, references: np.ndarray, past_u0: np.ndarray | None = None
+    ) -> np.ndarray:
         """U_t,N of shape (N+1, m) satisfying condition (40); row 0 is u(t) (eq. 44).
 
         x_hat: x^(t|t); references: (N+1, p) weighted references r_p(t+preview_offset+i);
@@ -320,25 +367,28 @@ class NPGMV:
         if self.control_offset is not None:  # F_ck(u) = Fc (u - u_bar): move Fc u_bar to the right
             b = b - np.tile(self.Fc @ self.control_offset(x_pred), N + 1)
         if self.input_coupling is not None:
+            assert G is not None and w is not None  # an input coupling comes with a plant_input
             return self._coupled_controls(x_pred, b, G, w)
         U = np.empty((N + 1, m))
         U0 = np.empty((N + 1) * m)
         for i in range(N, -1, -1):
-            c = b[i * m:(i + 1) * m] - self._Y_right[i] @ U0[(i + 1) * m:]
+            c = b[i * m : (i + 1) * m] - self._Y_right[i] @ U0[(i + 1) * m :]
             u = self._solve_block(self._Y_diag[i], G, w, c)
             U[i] = u
-            U0[i * m:(i + 1) * m] = u if G is None else G @ u + w
+            U0[i * m : (i + 1) * m] = u if G is None else G @ u + w
         self.last_U0 = U0.reshape(N + 1, m)
         return U
 
-    def _coupled_controls(self, x_pred: np.ndarray, b: np.ndarray, G: np.ndarray,
-                          w: np.ndarray) -> np.ndarray:
+    def _coupled_controls(
+        self, x_pred: np.ndarray, b: np.ndarray, G: np.ndarray, w: np.ndarray
+    ) -> np.ndarray:
         """Condition (40) with W_1k,N along the horizon (`input_coupling`), all N+1 blocks at
         once: (Y - F M) U0 = b + F (1 (x) n), F = I (x) Fc, one dense solve of size m(N+1);
         with a saturation-aware weighting, semi-smooth Newton from that solution."""
         N1, m = self.horizon + 1, self.n_inputs
-        if hasattr(self.plant_input, "inverse_affine_at"):
-            H, n = self.plant_input.inverse_affine_at(x_pred)
+        plant_input = self.plant_input
+        if plant_input is not None and hasattr(plant_input, "inverse_affine_at"):
+            H, n = plant_input.inverse_affine_at(x_pred)
         else:
             H = np.linalg.inv(G)
             n = -H @ w
@@ -346,7 +396,7 @@ class NPGMV:
         A = self._coupled_const.copy()
         FH = self.Fc @ H
         for j in range(N1):
-            A[j * m:(j + 1) * m, j * m:(j + 1) * m] -= FH
+            A[j * m : (j + 1) * m, j * m : (j + 1) * m] -= FH
         rhs = b + np.tile(self.Fc @ n, N1)
         U0 = np.linalg.solve(A, rhs)
 
@@ -361,15 +411,16 @@ class NPGMV:
             for _ in range(50):
                 U = controls(U0)
                 r = A @ U0 - rhs - kappa * FcN @ (U - np.clip(U, -limit, limit))
-                if np.linalg.norm(r) <= 1e-12 * max(1.0, np.linalg.norm(rhs)):
+                if np.linalg.norm(r) <= 1e-12 * max(1.0, float(np.linalg.norm(rhs))):
                     break
                 active = (np.abs(U) > limit).astype(float)
                 U0 = U0 - np.linalg.solve(A - kappa * FcN @ (active[:, None] * M), r)
         self.last_U0 = U0.reshape(N1, m)
         return controls(U0).reshape(N1, m)
 
-    def _solve_block(self, Yii: np.ndarray, G: np.ndarray | None, w: np.ndarray | None,
-                     c: np.ndarray) -> np.ndarray:
+    def _solve_block(
+        self, Yii: np.ndarray, G: np.ndarray | None, w: np.ndarray | None, c: np.ndarray
+    ) -> np.ndarray:
         """Solve Y_ii W_1k(u) - F_ck(u) = c for one block u (m,)."""
         YG = Yii if G is None else Yii @ G
         rhs = c if w is None else c - Yii @ w
@@ -379,20 +430,20 @@ class NPGMV:
         u = np.linalg.solve(YG - self._fc_jacobian(np.zeros(self.n_inputs)), rhs)
         for _ in range(50):
             r = YG @ u - self.Fc(u) - rhs
-            if np.linalg.norm(r) <= 1e-12 * max(1.0, np.linalg.norm(rhs)):
+            if np.linalg.norm(r) <= 1e-12 * max(1.0, float(np.linalg.norm(rhs))):
                 break
             u = u - np.linalg.solve(YG - self._fc_jacobian(u), r)
         return u
 
-    def _solve_saturated_block(self, YG: np.ndarray, rhs: np.ndarray, u: np.ndarray
-                               ) -> np.ndarray:
+    def _solve_saturated_block(self, YG: np.ndarray, rhs: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Y_ii G u - Fc u - kappa Fc (u - sat(u)) = rhs: semi-smooth Newton from the linear
         solution (piecewise linear: it ends once the set of saturated channels settles)."""
+        assert self.saturation is not None  # called only with a saturation
         u_max, kappa = self.saturation
         for _ in range(50):
             excess = u - np.clip(u, -u_max, u_max)
             r = YG @ u - self.Fc @ (u + kappa * excess) - rhs
-            if np.linalg.norm(r) <= 1e-12 * max(1.0, np.linalg.norm(rhs)):
+            if np.linalg.norm(r) <= 1e-12 * max(1.0, float(np.linalg.norm(rhs))):
                 break
             active = (np.abs(u) > u_max).astype(float)
             J = YG - self.Fc @ np.diag(1.0 + kappa * active)
@@ -430,9 +481,13 @@ class NPGMV:
         A_c, B_c, C_c = Tc.T @ A @ Tc, Tc.T @ B, self.C_phi[:m] @ Tc
         return np.linalg.eigvals(A_c - B_c @ np.linalg.solve(D, C_c))
 
-
-    def condition_residual(self, U: np.ndarray, x_hat: np.ndarray, references: np.ndarray,
-                           past_u0: np.ndarray | None = None) -> np.ndarray:
+    def condition_residual(
+        self,
+        U: np.ndarray,
+        x_hat: np.ndarray,
+        references: np.ndarray,
+        past_u0: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The left side of condition (33), P_CN (R - Y^) + F_CN^0 U^0 + (F_Ck,N U), evaluated
         literally with Y^ = C_N A_N x^(t+k|t) + V_N U^0 (eq. 11); zero at the optimum."""
         N, m = self.horizon, self.n_inputs

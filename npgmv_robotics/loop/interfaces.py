@@ -53,3 +53,33 @@ class Controller(Protocol):
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         """One control step: the measured joint coordinates (nv,) and the reference preview in,
         the joint torques (nv,) (N·m or N) out."""
+
+
+class ReferenceLike(Protocol):
+    """What the loop reads of a joint reference: a sampled `Reference` or an `OnlineReference`.
+
+    Row i of `q` is the desired joint coordinates at t = i * ts; `sample(i)` is (q, v, a) at
+    sample i, each (n,); `window(i, length)` the positions at samples i..i+length,
+    (length + 1, n)."""
+
+    @property
+    def ts(self) -> float: ...
+
+    @property
+    def n_samples(self) -> int: ...
+
+    @property
+    def n_joints(self) -> int: ...
+
+    @property
+    def duration_s(self) -> float: ...
+
+    @property
+    def times(self) -> np.ndarray: ...
+
+    @property
+    def q(self) -> np.ndarray: ...
+
+    def sample(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def window(self, i: int, length: int) -> np.ndarray: ...

@@ -82,7 +82,7 @@ def _one_line(text: Any) -> str:
 
 def _show(value: Any) -> str:
     text = _one_line(repr(value))
-    return text if len(text) <= _SHOWN else f"{text[:_SHOWN - 15]}... ({len(text)} chars)"
+    return text if len(text) <= _SHOWN else f"{text[: _SHOWN - 15]}... ({len(text)} chars)"
 
 
 def _steps(t: float, ts: float) -> int:
@@ -107,8 +107,12 @@ def _vector(key: str, value: Any, n: int | None, what: str) -> np.ndarray:
         raw = np.asarray(value)
     except (TypeError, ValueError):
         raise ConfigError(key, f"must be a list of {what}, got {_show(value)}") from None
-    if (raw.ndim != 1 or raw.dtype == bool or raw.dtype.kind not in "iuf"
-            or (isinstance(value, (list, tuple)) and any(isinstance(x, bool) for x in value))):
+    if (
+        raw.ndim != 1
+        or raw.dtype == bool
+        or raw.dtype.kind not in "iuf"
+        or (isinstance(value, (list, tuple)) and any(isinstance(x, bool) for x in value))
+    ):
         raise ConfigError(key, f"must be a list of {what}, got {_show(value)}")
     if raw.size == 0 or (n is not None and raw.size != n):
         expected = f"{n} values (one per joint)" if n is not None else "at least one value"
@@ -147,11 +151,15 @@ def _position_limits(value: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
         lo = np.broadcast_to(np.asarray(lower, dtype=float), (n,)).copy()
         hi = np.broadcast_to(np.asarray(upper, dtype=float), (n,)).copy()
     except (TypeError, ValueError):
-        raise ConfigError("position_limits", f"expected (lower, upper), each a scalar or {n} numbers, "
-                          f"got {_show(value)}") from None
+        raise ConfigError(
+            "position_limits",
+            f"expected (lower, upper), each a scalar or {n} numbers, got {_show(value)}",
+        ) from None
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-        raise ConfigError("position_limits", f"must be numbers with lower <= upper, got {lo.tolist()}, "
-                          f"{hi.tolist()}")
+        raise ConfigError(
+            "position_limits",
+            f"must be numbers with lower <= upper, got {lo.tolist()}, {hi.tolist()}",
+        )
     lo.setflags(write=False)
     hi.setflags(write=False)
     return lo, hi
@@ -166,13 +174,17 @@ def _joint_names(value: Sequence[str] | None, n: int) -> tuple[str, ...]:
     return names
 
 
-def _check_inside(key: str, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, names: Sequence[str],
-                  what: str) -> None:
+def _check_inside(
+    key: str, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, names: Sequence[str], what: str
+) -> None:
     outside = np.flatnonzero((q < lo - _TOL) | (q > hi + _TOL))
     if outside.size:
         j = int(outside[0])
-        raise ConfigError(key, f"{what} of joint {names[j]} is {q[j]:.6g}, outside its position limits "
-                          f"[{lo[j]:.6g}, {hi[j]:.6g}]")
+        raise ConfigError(
+            key,
+            f"{what} of joint {names[j]} is {q[j]:.6g}, outside its position limits "
+            f"[{lo[j]:.6g}, {hi[j]:.6g}]",
+        )
 
 
 class TimedTarget(NamedTuple):
@@ -184,11 +196,16 @@ class TimedTarget(NamedTuple):
     v: np.ndarray | None = None
 
 
-def parse_targets(value: Any, nv: int | None, key: str = "trajectory.targets", *,
-                  position_limits: tuple[Any, Any] | None = None,
-                  joint_names: Sequence[str] | None = None,
-                  max_velocity: Any = None, duration_s: float | None = None
-                  ) -> tuple[TimedTarget, ...]:
+def parse_targets(
+    value: Any,
+    nv: int | None,
+    key: str = "trajectory.targets",
+    *,
+    position_limits: tuple[Any, Any] | None = None,
+    joint_names: Sequence[str] | None = None,
+    max_velocity: Any = None,
+    duration_s: float | None = None,
+) -> tuple[TimedTarget, ...]:
     """Validate timed targets and return them as :class:`TimedTarget` tuples, in time order.
 
     ``value``: a non-empty list whose items are tables ``{t_s = ..., q = [...]}`` (optional ``v = [...]``,
@@ -199,8 +216,11 @@ def parse_targets(value: Any, nv: int | None, key: str = "trajectory.targets", *
     Anything else raises ConfigError in one line naming ``key[index]`` (and the joint).
     """
     if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple)):
-        raise ConfigError(key, "must be a list of targets, each {t_s = ..., q = [...]} or [t_s, [q...]]; "
-                          f"got {_show(value)}")
+        raise ConfigError(
+            key,
+            "must be a list of targets, each {t_s = ..., q = [...]} or [t_s, [q...]]; "
+            f"got {_show(value)}",
+        )
     if not value:
         raise ConfigError(key, "is empty: give at least one target {t_s = ..., q = [...]}")
     if len(value) > _MAX_TARGETS:
@@ -220,7 +240,9 @@ def parse_targets(value: Any, nv: int | None, key: str = "trajectory.targets", *
         if isinstance(item, dict):
             unknown = [s for s in item if s not in _TARGET_KEYS]
             if unknown:
-                raise ConfigError(f"{field}.{unknown[0]}", f"unknown key (allowed: {', '.join(_TARGET_KEYS)})")
+                raise ConfigError(
+                    f"{field}.{unknown[0]}", f"unknown key (allowed: {', '.join(_TARGET_KEYS)})"
+                )
             for s in ("t_s", "q"):
                 if s not in item:
                     raise ConfigError(f"{field}.{s}", "missing (required)")
@@ -229,17 +251,25 @@ def parse_targets(value: Any, nv: int | None, key: str = "trajectory.targets", *
             t_raw, q_raw = item[0], item[1]
             v_raw = item[2] if len(item) == 3 else None
         else:
-            raise ConfigError(field, f"must be a table {{t_s = ..., q = [...]}} or a list [t_s, [q...]], "
-                              f"got {_show(item)}")
+            raise ConfigError(
+                field,
+                f"must be a table {{t_s = ..., q = [...]}} or a list [t_s, [q...]], "
+                f"got {_show(item)}",
+            )
         t_key, q_key, v_key = f"{field}.t_s", f"{field}.q", f"{field}.v"  # in either spelling
         t = _time(t_key, t_raw)
         if t < 0:
             raise ConfigError(t_key, f"must be >= 0 s, got {_show(t_raw)}")
         if out and t <= out[-1].t_s:
-            raise ConfigError(t_key, f"t_s = {t:g} s is not after the previous target's "
-                              f"({out[-1].t_s:g} s): times must increase")
+            raise ConfigError(
+                t_key,
+                f"t_s = {t:g} s is not after the previous target's "
+                f"({out[-1].t_s:g} s): times must increase",
+            )
         if duration_s is not None and t > duration_s + 1e-12:
-            raise ConfigError(t_key, f"t_s = {t:g} s is after the end of the reference ({duration_s:g} s)")
+            raise ConfigError(
+                t_key, f"t_s = {t:g} s is after the end of the reference ({duration_s:g} s)"
+            )
         q = _vector(q_key, q_raw, n, "joint positions (rad or m)")
         if n is None:
             n = q.size
@@ -252,8 +282,11 @@ def parse_targets(value: Any, nv: int | None, key: str = "trajectory.targets", *
                 over = np.flatnonzero(np.abs(v) > vmax)
                 if over.size:
                     j = int(over[0])
-                    raise ConfigError(v_key, f"the target velocity of joint {names[j]} is {v[j]:.6g}, "
-                                      f"beyond its velocity limit {vmax[j]:.6g}")
+                    raise ConfigError(
+                        v_key,
+                        f"the target velocity of joint {names[j]} is {v[j]:.6g}, "
+                        f"beyond its velocity limit {vmax[j]:.6g}",
+                    )
             if not np.any(v):
                 v = None
         out.append(TimedTarget(t, q, v))
@@ -315,10 +348,21 @@ class OnlineReference:
     The reference holds ``q_start`` until its first target. Bad input raises ConfigError in one line.
     """
 
-    def __init__(self, q_start: Any, ts: float, duration_s: float, *, max_velocity: Any,
-                 max_acceleration: Any, max_jerk: Any, position_limits: tuple[Any, Any] | None = None,
-                 joint_names: Sequence[str] | None = None, targets: Any = (),
-                 key: str = "targets", max_samples: int = _MAX_SAMPLES) -> None:
+    def __init__(
+        self,
+        q_start: Any,
+        ts: float,
+        duration_s: float,
+        *,
+        max_velocity: Any,
+        max_acceleration: Any,
+        max_jerk: Any,
+        position_limits: tuple[Any, Any] | None = None,
+        joint_names: Sequence[str] | None = None,
+        targets: Any = (),
+        key: str = "targets",
+        max_samples: int = _MAX_SAMPLES,
+    ) -> None:
         ts = _time("ts", ts, "the control period")
         if ts <= 0:
             raise ConfigError("ts", f"must be > 0 s, got {ts!r}")
@@ -327,9 +371,12 @@ class OnlineReference:
             raise ConfigError("duration_s", f"must be >= 0 s, got {duration_s!r}")
         steps = duration_s / ts
         if steps > min(max_samples, _MAX_SAMPLES):
-            raise ConfigError("trajectory", f"the reference would have {steps:.3g} samples ({duration_s:.6g} s "
-                              f"at Ts = {ts:g} s); the limit is {min(max_samples, _MAX_SAMPLES):.3g}: "
-                              "shorten it or raise controller.ts")
+            raise ConfigError(
+                "trajectory",
+                f"the reference would have {steps:.3g} samples ({duration_s:.6g} s "
+                f"at Ts = {ts:g} s); the limit is {min(max_samples, _MAX_SAMPLES):.3g}: "
+                "shorten it or raise controller.ts",
+            )
         start = _vector("q_start", q_start, None, "joint positions (rad or m)")
         n = start.size
         self._n, self._ts, self._T = n, ts, _steps(duration_s, ts) + 1
@@ -338,14 +385,25 @@ class OnlineReference:
         self.max_jerk = _limit_vector("max_jerk", max_jerk, n)
         self.lower, self.upper = _position_limits(position_limits, n)
         self.joint_names = _joint_names(joint_names, n)
-        self._checks_limits = bool(np.any(np.isfinite(self.lower)) or np.any(np.isfinite(self.upper)))
+        self._checks_limits = bool(
+            np.any(np.isfinite(self.lower)) or np.any(np.isfinite(self.upper))
+        )
         _check_inside("q_start", start, self.lower, self.upper, self.joint_names, "the start")
         self.q_start = start
         self._key = key
-        parsed = () if (targets is None or (isinstance(targets, (list, tuple)) and not targets)) else \
-            parse_targets(targets, n, key, position_limits=(self.lower, self.upper),
-                          joint_names=self.joint_names, max_velocity=self.max_velocity,
-                          duration_s=self.duration_s)
+        parsed = (
+            ()
+            if (targets is None or (isinstance(targets, (list, tuple)) and not targets))
+            else parse_targets(
+                targets,
+                n,
+                key,
+                position_limits=(self.lower, self.upper),
+                joint_names=self.joint_names,
+                max_velocity=self.max_velocity,
+                duration_s=self.duration_s,
+            )
+        )
         self.targets: tuple[TimedTarget, ...] = parsed
         self._schedule_steps = [min(_steps(t.t_s, ts), self._T - 1) for t in parsed]
 
@@ -366,7 +424,9 @@ class OnlineReference:
         self._head = 0
         self._win_valid = False
         self.reset()
-        if parsed:  # a dry run: checks every scheduled target against the limits, and fills the forecast
+        if (
+            parsed
+        ):  # a dry run: checks every scheduled target against the limits, and fills the forecast
             self._seek(self._T - 1)
             self._forecast = (self._q.copy(), self._v.copy(), self._a.copy())
             self.reset()
@@ -428,7 +488,7 @@ class OnlineReference:
         self._seek(i)
         if length != self._win_len or not self._win_valid:
             self._fill_window(int(length))
-        view = self._buf[self._head:self._head + self._win_len + 1]
+        view = self._buf[self._head : self._head + self._win_len + 1]
         view.flags.writeable = False
         return view
 
@@ -479,8 +539,11 @@ class OnlineReference:
             over = np.flatnonzero(np.abs(v) > self.max_velocity)
             if over.size:
                 j = int(over[0])
-                raise ConfigError("v_target", f"the target velocity of joint {self.joint_names[j]} is "
-                                  f"{v[j]:.6g}, beyond its velocity limit {self.max_velocity[j]:.6g}")
+                raise ConfigError(
+                    "v_target",
+                    f"the target velocity of joint {self.joint_names[j]} is "
+                    f"{v[j]:.6g}, beyond its velocity limit {self.max_velocity[j]:.6g}",
+                )
         self._replan(q, v, "q_target")
         return self.arrival_s
 
@@ -532,8 +595,10 @@ class OnlineReference:
         i = min(i, self._T - 1)
         if i < self._step:
             if i != 0:
-                raise ValueError(f"an online reference only moves forward: it is at step {self._step}, "
-                                 f"asked for {i} (step 0 starts a new run; past samples are in .q, .v, .a)")
+                raise ValueError(
+                    f"an online reference only moves forward: it is at step {self._step}, "
+                    f"asked for {i} (step 0 starts a new run; past samples are in .q, .v, .a)"
+                )
             self.reset()
         while self._step < i:
             self._advance()
@@ -543,7 +608,9 @@ class OnlineReference:
         """One control cycle: ruckig's update from the issued state, then the targets due at the new step."""
         plan, inp, out = self._plan, self._inp, self._out
         if plan.brake is not None and not self._braking and self._step >= plan.switch:
-            inp.control_interface = ruckig.ControlInterface.Velocity  # passed the moving target: brake
+            inp.control_interface = (
+                ruckig.ControlInterface.Velocity
+            )  # passed the moving target: brake
             inp.target_velocity = self._zeros
             inp.target_acceleration = self._zeros
             self._braking = True
@@ -561,7 +628,7 @@ class OnlineReference:
         # the window moves by one sample: one new row at its end (ring buffer, compacted now and then)
         length, head = self._win_len, self._head + 1
         if head + length >= self._buf.shape[0]:
-            self._buf[:length] = self._buf[head:head + length]
+            self._buf[:length] = self._buf[head : head + length]
             head = 0
         self._buf[head + length] = plan.position(min(k + length, self._T - 1))
         self._head = head
@@ -613,13 +680,19 @@ class OnlineReference:
             self._check_plan(plan, field)
         return plan
 
-    def _solve(self, inp: ruckig.InputParameter, traj: ruckig.Trajectory, field: str, what: str) -> None:
+    def _solve(
+        self, inp: ruckig.InputParameter, traj: ruckig.Trajectory, field: str, what: str
+    ) -> None:
         try:
             result = self._planner.calculate(inp, traj)
         except ruckig.RuckigError as exc:
-            raise ConfigError(field, f"ruckig refused {what} at t = {self.t:.4f} s: {_one_line(exc)}") from None
+            raise ConfigError(
+                field, f"ruckig refused {what} at t = {self.t:.4f} s: {_one_line(exc)}"
+            ) from None
         if result != ruckig.Result.Working or not math.isfinite(traj.duration):
-            raise ConfigError(field, f"ruckig failed on {what} at t = {self.t:.4f} s: {result.name}")
+            raise ConfigError(
+                field, f"ruckig failed on {what} at t = {self.t:.4f} s: {result.name}"
+            )
 
     def _check_plan(self, plan: _Plan, field: str) -> None:
         """Sample the plan on the control grid until it is at rest; refuse it if it leaves the limits."""
@@ -637,10 +710,13 @@ class OnlineReference:
         if not outside.any():
             return
         r, j = np.argwhere(outside)[0]
-        raise ConfigError(field, f"refused: the motion from t = {plan.k0 * self._ts:.4f} s to this target "
-                          f"leaves the position limits of joint {self.joint_names[j]} at t = "
-                          f"{(plan.k0 + 1 + r) * self._ts:.4f} s (q = {positions[r, j]:.6g}, limits "
-                          f"[{self.lower[j]:.6g}, {self.upper[j]:.6g}])")
+        raise ConfigError(
+            field,
+            f"refused: the motion from t = {plan.k0 * self._ts:.4f} s to this target "
+            f"leaves the position limits of joint {self.joint_names[j]} at t = "
+            f"{(plan.k0 + 1 + r) * self._ts:.4f} s (q = {positions[r, j]:.6g}, limits "
+            f"[{self.lower[j]:.6g}, {self.upper[j]:.6g}])",
+        )
 
     def _replan(self, q: np.ndarray, v: np.ndarray | None, field: str) -> None:
         plan = self._calculate(q, v, field)  # raises before anything changes
@@ -659,12 +735,21 @@ class OnlineReference:
         self._win_valid = False
 
 
-def timed_targets_reference(start: TrajectorySpec | Any, targets: Any, ts: float, *,
-                            max_velocity: Any = None, max_acceleration: Any = None, max_jerk: Any = None,
-                            position_limits: tuple[Any, Any] | None = None,
-                            joint_names: Sequence[str] | None = None, duration_s: float | None = None,
-                            settle_s: float = 0.5, key: str = "trajectory.targets",
-                            max_samples: int = _MAX_SAMPLES) -> OnlineReference:
+def timed_targets_reference(
+    start: TrajectorySpec | Any,
+    targets: Any,
+    ts: float,
+    *,
+    max_velocity: Any = None,
+    max_acceleration: Any = None,
+    max_jerk: Any = None,
+    position_limits: tuple[Any, Any] | None = None,
+    joint_names: Sequence[str] | None = None,
+    duration_s: float | None = None,
+    settle_s: float = 0.5,
+    key: str = "trajectory.targets",
+    max_samples: int = _MAX_SAMPLES,
+) -> OnlineReference:
     """An :class:`OnlineReference` that retargets to each of ``targets`` at its time while the loop runs.
 
     ``start``: a :class:`~npgmv_robotics.loop.reference.TrajectorySpec` (the reference starts at rest at its
@@ -682,24 +767,49 @@ def timed_targets_reference(start: TrajectorySpec | Any, targets: Any, ts: float
         max_jerk = start.max_jerk if max_jerk is None else max_jerk
     else:
         q_start = start
-        missing = [name for name, x in (("max_velocity", max_velocity), ("max_acceleration", max_acceleration),
-                                        ("max_jerk", max_jerk)) if x is None]
+        missing = [
+            name
+            for name, x in (
+                ("max_velocity", max_velocity),
+                ("max_acceleration", max_acceleration),
+                ("max_jerk", max_jerk),
+            )
+            if x is None
+        ]
         if missing:
-            raise ConfigError(missing[0], "required when the start is a position (or pass a TrajectorySpec)")
+            raise ConfigError(
+                missing[0], "required when the start is a position (or pass a TrajectorySpec)"
+            )
     settle_s = _time("settle_s", settle_s, "a settle time")
     if settle_s < 0:
         raise ConfigError("settle_s", f"must be >= 0 s, got {settle_s!r}")
     common: dict[str, Any] = {
-        "max_velocity": max_velocity, "max_acceleration": max_acceleration, "max_jerk": max_jerk,
-        "position_limits": position_limits, "joint_names": joint_names, "key": key, "max_samples": max_samples}
+        "max_velocity": max_velocity,
+        "max_acceleration": max_acceleration,
+        "max_jerk": max_jerk,
+        "position_limits": position_limits,
+        "joint_names": joint_names,
+        "key": key,
+        "max_samples": max_samples,
+    }
     n = np.size(q_start)
-    parsed = parse_targets(targets, n, key, position_limits=position_limits, joint_names=joint_names,
-                           max_velocity=max_velocity, duration_s=duration_s)
+    parsed = parse_targets(
+        targets,
+        n,
+        key,
+        position_limits=position_limits,
+        joint_names=joint_names,
+        max_velocity=max_velocity,
+        duration_s=duration_s,
+    )
     last = len(parsed) - 1
     if duration_s is None and parsed[last].t_s / float(ts) > min(max_samples, _MAX_SAMPLES):
-        raise ConfigError(f"{key}[{last}].t_s", f"t_s = {parsed[last].t_s:g} s makes the reference longer "
-                          f"than {min(max_samples, _MAX_SAMPLES):.3g} samples at Ts = {ts:g} s (memory and "
-                          "time of a run)")
+        raise ConfigError(
+            f"{key}[{last}].t_s",
+            f"t_s = {parsed[last].t_s:g} s makes the reference longer "
+            f"than {min(max_samples, _MAX_SAMPLES):.3g} samples at Ts = {ts:g} s (memory and "
+            "time of a run)",
+        )
     if duration_s is None:
         # up to the last target's cycle, where the last plan says when the motion is at rest
         probe = OnlineReference(q_start, ts, parsed[-1].t_s, targets=parsed, **common)

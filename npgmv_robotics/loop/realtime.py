@@ -57,8 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from npgmv_robotics.errors import ConfigError, notify
-from npgmv_robotics.loop.interfaces import Controller
-from npgmv_robotics.loop.reference import Reference
+from npgmv_robotics.loop.interfaces import Controller, ReferenceLike
 from npgmv_robotics.loop.simulate import ClosedLoop, LoopOptions, SimulationResult
 
 __all__ = ["TimingReport", "TimingStats", "run_realtime"]
@@ -81,12 +80,18 @@ class TimingStats:
         x = np.asarray(x, float) * 1e6
         if x.size == 0:
             return cls(math.nan, math.nan, math.nan, math.nan)
-        return cls(float(x.min()), float(np.median(x)), float(np.percentile(x, 99)),
-                   float(x.max()))
+        return cls(float(x.min()), float(np.median(x)), float(np.percentile(x, 99)), float(x.max()))
 
     def as_dict(self) -> dict:
-        return {k: (None if math.isnan(v) else v) for k, v in
-                (("min", self.min), ("median", self.median), ("p99", self.p99), ("max", self.max))}
+        return {
+            k: (None if math.isnan(v) else v)
+            for k, v in (
+                ("min", self.min),
+                ("median", self.median),
+                ("p99", self.p99),
+                ("max", self.max),
+            )
+        }
 
     def text(self) -> str:
         return f"median {self.median:.1f} / p99 {self.p99:.1f} / max {self.max:.1f} µs"
@@ -135,27 +140,43 @@ class TimingReport:
 
     def as_dict(self) -> dict:
         """The figures as plain JSON-ready values (NaN as None), without the per-sample arrays."""
-        out: dict = {"period_s": self.period_s, "samples": self.samples,
-                     "reference_samples": self.reference_samples, "paced": self.paced,
-                     "overrun": self.overrun}
+        out: dict = {
+            "period_s": self.period_s,
+            "samples": self.samples,
+            "reference_samples": self.reference_samples,
+            "paced": self.paced,
+            "overrun": self.overrun,
+        }
         for name in ("period_us", "wakeup_us", "step_us", "command_us", "apply_us", "sample_us"):
             stats = getattr(self, name)
             out[name] = None if stats is None else stats.as_dict()
-        out.update(misses=self.misses, worst_lateness_us=self.worst_lateness_us,
-                   skipped_slots=self.skipped_slots, wall_s=self.wall_s,
-                   blas_threads=self.blas_threads, scheduler=self.scheduler,
-                   stopped=self.stopped)
+        out.update(
+            misses=self.misses,
+            worst_lateness_us=self.worst_lateness_us,
+            skipped_slots=self.skipped_slots,
+            wall_s=self.wall_s,
+            blas_threads=self.blas_threads,
+            scheduler=self.scheduler,
+            stopped=self.stopped,
+        )
         return out
 
     def format(self) -> str:
         """One paragraph of text."""
-        clock = ("paced by the runner" if self.paced else "paced by the plant's apply")
+        clock = "paced by the runner" if self.paced else "paced by the plant's apply"
         if self.paced:
             clock += f", overruns {'skip a slot' if self.overrun == 'skip' else 'catch up'}"
-        done = (f"{self.samples} samples" if self.samples == self.reference_samples
-                else f"{self.samples} of {self.reference_samples} samples")
-        parts = [(f"real-time loop: {done} at {self.period_s * 1e6:.0f} µs ({clock}) in "
-                  f"{self.wall_s:.2f} s")]
+        done = (
+            f"{self.samples} samples"
+            if self.samples == self.reference_samples
+            else f"{self.samples} of {self.reference_samples} samples"
+        )
+        parts = [
+            (
+                f"real-time loop: {done} at {self.period_s * 1e6:.0f} µs ({clock}) in "
+                f"{self.wall_s:.2f} s"
+            )
+        ]
         parts.append(f"period {self.period_us.text()} (min {self.period_us.min:.1f})")
         parts.append(f"controller step {self.step_us.text()}")
         parts.append(f"whole sample (measure to apply returned) {self.sample_us.text()}")
@@ -164,15 +185,19 @@ class TimingReport:
         else:
             parts.append(f"apply (the plant's wait) {self.apply_us.text()}")
         if self.misses:
-            miss = (f"{self.misses} deadline miss{'es' if self.misses != 1 else ''} "
-                    f"(worst {self.worst_lateness_us:.1f} µs late")
+            miss = (
+                f"{self.misses} deadline miss{'es' if self.misses != 1 else ''} "
+                f"(worst {self.worst_lateness_us:.1f} µs late"
+            )
             miss += f", {self.skipped_slots} slots skipped)" if self.skipped_slots else ")"
         else:
             miss = "no deadline missed"
         parts.append(miss)
-        parts.append("BLAS not limited (threadpoolctl is not installed)"
-                     if self.blas_threads is None
-                     else f"BLAS {self.blas_threads} thread{'s' if self.blas_threads != 1 else ''}")
+        parts.append(
+            "BLAS not limited (threadpoolctl is not installed)"
+            if self.blas_threads is None
+            else f"BLAS {self.blas_threads} thread{'s' if self.blas_threads != 1 else ''}"
+        )
         parts.append(f"scheduler {self.scheduler}")
         text = "; ".join(parts)
         if self.stopped:
@@ -187,8 +212,10 @@ def _one_blas_thread() -> Iterator[Callable[[], int | None]]:
     try:
         from threadpoolctl import threadpool_info, threadpool_limits
     except ImportError:
-        notify("threadpoolctl is not installed: BLAS threads are not limited in the real-time "
-               "loop (pip install threadpoolctl)")
+        notify(
+            "threadpoolctl is not installed: BLAS threads are not limited in the real-time "
+            "loop (pip install threadpoolctl)"
+        )
         yield lambda: None
         return
 
@@ -221,12 +248,17 @@ def _scheduler(rt_priority: int | None) -> Iterator[str]:
     get = getattr(os, "sched_getscheduler", None)
     if get is None:  # not Linux
         if rt_priority is not None:
-            notify("rt_priority: SCHED_FIFO is not available on this system; the loop runs at "
-                   "normal priority")
+            notify(
+                "rt_priority: SCHED_FIFO is not available on this system; the loop runs at "
+                "normal priority"
+            )
         yield "default"
         return
-    names = {getattr(os, n): n for n in ("SCHED_OTHER", "SCHED_BATCH", "SCHED_IDLE",
-                                         "SCHED_FIFO", "SCHED_RR") if hasattr(os, n)}
+    names = {
+        getattr(os, n): n
+        for n in ("SCHED_OTHER", "SCHED_BATCH", "SCHED_IDLE", "SCHED_FIFO", "SCHED_RR")
+        if hasattr(os, n)
+    }
     policy, param = get(0), os.sched_getparam(0)
     changed = False
     if rt_priority is not None:
@@ -234,9 +266,11 @@ def _scheduler(rt_priority: int | None) -> Iterator[str]:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
             changed = True
         except OSError as exc:
-            notify(f"rt_priority: SCHED_FIFO {rt_priority} refused ({exc.strerror or exc}: it "
-                   "needs root or CAP_SYS_NICE, or an rtprio limit); the loop runs at normal "
-                   "priority")
+            notify(
+                f"rt_priority: SCHED_FIFO {rt_priority} refused ({exc.strerror or exc}: it "
+                "needs root or CAP_SYS_NICE, or an rtprio limit); the loop runs at normal "
+                "priority"
+            )
     now = get(0)
     label = names.get(now, str(now))
     if now in (getattr(os, "SCHED_FIFO", None), getattr(os, "SCHED_RR", None)):
@@ -282,14 +316,23 @@ def _wait_until(deadline: float, spin_s: float) -> None:
         pass
 
 
-def run_realtime(plant, controller: Controller, reference: Reference,
-                 options: LoopOptions = _NO_OPTIONS, period_s: float | None = None, *,
-                 q0: np.ndarray | None = None, pace: bool = True, overrun: str = "skip",
-                 spin_s: float = 2.5e-4, stop: Callable[[], bool] | None = None,
-                 handle_sigint: bool = True, hold_gc: bool = True,
-                 rt_priority: int | None = None,
-                 progress: Callable[[int, int], None] | None = None,
-                 ) -> tuple[SimulationResult, TimingReport]:
+def run_realtime(
+    plant,
+    controller: Controller,
+    reference: ReferenceLike,
+    options: LoopOptions = _NO_OPTIONS,
+    period_s: float | None = None,
+    *,
+    q0: np.ndarray | None = None,
+    pace: bool = True,
+    overrun: str = "skip",
+    spin_s: float = 2.5e-4,
+    stop: Callable[[], bool] | None = None,
+    handle_sigint: bool = True,
+    hold_gc: bool = True,
+    rt_priority: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[SimulationResult, TimingReport]:
     """Run the closed loop over the whole reference at a fixed rate, one sample every
     `period_s` (default `reference.ts`) of wall-clock time, and time it.
 
@@ -309,8 +352,12 @@ def run_realtime(plant, controller: Controller, reference: Reference,
     (`.format()` for a paragraph, `.as_dict()` for JSON).
     """
     period = reference.ts if period_s is None else period_s
-    if isinstance(period, bool) or not isinstance(period, (int, float, np.floating)) or \
-            not math.isfinite(period) or period <= 0:
+    if (
+        isinstance(period, bool)
+        or not isinstance(period, (int, float, np.floating))
+        or not math.isfinite(period)
+        or period <= 0
+    ):
         raise ConfigError("period_s", f"must be a finite number of seconds > 0, got {period_s!r}")
     period = float(period)
     if overrun not in _OVERRUN:
@@ -323,12 +370,18 @@ def run_realtime(plant, controller: Controller, reference: Reference,
     steps0, steps1 = np.empty(T), np.empty(T)
     scheduled, deadlines = np.empty(T), np.empty(T)
     n, stopped, slot, skipped = 0, None, 0, 0
-    if rt_priority is not None and (isinstance(rt_priority, bool) or
-                                    not isinstance(rt_priority, (int, np.integer))
-                                    or not 1 <= rt_priority <= 99):
+    if rt_priority is not None and (
+        isinstance(rt_priority, bool)
+        or not isinstance(rt_priority, (int, np.integer))
+        or not 1 <= rt_priority <= 99
+    ):
         raise ConfigError("rt_priority", f"must be an integer in 1..99, got {rt_priority!r}")
-    with _one_blas_thread() as blas_threads, _sigint_flag(handle_sigint) as interrupted, \
-            _gc_held(hold_gc), _scheduler(rt_priority) as policy:
+    with (
+        _one_blas_thread() as blas_threads,
+        _sigint_flag(handle_sigint) as interrupted,
+        _gc_held(hold_gc),
+        _scheduler(rt_priority) as policy,
+    ):
         loop = ClosedLoop(plant, controller, reference, options, q0)
         threads = blas_threads()
         t0 = clock() + period  # the first slot one period ahead: the set-up is not its work
@@ -369,11 +422,17 @@ def run_realtime(plant, controller: Controller, reference: Reference,
     late = lateness > 0
     apply_s = ends - hands
     if pace and n and np.median(apply_s) > 0.5 * period:
-        notify(f"plant.apply blocks for a median {np.median(apply_s) * 1e6:.0f} µs of the "
-               f"{period * 1e6:.0f} µs period: the plant keeps its own clock, and the runner "
-               "waiting for its deadlines as well makes cycles late; run it with pace=False")
+        notify(
+            f"plant.apply blocks for a median {np.median(apply_s) * 1e6:.0f} µs of the "
+            f"{period * 1e6:.0f} µs period: the plant keeps its own clock, and the runner "
+            "waiting for its deadlines as well makes cycles late; run it with pace=False"
+        )
     report = TimingReport(
-        period_s=period, samples=n, reference_samples=T, paced=pace, overrun=overrun,
+        period_s=period,
+        samples=n,
+        reference_samples=T,
+        paced=pace,
+        overrun=overrun,
         period_us=TimingStats.of_seconds(np.diff(starts)),
         wakeup_us=TimingStats.of_seconds(starts - scheduled[:n]) if pace else None,
         step_us=TimingStats.of_seconds(steps1[:n] - steps0[:n]),
@@ -382,8 +441,13 @@ def run_realtime(plant, controller: Controller, reference: Reference,
         sample_us=TimingStats.of_seconds(ends - starts),
         misses=int(np.count_nonzero(late)),
         worst_lateness_us=float(lateness.max() * 1e6) if late.any() else 0.0,
-        skipped_slots=skipped, wall_s=float(wall), blas_threads=threads, scheduler=policy,
+        skipped_slots=skipped,
+        wall_s=float(wall),
+        blas_threads=threads,
+        scheduler=policy,
         stopped=stopped,
-        starts_s=starts - (t0 if pace or not n else starts[0]), step_s=steps1[:n] - steps0[:n],
-        sample_s=ends - starts)
+        starts_s=starts - (t0 if pace or not n else starts[0]),
+        step_s=steps1[:n] - steps0[:n],
+        sample_s=ends - starts,
+    )
     return result, report

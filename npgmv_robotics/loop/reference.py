@@ -24,12 +24,13 @@ import math
 import tomllib
 from dataclasses import KW_ONLY, dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, Sequence, cast
 
 import numpy as np
 import ruckig
 
 from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.loop.interfaces import ReferenceLike
 
 __all__ = [
     "TrajectorySpec",
@@ -46,7 +47,7 @@ _REQUIRED_TOML_KEYS = ("waypoints", *_LIMIT_FIELDS)
 _MAX_SAMPLES = 50_000_000  # refuse references that would not fit in memory comfortably
 
 
-def _one_line(text: str) -> str:
+def _one_line(text: object) -> str:
     """Collapse a (possibly multi-line) message into one line."""
     return " ".join(str(text).split())
 
@@ -58,7 +59,9 @@ def _float_array(value: Any, field: str) -> np.ndarray:
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError) as exc:  # ragged nested lists
-        raise ConfigError(field, f"expected a rectangular array of numbers ({_one_line(exc)})") from None
+        raise ConfigError(
+            field, f"expected a rectangular array of numbers ({_one_line(exc)})"
+        ) from None
     if raw.dtype == bool or raw.dtype.kind not in "iuf":
         raise ConfigError(field, f"expected numbers, got {value!r}")
     return np.array(raw, dtype=float)  # a private copy
@@ -105,7 +108,9 @@ class TrajectorySpec:
         bad = np.argwhere(~np.isfinite(wp))
         if bad.size:
             r, c = bad[0]
-            raise ConfigError(f"{_PREFIX}.waypoints", f"waypoint {r}, joint {c} is not finite ({wp[r, c]})")
+            raise ConfigError(
+                f"{_PREFIX}.waypoints", f"waypoint {r}, joint {c} is not finite ({wp[r, c]})"
+            )
 
         if self.dwell_s is None:
             dwell = np.zeros(n_wp)
@@ -115,10 +120,14 @@ class TrajectorySpec:
                 dwell = np.full(n_wp, float(dwell))
             if dwell.shape != (n_wp,):
                 raise ConfigError(
-                    f"{_PREFIX}.dwell_s", f"expected a scalar or {n_wp} values (one per waypoint), got shape {dwell.shape}"
+                    f"{_PREFIX}.dwell_s",
+                    f"expected a scalar or {n_wp} values (one per waypoint), got shape {dwell.shape}",
                 )
             if not np.all(np.isfinite(dwell)) or np.any(dwell < 0.0):
-                raise ConfigError(f"{_PREFIX}.dwell_s", f"dwell times must be finite and >= 0 s, got {dwell.tolist()}")
+                raise ConfigError(
+                    f"{_PREFIX}.dwell_s",
+                    f"dwell times must be finite and >= 0 s, got {dwell.tolist()}",
+                )
 
         limits = {}
         for key in _LIMIT_FIELDS:
@@ -127,7 +136,9 @@ class TrajectorySpec:
             if lim.ndim == 0:
                 lim = np.full(n, float(lim))
             if lim.shape != (n,):
-                raise ConfigError(field, f"expected a scalar or {n} values (one per joint), got shape {lim.shape}")
+                raise ConfigError(
+                    field, f"expected a scalar or {n} values (one per joint), got shape {lim.shape}"
+                )
             if not np.all(np.isfinite(lim)) or np.any(lim <= 0.0):
                 raise ConfigError(field, f"limits must be finite and > 0, got {lim.tolist()}")
             limits[key] = lim
@@ -161,7 +172,9 @@ class TrajectorySpec:
             raise ConfigError(_PREFIX, f"expected a table, got {type(d).__name__}")
         for key in d:
             if key not in _TOML_KEYS:
-                raise ConfigError(f"{_PREFIX}.{key}", f"unknown key (allowed: {', '.join(_TOML_KEYS)})")
+                raise ConfigError(
+                    f"{_PREFIX}.{key}", f"unknown key (allowed: {', '.join(_TOML_KEYS)})"
+                )
         for key in _REQUIRED_TOML_KEYS:
             if key not in d:
                 raise ConfigError(f"{_PREFIX}.{key}", "missing (required)")
@@ -220,7 +233,9 @@ class Reference:
         for key in ("q", "v", "a"):
             arr = np.array(getattr(self, key), dtype=float)
             if arr.ndim != 2 or arr.shape[0] < 1:
-                raise ConfigError(f"reference.{key}", f"expected shape (T, n) with T >= 1, got {arr.shape}")
+                raise ConfigError(
+                    f"reference.{key}", f"expected shape (T, n) with T >= 1, got {arr.shape}"
+                )
             arrays[key] = arr
         if not (arrays["q"].shape == arrays["v"].shape == arrays["a"].shape):
             raise ConfigError(
@@ -283,7 +298,9 @@ class Reference:
         return self.q[j], self.v[j], self.a[j]
 
 
-def _ruckig_segment(q0: np.ndarray, q1: np.ndarray, spec: TrajectorySpec, k: int) -> ruckig.Trajectory:
+def _ruckig_segment(
+    q0: np.ndarray, q1: np.ndarray, spec: TrajectorySpec, k: int
+) -> ruckig.Trajectory:
     """One rest-to-rest, time-synchronised ruckig trajectory from q0 to q1."""
     n = spec.n_joints
     inp = ruckig.InputParameter(n)
@@ -293,23 +310,29 @@ def _ruckig_segment(q0: np.ndarray, q1: np.ndarray, spec: TrajectorySpec, k: int
     inp.target_position = q1.tolist()
     inp.target_velocity = [0.0] * n
     inp.target_acceleration = [0.0] * n
-    inp.max_velocity = spec.max_velocity.tolist()
-    inp.max_acceleration = spec.max_acceleration.tolist()
-    inp.max_jerk = spec.max_jerk.tolist()
+    # after TrajectorySpec.__post_init__ the limits are (n,) arrays
+    inp.max_velocity = cast(np.ndarray, spec.max_velocity).tolist()
+    inp.max_acceleration = cast(np.ndarray, spec.max_acceleration).tolist()
+    inp.max_jerk = cast(np.ndarray, spec.max_jerk).tolist()
     traj = ruckig.Trajectory(n)
     try:
         result = ruckig.Ruckig(n).calculate(inp, traj)
     except ruckig.RuckigError as exc:
-        raise ConfigError(_PREFIX, f"ruckig refused segment {k} -> {k + 1}: {_one_line(exc)}") from None
+        raise ConfigError(
+            _PREFIX, f"ruckig refused segment {k} -> {k + 1}: {_one_line(exc)}"
+        ) from None
     if result != ruckig.Result.Working:
         raise ConfigError(_PREFIX, f"ruckig failed on segment {k} -> {k + 1}: {result.name}")
     if not math.isfinite(traj.duration):
-        raise ConfigError(_PREFIX, f"ruckig returned a non-finite duration on segment {k} -> {k + 1}")
+        raise ConfigError(
+            _PREFIX, f"ruckig returned a non-finite duration on segment {k} -> {k + 1}"
+        )
     return traj
 
 
-def generate_reference(spec: TrajectorySpec, ts: float, settle_s: float = 0.0,
-                       max_samples: int = _MAX_SAMPLES) -> Reference:
+def generate_reference(
+    spec: TrajectorySpec, ts: float, settle_s: float = 0.0, max_samples: int = _MAX_SAMPLES
+) -> Reference:
     """Sample the spec's trajectory at t = i * ts (s), holding the final waypoint for ``settle_s`` extra seconds.
 
     See the module docstring for the timeline. Ruckig errors become ConfigError("trajectory", one line);
@@ -320,7 +343,7 @@ def generate_reference(spec: TrajectorySpec, ts: float, settle_s: float = 0.0,
     if not (isinstance(settle_s, (int, float)) and math.isfinite(settle_s) and settle_s >= 0):
         raise ConfigError("settle_s", f"settle time must be finite and >= 0 s, got {settle_s!r}")
     ts = float(ts)
-    wp, dwell = spec.waypoints, spec.dwell_s
+    wp, dwell = spec.waypoints, cast(np.ndarray, spec.dwell_s)  # (W,) after __post_init__
     n_wp, n = wp.shape
 
     # Pieces of the timeline, in order: (start time, duration, hold position or ruckig trajectory).
@@ -341,10 +364,13 @@ def generate_reference(spec: TrajectorySpec, ts: float, settle_s: float = 0.0,
 
     steps = total / ts
     if steps > min(max_samples, _MAX_SAMPLES):
-        raise ConfigError(_PREFIX, f"the reference would have {steps:.3g} samples (duration "
-                          f"{total:.6g} s at Ts = {ts:g} s); the limit is "
-                          f"{min(max_samples, _MAX_SAMPLES):.3g} samples (memory and time of a "
-                          "run): shorten it or raise controller.ts")
+        raise ConfigError(
+            _PREFIX,
+            f"the reference would have {steps:.3g} samples (duration "
+            f"{total:.6g} s at Ts = {ts:g} s); the limit is "
+            f"{min(max_samples, _MAX_SAMPLES):.3g} samples (memory and time of a "
+            "run): shorten it or raise controller.ts",
+        )
     # First grid time at or after the end (tolerating round-off), so the last sample holds the final waypoint.
     n_samples = int(math.ceil(steps - 1e-9)) + 1
     times = np.arange(n_samples) * ts
@@ -369,9 +395,9 @@ def generate_reference(spec: TrajectorySpec, ts: float, settle_s: float = 0.0,
 
 
 def check_position_limits(
-    ref: Reference,
-    lower: Sequence[float] | np.ndarray,
-    upper: Sequence[float] | np.ndarray,
+    ref: ReferenceLike,
+    lower: float | Sequence[float] | np.ndarray,
+    upper: float | Sequence[float] | np.ndarray,
     joint_names: Sequence[str],
     *,
     tol: float = 1e-9,
@@ -383,8 +409,16 @@ def check_position_limits(
     joint and time.
     """
     n = ref.n_joints
-    lo = np.asarray(lower, dtype=float).reshape(-1) if np.ndim(lower) else np.full(n, float(lower))
-    hi = np.asarray(upper, dtype=float).reshape(-1) if np.ndim(upper) else np.full(n, float(upper))
+    lo = (
+        np.asarray(lower, dtype=float).reshape(-1)
+        if np.ndim(lower)
+        else np.full(n, float(cast(float, lower)))
+    )
+    hi = (
+        np.asarray(upper, dtype=float).reshape(-1)
+        if np.ndim(upper)
+        else np.full(n, float(cast(float, upper)))
+    )
     names = list(joint_names)
     if lo.shape != (n,) or hi.shape != (n,) or len(names) != n:
         raise ConfigError(
@@ -392,7 +426,10 @@ def check_position_limits(
             f"expected {n} lower limits, upper limits and joint names, got {lo.size}, {hi.size}, {len(names)}",
         )
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-        raise ConfigError("position_limits", f"limits must be numbers with lower <= upper, got {lo.tolist()}, {hi.tolist()}")
+        raise ConfigError(
+            "position_limits",
+            f"limits must be numbers with lower <= upper, got {lo.tolist()}, {hi.tolist()}",
+        )
     outside = (ref.q < lo - tol) | (ref.q > hi + tol)
     if not outside.any():
         return

@@ -17,8 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from npgmv_robotics.errors import ConfigError, RunStopped
-from npgmv_robotics.loop.interfaces import Controller, Preview
-from npgmv_robotics.loop.reference import Reference
+from npgmv_robotics.loop.interfaces import Controller, Preview, ReferenceLike
 
 
 class SimulationError(RunStopped):
@@ -67,8 +66,14 @@ class ClosedLoop:
     `simulate` is this loop run back to back; `npgmv_robotics.loop.realtime.run_realtime` runs
     it at a fixed rate."""
 
-    def __init__(self, plant, controller: Controller, reference: Reference,
-                 options: LoopOptions, q0: np.ndarray | None) -> None:
+    def __init__(
+        self,
+        plant,
+        controller: Controller,
+        reference: ReferenceLike,
+        options: LoopOptions,
+        q0: np.ndarray | None,
+    ) -> None:
         ts, T = reference.ts, reference.n_samples
         nv = reference.q.shape[1]
         delay = options.actuation_delay
@@ -92,12 +97,16 @@ class ClosedLoop:
         ts, nv, noise = self.ts, self.nv, self.noise
         theta = plant.measure()
         if i == 0 and np.shape(theta) != (nv,):
-            raise ConfigError("plant", f"measure() returned shape {np.shape(theta)}, the "
-                              f"reference has {nv} joint coordinates")
+            raise ConfigError(
+                "plant",
+                f"measure() returned shape {np.shape(theta)}, the "
+                f"reference has {nv} joint coordinates",
+            )
         meas = theta + self.rng.normal(0.0, noise, nv) if noise else theta
         if not np.all(np.isfinite(meas)):
-            raise SimulationError(f"non-finite measurement at t = {i * ts:.4f} s; the run was "
-                                  "stopped")
+            raise SimulationError(
+                f"non-finite measurement at t = {i * ts:.4f} s; the run was stopped"
+            )
         _, v_d, a_d = reference.sample(i)
         preview = Preview(i, i * ts, reference.window(i, self.L), v_d, a_d)
         t0 = time.perf_counter()
@@ -106,8 +115,9 @@ class ClosedLoop:
         self.times[i] = t1 - t0
         self.step_start, self.step_end = t0, t1
         if not np.all(np.isfinite(tau_cmd)):
-            raise SimulationError(f"{controller.name}: non-finite torque at t = {i * ts:.4f} s; "
-                                  "the run was stopped")
+            raise SimulationError(
+                f"{controller.name}: non-finite torque at t = {i * ts:.4f} s; the run was stopped"
+            )
         tau = np.clip(tau_cmd, -self.limit, self.limit)
         if self.pending:
             self.pending.append(tau)
@@ -119,16 +129,40 @@ class ClosedLoop:
     def result(self, n: int, wall_s: float) -> SimulationResult:
         r = self.reference
         if n == r.n_samples:  # the arrays themselves, as simulate returns them
-            return SimulationResult(self.controller.name, self.ts, r.times, self.q, self.v, r.q,
-                                    self.tau, self.cmd, self.times, wall_s)
-        return SimulationResult(self.controller.name, self.ts, r.times[:n], self.q[:n],
-                                self.v[:n], r.q[:n], self.tau[:n], self.cmd[:n],
-                                self.times[:n], wall_s)
+            return SimulationResult(
+                self.controller.name,
+                self.ts,
+                r.times,
+                self.q,
+                self.v,
+                r.q,
+                self.tau,
+                self.cmd,
+                self.times,
+                wall_s,
+            )
+        return SimulationResult(
+            self.controller.name,
+            self.ts,
+            r.times[:n],
+            self.q[:n],
+            self.v[:n],
+            r.q[:n],
+            self.tau[:n],
+            self.cmd[:n],
+            self.times[:n],
+            wall_s,
+        )
 
 
-def simulate(plant, controller: Controller, reference: Reference,
-             options: LoopOptions = LoopOptions(), q0: np.ndarray | None = None,
-             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
+def simulate(
+    plant,
+    controller: Controller,
+    reference: ReferenceLike,
+    options: LoopOptions = LoopOptions(),
+    q0: np.ndarray | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimulationResult:
     """Run the closed loop over the whole reference (one control step per reference sample)
     against `plant` (anything with the `Plant` methods).
 

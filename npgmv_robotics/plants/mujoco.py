@@ -71,6 +71,7 @@ from __future__ import annotations
 import contextlib
 import math
 import xml.etree.ElementTree as ET
+from typing import cast
 
 import numpy as np
 import pinocchio as pin
@@ -82,11 +83,10 @@ __all__ = ["MuJoCoPlant", "INTEGRATORS"]
 
 INTEGRATORS = ("rk4", "euler", "implicitfast")
 _RK4_REAL_LIMIT = 2.785  # RK4's stability interval on the negative real axis: h·λ ≤ 2.785
-_RK4_SAFETY = 2.5        # h·λ_max ≤ 2.785 / 2.5 ≈ 1.1
-_CHECK_STATES = 3        # random states in the start-up check, besides the reference pose
+_RK4_SAFETY = 2.5  # h·λ_max ≤ 2.785 / 2.5 ≈ 1.1
+_CHECK_STATES = 3  # random states in the start-up check, besides the reference pose
 _PAYLOAD = "npgmv_payload"
-_JOINT_CHILDREN_TO_DROP = ("axis", "limit", "dynamics", "mimic", "safety_controller",
-                           "calibration")
+_JOINT_CHILDREN_TO_DROP = ("axis", "limit", "dynamics", "mimic", "safety_controller", "calibration")
 
 
 def _one_line(text: object) -> str:
@@ -121,8 +121,10 @@ def _lock(joint: ET.Element, name: str, values: np.ndarray) -> None:
     origin = joint.find("origin")
     if origin is None:
         origin = ET.SubElement(joint, "origin")
-    placement = pin.SE3(pin.rpy.rpyToMatrix(*_vector(origin.get("rpy"), (0.0, 0.0, 0.0))),
-                        _vector(origin.get("xyz"), (0.0, 0.0, 0.0)))
+    placement = pin.SE3(
+        pin.rpy.rpyToMatrix(*_vector(origin.get("rpy"), (0.0, 0.0, 0.0))),
+        _vector(origin.get("xyz"), (0.0, 0.0, 0.0)),
+    )
     axis_element = joint.find("axis")
     axis = _vector(None if axis_element is None else axis_element.get("xyz"), (1.0, 0.0, 0.0))
     norm = np.linalg.norm(axis)
@@ -142,8 +144,11 @@ def _lock(joint: ET.Element, name: str, values: np.ndarray) -> None:
     elif kind == "fixed":
         return
     else:
-        raise ConfigError("robot.locked_joints", f"cannot lock joint {name!r} of type {kind!r} "
-                          "in the MuJoCo plant (revolute, continuous, prismatic, floating only)")
+        raise ConfigError(
+            "robot.locked_joints",
+            f"cannot lock joint {name!r} of type {kind!r} "
+            "in the MuJoCo plant (revolute, continuous, prismatic, floating only)",
+        )
     placement = placement * motion
     origin.set("xyz", _numbers(placement.translation))
     origin.set("rpy", _numbers(pin.rpy.matrixToRpy(placement.rotation)))
@@ -174,22 +179,34 @@ def _add_payload(root: ET.Element, link: str, mass: float, offset) -> None:
     ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
     ET.SubElement(inertial, "mass", value=f"{mass:.17g}")
     i = 1e-6 * mass
-    ET.SubElement(inertial, "inertia", ixx=f"{i:.17g}", iyy=f"{i:.17g}", izz=f"{i:.17g}",
-                  ixy="0", ixz="0", iyz="0")
+    ET.SubElement(
+        inertial,
+        "inertia",
+        ixx=f"{i:.17g}",
+        iyy=f"{i:.17g}",
+        izz=f"{i:.17g}",
+        ixy="0",
+        ixz="0",
+        iyz="0",
+    )
     joint = ET.SubElement(root, "joint", name=f"{name}_joint", type="fixed")
     ET.SubElement(joint, "parent", link=link)
     ET.SubElement(joint, "child", link=name)
     ET.SubElement(joint, "origin", xyz=_numbers(offset), rpy="0 0 0")
 
 
-def mujoco_urdf(robot, balance_inertia: bool = False, joint_limits: bool = False
-                ) -> tuple[str, dict[str, np.ndarray]]:
+def mujoco_urdf(
+    robot, balance_inertia: bool = False, joint_limits: bool = False
+) -> tuple[str, dict[str, np.ndarray]]:
     """The robot's URDF rewritten for MuJoCo (module docstring), as a string, and each link's
     inertia tensor as written (for naming the links MuJoCo had to balance)."""
     path = robot.urdf_path
     if not path:
-        raise ConfigError("plant.engine", f"the MuJoCo plant builds {robot.name} from its URDF, "
-                          "and this robot has none (robot.urdf_path is empty)")
+        raise ConfigError(
+            "plant.engine",
+            f"the MuJoCo plant builds {robot.name} from its URDF, "
+            "and this robot has none (robot.urdf_path is empty)",
+        )
     try:
         root = ET.parse(path).getroot()
     except (ET.ParseError, OSError) as exc:
@@ -207,15 +224,18 @@ def mujoco_urdf(robot, balance_inertia: bool = False, joint_limits: bool = False
         if name not in joints:
             raise ConfigError("robot.locked_joints", f"no joint named {name!r} in {path!r}")
         if name not in robot.locked_configuration:
-            raise ConfigError("robot.locked_joints", f"joint {name!r} is locked but its value "
-                              "is unknown (robot.locked_configuration)")
+            raise ConfigError(
+                "robot.locked_joints",
+                f"joint {name!r} is locked but its value is unknown (robot.locked_configuration)",
+            )
         _lock(joints[name], name, robot.locked_configuration[name])
     # position limits: left out unless asked for, and never when empty (MuJoCo warns on them)
     for joint in joints.values():
         for limit in joint.findall("limit"):
             lower, upper = limit.get("lower"), limit.get("upper")
-            if not joint_limits or (lower is not None and upper is not None
-                                    and float(lower) >= float(upper)):
+            if not joint_limits or (
+                lower is not None and upper is not None and float(lower) >= float(upper)
+            ):
                 limit.attrib.pop("lower", None)
                 limit.attrib.pop("upper", None)
     # a mimic joint Pinocchio drives independently (or whose leader is locked) is independent
@@ -233,23 +253,36 @@ def mujoco_urdf(robot, balance_inertia: bool = False, joint_limits: bool = False
     payload = float(error.get("payload_kg", 0.0))
     if payload:
         last = robot.model.names[robot.model.njoints - 1]
-        child = joints[last].find("child") if last in joints else None
-        if child is None or not child.get("link"):
-            raise ConfigError("plant.payload", f"the payload goes on the child link of joint "
-                              f"{last!r}, which the URDF does not give")
-        _add_payload(root, child.get("link"), payload, error.get("payload_offset_m", [0, 0, 0]))
+        child_tag = joints[last].find("child") if last in joints else None
+        child_link = child_tag.get("link") if child_tag is not None else None
+        if not child_link:
+            raise ConfigError(
+                "plant.payload",
+                f"the payload goes on the child link of joint "
+                f"{last!r}, which the URDF does not give",
+            )
+        _add_payload(root, child_link, payload, error.get("payload_offset_m", [0, 0, 0]))
 
-    inertias = {}
+    inertias: dict[str, np.ndarray] = {}
     for link in root.findall("link"):
         inertia = link.find("inertial/inertia")
         if inertia is not None:
             g = {k: float(inertia.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
-            inertias[link.get("name")] = np.array([[g["ixx"], g["ixy"], g["ixz"]],
-                                                   [g["ixy"], g["iyy"], g["iyz"]],
-                                                   [g["ixz"], g["iyz"], g["izz"]]])
+            inertias[cast(str, link.get("name"))] = np.array(  # a URDF link has a name
+                [
+                    [g["ixx"], g["ixy"], g["ixz"]],
+                    [g["ixy"], g["iyy"], g["iyz"]],
+                    [g["ixz"], g["iyz"], g["izz"]],
+                ]
+            )
     block = ET.SubElement(root, "mujoco")
-    ET.SubElement(block, "compiler", fusestatic="false", discardvisual="true",
-                  balanceinertia="true" if balance_inertia else "false")
+    ET.SubElement(
+        block,
+        "compiler",
+        fusestatic="false",
+        discardvisual="true",
+        balanceinertia="true" if balance_inertia else "false",
+    )
     return ET.tostring(root, encoding="unicode"), inertias
 
 
@@ -272,21 +305,34 @@ class MuJoCoPlant:
 
     name = "mujoco"
 
-    def __init__(self, robot, substeps: int = 2, integrator: str = "rk4",
-                 urdf_friction: bool = True, viscous_friction: np.ndarray | float = 0.0,
-                 coulomb_friction: np.ndarray | float = 0.0, joint_limits: bool = False) -> None:
+    def __init__(
+        self,
+        robot,
+        substeps: int = 2,
+        integrator: str = "rk4",
+        urdf_friction: bool = True,
+        viscous_friction: np.ndarray | float = 0.0,
+        coulomb_friction: np.ndarray | float = 0.0,
+        joint_limits: bool = False,
+    ) -> None:
         try:
             import mujoco
         except ImportError:
-            raise ConfigError("plant.engine", "mujoco is not installed (pip install mujoco)"
-                              ) from None
+            raise ConfigError(
+                "plant.engine", "mujoco is not installed (pip install mujoco)"
+            ) from None
         self._mujoco = mujoco
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
-                or substeps < 1:
+        if (
+            isinstance(substeps, bool)
+            or not isinstance(substeps, (int, np.integer))
+            or substeps < 1
+        ):
             raise ConfigError("plant.substeps", f"must be an integer >= 1, got {substeps!r}")
         if integrator not in INTEGRATORS:
-            raise ConfigError("plant.mujoco_integrator", f"must be one of "
-                              f"{', '.join(INTEGRATORS)}, got {integrator!r}")
+            raise ConfigError(
+                "plant.mujoco_integrator",
+                f"must be one of {', '.join(INTEGRATORS)}, got {integrator!r}",
+            )
         nv = robot.nv
         self.robot, self.nv, self.substeps, self.integrator = robot, nv, int(substeps), integrator
         viscous = _per_joint("plant.viscous_friction", viscous_friction, nv)
@@ -300,13 +346,17 @@ class MuJoCoPlant:
         with _mujoco_warnings(mujoco, heard):
             m = self._compile(robot, joint_limits)
         if heard:
-            notify(f"mujoco plant: MuJoCo warned while compiling {robot.name}: "
-                   + "; ".join(_one_line(h) for h in dict.fromkeys(heard)))
+            notify(
+                f"mujoco plant: MuJoCo warned while compiling {robot.name}: "
+                + "; ".join(_one_line(h) for h in dict.fromkeys(heard))
+            )
         self._map_joints(m, robot)
         dof = self.dof_address
-        m.opt.integrator = {"rk4": mujoco.mjtIntegrator.mjINT_RK4,
-                            "euler": mujoco.mjtIntegrator.mjINT_EULER,
-                            "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST}[integrator]
+        m.opt.integrator = {
+            "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+            "euler": mujoco.mjtIntegrator.mjINT_EULER,
+            "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+        }[integrator]
         m.opt.gravity[:] = np.asarray(robot.model.gravity.linear, dtype=float)
         m.dof_damping[:] = 0.0
         m.dof_frictionloss[:] = 0.0
@@ -328,19 +378,24 @@ class MuJoCoPlant:
         if integrator == "rk4" and stiffest is not None:
             lam, joint, b, inertia = stiffest
             self.h_max = _RK4_REAL_LIMIT / _RK4_SAFETY / lam
-            self._stiffest = (f"joint {joint} has b = {b:.3g} N·m·s/rad on an effective inertia "
-                              f"of {inertia:.3g} kg·m² (b/I = {b / inertia:.3g} 1/s)")
+            self._stiffest = (
+                f"joint {joint} has b = {b:.3g} N·m·s/rad on an effective inertia "
+                f"of {inertia:.3g} kg·m² (b/I = {b / inertia:.3g} 1/s)"
+            )
         check = self.model_check
         verdict = "match" if max(check["mass_matrix"], check["bias"]) <= 1e-6 else "differ"
-        notify(f"mujoco plant: MuJoCo's and Pinocchio's dynamics of {robot.name} {verdict} at "
-               f"{check['states']} states: mass matrix to {check['mass_matrix']:.1e}, bias forces "
-               f"(C q̇ + g) to {check['bias']:.1e} (largest relative difference)")
+        notify(
+            f"mujoco plant: MuJoCo's and Pinocchio's dynamics of {robot.name} {verdict} at "
+            f"{check['states']} states: mass matrix to {check['mass_matrix']:.1e}, bias forces "
+            f"(C q̇ + g) to {check['bias']:.1e} (largest relative difference)"
+        )
 
         # fast paths: views of MuJoCo's arrays, and slices when the addresses are 0..nv-1
         d = self.mj_data
         ident = np.arange(nv)
-        self._q_index = slice(0, nv) if np.array_equal(self.qpos_address, ident) \
-            else self.qpos_address
+        self._q_index = (
+            slice(0, nv) if np.array_equal(self.qpos_address, ident) else self.qpos_address
+        )
         self._v_index = slice(0, nv) if np.array_equal(dof, ident) else dof
         self._qpos, self._qvel, self._qfrc = d.qpos, d.qvel, d.qfrc_applied
         self._warnings = d.warning.number
@@ -364,14 +419,18 @@ class MuJoCoPlant:
         except ValueError as exc:
             message = _one_line(exc)
             if "balanceinertia" not in message and "A + B" not in message:
-                raise ConfigError("plant.engine", f"MuJoCo cannot compile {robot.name} "
-                                  f"({robot.urdf_path}): {message}") from None
+                raise ConfigError(
+                    "plant.engine",
+                    f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {message}",
+                ) from None
         xml, inertias = mujoco_urdf(robot, balance_inertia=True, joint_limits=joint_limits)
         try:
             m = mujoco.MjModel.from_xml_string(xml)
         except ValueError as exc:
-            raise ConfigError("plant.engine", f"MuJoCo cannot compile {robot.name} "
-                              f"({robot.urdf_path}): {_one_line(exc)}") from None
+            raise ConfigError(
+                "plant.engine",
+                f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {_one_line(exc)}",
+            ) from None
         changed = []
         for body in range(1, m.nbody):
             name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, body)
@@ -380,10 +439,12 @@ class MuJoCoPlant:
                 scale = max(float(np.abs(principal).max()), 1e-300)
                 if np.abs(np.sort(m.body_inertia[body]) - principal).max() > 1e-9 * scale:
                     changed.append(name)
-        notify(f"mujoco plant: MuJoCo refused the inertia of {robot.name}'s link(s) "
-               f"{', '.join(changed) or '(unknown)'} (principal moments violate A + B >= C) and "
-               "changed it (balanceinertia): the plant differs there from the controller's "
-               "model, a model error")
+        notify(
+            f"mujoco plant: MuJoCo refused the inertia of {robot.name}'s link(s) "
+            f"{', '.join(changed) or '(unknown)'} (principal moments violate A + B >= C) and "
+            "changed it (balanceinertia): the plant differs there from the controller's "
+            "model, a model error"
+        )
         self.balanced_links = changed
         return m
 
@@ -396,25 +457,38 @@ class MuJoCoPlant:
         for name, kind in zip(names, kinds):
             j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
             if kind not in ("revolute", "continuous", "prismatic") or names.count(name) != 1:
-                raise ConfigError("plant.engine", f"joint {name!r} is a {kind} joint: the MuJoCo "
-                                  "plant drives revolute, continuous and prismatic joints only")
+                raise ConfigError(
+                    "plant.engine",
+                    f"joint {name!r} is a {kind} joint: the MuJoCo "
+                    "plant drives revolute, continuous and prismatic joints only",
+                )
             if j < 0:
-                raise ConfigError("plant.engine", f"MuJoCo's model of {robot.name} has no joint "
-                                  f"{name!r}")
+                raise ConfigError(
+                    "plant.engine", f"MuJoCo's model of {robot.name} has no joint {name!r}"
+                )
             expected = slide if kind == "prismatic" else hinge
             if m.jnt_type[j] != expected:
-                raise ConfigError("plant.engine", f"joint {name!r} is {kind} in Pinocchio but a "
-                                  f"{mujoco.mjtJoint(m.jnt_type[j]).name} joint in MuJoCo")
+                raise ConfigError(
+                    "plant.engine",
+                    f"joint {name!r} is {kind} in Pinocchio but a "
+                    f"{mujoco.mjtJoint(m.jnt_type[j]).name} joint in MuJoCo",
+                )
             qadr.append(int(m.jnt_qposadr[j]))
             dof.append(int(m.jnt_dofadr[j]))
             mj_joints.append(j)
-        extra = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)
-                 if j not in mj_joints]
+        extra = [
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+            for j in range(m.njnt)
+            if j not in mj_joints
+        ]
         if extra or m.nv != len(dof):
-            raise ConfigError("plant.engine", f"MuJoCo's model of {robot.name} has joints the "
-                              f"controller's model does not drive: {', '.join(map(str, extra))} "
-                              "(a mimic joint Pinocchio couples rigidly?); lock them "
-                              "(robot.locked_joints)")
+            raise ConfigError(
+                "plant.engine",
+                f"MuJoCo's model of {robot.name} has joints the "
+                f"controller's model does not drive: {', '.join(map(str, extra))} "
+                "(a mimic joint Pinocchio couples rigidly?); lock them "
+                "(robot.locked_joints)",
+            )
         self.qpos_address = np.array(qadr, dtype=int)
         self.dof_address = np.array(dof, dtype=int)
 
@@ -455,8 +529,12 @@ class MuJoCoPlant:
                 if stiffest is None or lam > stiffest[0]:
                     inverse_diag = np.diag(np.linalg.inv(H_mj))
                     i = int(np.argmax(self.damping * inverse_diag))
-                    stiffest = (lam, robot.joint_names_v[i], float(self.damping[i]),
-                                float(1.0 / inverse_diag[i]))
+                    stiffest = (
+                        lam,
+                        robot.joint_names_v[i],
+                        float(self.damping[i]),
+                        float(1.0 / inverse_diag[i]),
+                    )
         mujoco.mj_resetData(m, d)
         return {"states": len(states), "mass_matrix": dh, "bias": db}, stiffest
 
@@ -510,8 +588,9 @@ class MuJoCoPlant:
         try:
             duration = float(duration)
         except (TypeError, ValueError):
-            raise ConfigError("plant", f"duration must be a number of seconds > 0, got "
-                              f"{duration!r}") from None
+            raise ConfigError(
+                "plant", f"duration must be a number of seconds > 0, got {duration!r}"
+            ) from None
         if not (duration > 0 and math.isfinite(duration)):
             raise ConfigError("plant", f"duration must be > 0 s and finite, got {duration!r}")
         n = self.substeps
@@ -519,10 +598,12 @@ class MuJoCoPlant:
             n = math.ceil(duration / self.h_max)
             if not self._told_substeps:
                 self._told_substeps = True
-                notify(f"mujoco plant: integrator rk4 is explicit in joint damping and "
-                       f"{self._stiffest}: {n} substeps per {duration * 1e3:.4g} ms sample "
-                       f"instead of {self.substeps} (steps <= {self.h_max:.3g} s); "
-                       'plant.mujoco_integrator = "implicitfast" takes damping implicitly')
+                notify(
+                    f"mujoco plant: integrator rk4 is explicit in joint damping and "
+                    f"{self._stiffest}: {n} substeps per {duration * 1e3:.4g} ms sample "
+                    f"instead of {self.substeps} (steps <= {self.h_max:.3g} s); "
+                    'plant.mujoco_integrator = "implicitfast" takes damping implicitly'
+                )
         self._duration, self._n = duration, n
         self.mj_model.opt.timestep = duration / n
 
@@ -531,16 +612,25 @@ class MuJoCoPlant:
         W = mujoco.mjtWarning
         what = "non-finite joint positions or velocities"
         # the likeliest cause first: a bad acceleration makes bad velocities, then positions
-        for w in (W.mjWARN_BADQACC, W.mjWARN_BADQVEL, W.mjWARN_BADQPOS, W.mjWARN_INERTIA,
-                  W.mjWARN_CNSTRFULL, W.mjWARN_CONTACTFULL, W.mjWARN_BADCTRL):
+        for w in (
+            W.mjWARN_BADQACC,
+            W.mjWARN_BADQVEL,
+            W.mjWARN_BADQPOS,
+            W.mjWARN_INERTIA,
+            W.mjWARN_CNSTRFULL,
+            W.mjWARN_CONTACTFULL,
+            W.mjWARN_BADCTRL,
+        ):
             w = int(w)
             if self._warnings[w] > 1:
                 info = int(d.warning[w].lastinfo)
                 what = _one_line(mujoco.mju_warningText(w, info))
                 what = what.replace(" The simulation is unstable.", "").rstrip(".")
-                name = self._dof_name(info) if w in (int(W.mjWARN_BADQACC),
-                                                     int(W.mjWARN_BADQVEL),
-                                                     int(W.mjWARN_INERTIA)) else None
+                name = (
+                    self._dof_name(info)
+                    if w in (int(W.mjWARN_BADQACC), int(W.mjWARN_BADQVEL), int(W.mjWARN_INERTIA))
+                    else None
+                )
                 if name and f"DOF {info}" in what:
                     what = what.replace(f"DOF {info}", f"DOF {info} (joint {name})")
                 break
@@ -548,7 +638,8 @@ class MuJoCoPlant:
             f"mujoco plant: unstable at t = {self.t + duration:.4f} s: {what} (integrator "
             f"{self.integrator}, {self._n} substeps of {duration / self._n:.3g} s, |tau| up to "
             f"{np.abs(tau).max():.3g}); try more plant.substeps or "
-            'plant.mujoco_integrator = "implicitfast"')
+            'plant.mujoco_integrator = "implicitfast"'
+        )
 
     def _dof_name(self, dof: int) -> str | None:
         hits = np.flatnonzero(self.dof_address == dof)

@@ -63,11 +63,19 @@ class RK4Plant:
 
     name = "rk4"
 
-    def __init__(self, robot, substeps: int = 2, urdf_friction: bool = True,
-                 viscous_friction: np.ndarray | float = 0.0,
-                 coulomb_friction: np.ndarray | float = 0.0) -> None:
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
-                or substeps < 1:
+    def __init__(
+        self,
+        robot,
+        substeps: int = 2,
+        urdf_friction: bool = True,
+        viscous_friction: np.ndarray | float = 0.0,
+        coulomb_friction: np.ndarray | float = 0.0,
+    ) -> None:
+        if (
+            isinstance(substeps, bool)
+            or not isinstance(substeps, (int, np.integer))
+            or substeps < 1
+        ):
             raise ConfigError("plant.substeps", f"must be an integer >= 1, got {substeps!r}")
         self.robot, self.substeps, self.nv = robot, int(substeps), robot.nv
         nv = robot.nv
@@ -83,8 +91,9 @@ class RK4Plant:
         self._lambda_max = 0.0  # of H^-1 B_v at the reference pose, 1/s
         if self._has_viscous:
             H = robot.mass_matrix(robot.reference_pose())
-            self._lambda_max = float(np.max(np.linalg.eigvals(
-                np.linalg.solve(H, np.diag(self.viscous))).real))
+            self._lambda_max = float(
+                np.max(np.linalg.eigvals(np.linalg.solve(H, np.diag(self.viscous))).real)
+            )
         self._euclidean = robot.is_euclidean
         self.t = 0.0
         self.reset(np.array(robot.coordinates(robot.reference_pose()), float), np.zeros(nv))
@@ -109,15 +118,17 @@ class RK4Plant:
             raise ConfigError("plant", f"duration must be > 0 s, got {duration!r}")
         h = duration / self.substeps
         q, v = self._q, self._v
-        implicit = self._has_coulomb or (self._has_viscous
-                                         and h * self._lambda_max >= MILD_DAMPING)
+        implicit = self._has_coulomb or (self._has_viscous and h * self._lambda_max >= MILD_DAMPING)
         for _ in range(self.substeps):
             q, v = self._substep(q, v, tau, h, implicit)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-            raise PlantStopped(f"rk4 plant: non-finite state at t = {self.t + duration:.4f} s "
-                               f"(|tau| up to {np.abs(tau).max():.3g} N·m); the run was stopped")
-        self._theta = q.copy() if self._euclidean else self._theta + self.robot.difference(
-            self._q, q)
+            raise PlantStopped(
+                f"rk4 plant: non-finite state at t = {self.t + duration:.4f} s "
+                f"(|tau| up to {np.abs(tau).max():.3g} N·m); the run was stopped"
+            )
+        self._theta = (
+            q.copy() if self._euclidean else self._theta + self.robot.difference(self._q, q)
+        )
         self._q, self._v = q, v
         self.t += duration
 
@@ -134,8 +145,7 @@ class RK4Plant:
     def _integrate(self, q: np.ndarray, dv: np.ndarray) -> np.ndarray:
         return q + dv if self._euclidean else pin.integrate(self._model, q, dv)
 
-    def _substep(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float,
-                 implicit: bool):
+    def _substep(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float, implicit: bool):
         model, data, integ = self._model, self._data, self._integrate
         if implicit:
             tau = tau - self._friction_torque(q, v, tau, h)
@@ -155,11 +165,14 @@ class RK4Plant:
         v4 = v + h * a3
         a4 = aba(model, data, integ(q, h * v3), v4, tau)
         sixth = h / 6.0
-        return (integ(q, sixth * (v + 2.0 * (v2 + v3) + v4)),
-                v + sixth * (a1 + 2.0 * (a2 + a3) + a4))
+        return (
+            integ(q, sixth * (v + 2.0 * (v2 + v3) + v4)),
+            v + sixth * (a1 + 2.0 * (a2 + a3) + a4),
+        )
 
-    def _friction_torque(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
-                         h: float) -> np.ndarray:
+    def _friction_torque(
+        self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float
+    ) -> np.ndarray:
         """f = B_v v⁺ + F_c tanh(v⁺/ε) at the backward-Euler velocity v⁺ of the substep."""
         H = np.array(pin.crba(self._model, self._data, q))
         np.copyto(H, H.T, where=self._lower)
@@ -171,8 +184,9 @@ class RK4Plant:
             return self.viscous * w + self.coulomb * np.tanh(w / COULOMB_SMOOTHING)
         return self.viscous * w
 
-    def _coulomb_velocity(self, K: np.ndarray, rhs: np.ndarray, w: np.ndarray,
-                          h: float) -> np.ndarray:
+    def _coulomb_velocity(
+        self, K: np.ndarray, rhs: np.ndarray, w: np.ndarray, h: float
+    ) -> np.ndarray:
         """Minimise the convex phi(w) = ½ wᵀK w − rhsᵀw + h Σ F_c ε log cosh(w/ε), whose
         stationary point is the backward-Euler velocity (Newton with backtracking)."""
         eps, hc = COULOMB_SMOOTHING, h * self.coulomb
