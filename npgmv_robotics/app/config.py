@@ -278,6 +278,7 @@ class Config:
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def get(self, dotted: str) -> Any:
+        """The value of a dotted key, e.g. config.get("controller.horizon")."""
         section, _, key = dotted.rpartition(".")
         return self.sections[section][key]
 
@@ -301,6 +302,7 @@ class Config:
 
 
 def scenario_names() -> list[str]:
+    """The names of the shipped scenarios."""
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 

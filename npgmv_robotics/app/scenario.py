@@ -313,6 +313,8 @@ class Setup:
 
     @classmethod
     def from_config(cls, config: Config) -> Setup:
+        """The robot, reference, loop options and plant a validated config names, sizes
+        checked against the budget first."""
         robot = load_robot(config)
         check_design_sizes(config, robot.nv)  # before anything is allocated for them
         return cls(
@@ -326,5 +328,7 @@ class Setup:
     def run(
         self, kind: str | None = None, horizon: int | None = None, progress=None
     ) -> SimulationResult:
+        """One closed-loop run of the controller `kind` (default controller.type), horizon
+        overridable, against this setup's plant."""
         controller = build_controller(self.config, self.robot, kind, horizon)
         return simulate(self.plant, controller, self.reference, self.loop, progress=progress)

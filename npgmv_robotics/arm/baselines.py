@@ -35,6 +35,7 @@ class PDController:
         self._e_prev: np.ndarray | None = None
 
     def reset(self) -> None:
+        """Forget the previous error."""
         self._e_prev = None
 
     def linearised(self, q_star: np.ndarray) -> LinearController:
@@ -44,6 +45,7 @@ class PDController:
         return LinearController(A=np.zeros((n, n)), B=-np.eye(n), C=-Kd_ts, D=-(self.Kp + Kd_ts))
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        """tau = K_P e + K_D (e - e(t-1)) / Ts with e = q_d(t) - q (joint coordinates)."""
         e = preview.q[0] - q_measured
         e_prev = e if self._e_prev is None else self._e_prev
         self._e_prev = e
@@ -72,6 +74,7 @@ class ComputedTorqueController:
         self._q_prev: np.ndarray | None = None
 
     def reset(self) -> None:
+        """Forget the previous measurement."""
         self._q_prev = None
 
     def linearised(self, q_star: np.ndarray) -> LinearController:
@@ -85,6 +88,8 @@ class ComputedTorqueController:
         return LinearController(A=np.zeros((n, n)), B=np.eye(n), C=Kv, D=-H @ self.Kp + dg - Kv)
 
     def step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        """The computed torque for the measured joint coordinates and the preview's q_d,
+        v_d, a_d at t (velocity by backward difference)."""
         robot = self.robot
         q_prev = q_measured if self._q_prev is None else self._q_prev
         self._q_prev = q_measured

@@ -177,6 +177,7 @@ class ArmNPGMVController:
         return g - H @ x_pred[self._d_slice]
 
     def reset(self) -> None:
+        """Forget the run: the next step starts the filter at the measured pose, at rest."""
         N, n = self.horizon, self.n
         self._past_u0 = np.zeros((self.delay, n))
         self._zeros = np.zeros(n)

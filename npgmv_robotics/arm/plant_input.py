@@ -157,7 +157,9 @@ class LinearisedInput:
         return self.gravity(x_pred) + self._b * x_pred[self.v_slice]
 
     def affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(G, w): u0 = G tau + w with G frozen at the pose and w linearised."""
         return self.G, -self.G @ self._bias(x_pred)
 
     def inverse_affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(H, n): tau = H u0 + n with H frozen at the pose and n linearised."""
         return self.H, self._bias(x_pred)

@@ -557,6 +557,7 @@ class MuJoCoPlant:
         return self._qpos[self._q_index].copy()
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) now: MuJoCo's qpos and qvel of the arm's joints, in joint coordinates."""
         return self._qpos[self._q_index].copy(), self._qvel[self._v_index].copy()
 
     def apply(self, tau: np.ndarray, duration: float) -> None:

@@ -101,18 +101,22 @@ class RK4Plant:
     # ------------------------------------------------------------------ Plant interface
 
     def reset(self, q0: np.ndarray, v0: np.ndarray) -> None:
+        """Start at joint coordinates q0 and velocities v0 (nv each), plant time 0."""
         theta, v = self._checked("q0", q0), self._checked("v0", v0)
         self._theta, self._v = theta.copy(), v.copy()
         self._q = np.array(self.robot.configuration(theta), dtype=float)
         self.t = 0.0
 
     def measure(self) -> np.ndarray:
+        """The joint coordinates now (nv,), continuous joints accumulated over turns."""
         return self._theta.copy()
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) now, joint coordinates and velocities."""
         return self._theta.copy(), self._v.copy()
 
     def apply(self, tau: np.ndarray, duration: float) -> None:
+        """Hold tau (nv,) for `duration` s: `substeps` RK4 steps with implicit friction."""
         tau = self._checked("tau", tau)
         if not duration > 0 or not np.isfinite(duration):
             raise ConfigError("plant", f"duration must be > 0 s, got {duration!r}")
