@@ -12,7 +12,8 @@ import tempfile
 import warnings
 from collections.abc import Iterator, Sequence
 
-from npgmv_robotics.app.config import load_config, scenario_names
+from npgmv_robotics.app.arguments import scenario_arguments
+from npgmv_robotics.app.config import load_config
 from npgmv_robotics.app.scenario import Setup
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.simulate import stderr_progress
@@ -29,19 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument(
-            "config",
-            help=f"a scenario TOML file or a shipped scenario name ({', '.join(scenario_names())})",
-        )
-        p.add_argument(
-            "--set",
-            dest="overrides",
-            action="append",
-            default=[],
-            metavar="KEY=VALUE",
-            help="override a config key by its dotted path, "
-            "e.g. controller.horizon=10 (repeatable)",
-        )
+        scenario_arguments(p)
         p.add_argument("--json", action="store_true", help="print the metrics as JSON")
         p.add_argument("--plot", metavar="FILE.png", help="save a plot")
         p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
@@ -98,15 +87,7 @@ def _parser() -> argparse.ArgumentParser:
         help="closed-loop stability margins of NPGMV, PD and "
         "computed torque on the scenario's plant, worst over poses",
     )
-    analyze.add_argument("config", help="a scenario TOML file or a shipped scenario name")
-    analyze.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config key (repeatable)",
-    )
+    scenario_arguments(analyze, "override a config key (repeatable)")
     analyze.add_argument("--json", action="store_true", help="print the margins as JSON")
     analyze.add_argument(
         "--plot", metavar="FILE.png", help="save the poles and the margins along the reference"

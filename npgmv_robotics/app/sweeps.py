@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from npgmv_robotics.app.arguments import scenario_arguments
 from npgmv_robotics.errors import ConfigError
 
 __all__ = [
@@ -50,15 +51,7 @@ def add_sweep_parser(sub) -> None:
         help="closed-loop runs over a grid and/or Monte Carlo model "
         "errors, as Dask tasks; one row per run",
     )
-    p.add_argument("config", help="a scenario TOML file or a shipped scenario name")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config key for every point (repeatable)",
-    )
+    scenario_arguments(p, "override a config key for every point (repeatable)")
     p.add_argument(
         "--grid",
         action="append",
@@ -104,15 +97,7 @@ def add_tune_parser(sub) -> None:
         help="search the design (rho, N, K_P, K_D, lambda, ...) with "
         "Optuna, trials evaluated on Dask, under margin constraints",
     )
-    p.add_argument("config", help="a scenario TOML file or a shipped scenario name")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config key (repeatable)",
-    )
+    scenario_arguments(p, "override a config key (repeatable)")
     p.add_argument(
         "--controller",
         choices=("npgmv", "computed_torque"),

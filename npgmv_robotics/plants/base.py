@@ -15,7 +15,20 @@ import numpy as np
 
 from npgmv_robotics.errors import RunStopped
 
-__all__ = ["Plant", "PlantStopped"]
+__all__ = ["Plant", "PlantStopped", "checked_vector"]
+
+
+def checked_vector(name: str, x, nv: int) -> np.ndarray:
+    """`x` as a float (nv,) array, finite; one ConfigError on "plant" naming `name` otherwise
+    (the boundary check of every plant's reset and apply)."""
+    from npgmv_robotics.errors import ConfigError
+
+    x = np.asarray(x, dtype=float)
+    if x.shape != (nv,):
+        raise ConfigError("plant", f"{name} must have shape ({nv},), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ConfigError("plant", f"{name} contains NaN or infinite entries")
+    return x
 
 
 @runtime_checkable

@@ -77,7 +77,7 @@ import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError, notify
-from npgmv_robotics.plants.base import PlantStopped
+from npgmv_robotics.plants.base import PlantStopped, checked_vector
 
 __all__ = ["MuJoCoPlant", "INTEGRATORS"]
 
@@ -578,12 +578,7 @@ class MuJoCoPlant:
     # ------------------------------------------------------------------ helpers
 
     def _checked(self, name: str, x) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.nv,):
-            raise ConfigError("plant", f"{name} must have shape ({self.nv},), got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            raise ConfigError("plant", f"{name} contains NaN or infinite entries")
-        return x
+        return checked_vector(name, x, self.nv)
 
     def _set_duration(self, duration) -> None:
         try:

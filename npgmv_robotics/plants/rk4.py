@@ -27,7 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.plants.base import PlantStopped
+from npgmv_robotics.plants.base import PlantStopped, checked_vector
 
 __all__ = ["RK4Plant", "COULOMB_SMOOTHING"]
 
@@ -139,12 +139,7 @@ class RK4Plant:
     # ------------------------------------------------------------------ integration
 
     def _checked(self, name: str, x) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.nv,):
-            raise ConfigError("plant", f"{name} must have shape ({self.nv},), got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            raise ConfigError("plant", f"{name} contains NaN or infinite entries")
-        return x
+        return checked_vector(name, x, self.nv)
 
     def _integrate(self, q: np.ndarray, dv: np.ndarray) -> np.ndarray:
         return q + dv if self._euclidean else pin.integrate(self._model, q, dv)
