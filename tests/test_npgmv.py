@@ -288,3 +288,27 @@ def test_zero_input_coupling_is_the_frozen_law():
     b = NPGMV(arm, horizon=N, lam=0.1, Fc=-np.eye(m), plant_input=frozen)
     x, R = rng.normal(size=arm.n_states), rng.normal(size=(N + 1, m))
     np.testing.assert_allclose(a.control(x, R), b.control(x, R), rtol=1e-10)
+
+
+@pytest.mark.parametrize("N", [100, 150])
+def test_long_horizons_keep_the_structured_solve(N):
+    """The Kronecker structure is built from the single-channel problem, not detected in a
+    factor with round-off: at N = 100 and beyond (where detection used to fail and the step
+    silently took the per-block path) the structured solve is used and equals the block
+    back-substitution."""
+    rng = np.random.default_rng(N)
+    m, ts = 7, 0.002
+    arm = augment_weighting(
+        double_integrator(m, ts), pd_weighting(2000 * np.eye(m), 100 * np.eye(m), ts)
+    )
+    ctrl = NPGMV(
+        arm,
+        horizon=N,
+        Fc=-np.diag(rng.uniform(0.2, 2.0, m)),
+        plant_input=RandomInertiaInput(rng, m),
+    )
+    assert ctrl.is_structured
+    np.testing.assert_array_equal(ctrl.Y, np.kron(ctrl.Y[::m, ::m], np.eye(m)))
+    x, R = rng.normal(size=arm.n_states), rng.normal(size=(N + 1, m))
+    U = ctrl.future_controls(x, R)
+    np.testing.assert_allclose(ctrl.control(x, R), U[0], rtol=1e-9, atol=1e-9 * np.abs(U).max())

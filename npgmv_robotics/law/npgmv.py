@@ -31,6 +31,24 @@ from npgmv_robotics.law.linear import LinearSubsystem, as_matrix
 MAX_STACKED_SIZE = 20_000  # m (N+1): the dense design matrices are its square
 
 
+def _scalar_channels(markov: list[np.ndarray], m: int, p: int) -> np.ndarray | None:
+    """The scalar Markov parameters when every one is a multiple of I_m (p = m identical,
+    decoupled channels), to 1e-12 of the largest; None otherwise."""
+    if p != m:
+        return None
+    scale = max((float(np.abs(M).max()) for M in markov), default=0.0)
+    if scale == 0.0:
+        return None
+    tol = 1e-12 * scale
+    values = np.empty(len(markov))
+    for k, M in enumerate(markov):
+        d = np.diag(M)
+        if np.abs(M - np.diag(d)).max() > tol or np.ptp(d) > tol:
+            return None
+        values[k] = d.mean()
+    return values
+
+
 class PlantInput(Protocol):
     """The nonlinear input subsystem W_1k: u -> u0, as an affine map at a given linear state.
 
@@ -193,30 +211,32 @@ class NPGMV:
             )
         self.Lambda2 = np.kron(np.diag(lam_arr**2), np.eye(m))
 
-        # eq. (20): Y^T Y = V_N^T V_N + Lambda_N^2, Y = L^T upper triangular
-        YtY = V.T @ V + self.Lambda2
-        try:
-            L = np.linalg.cholesky(YtY)
-        except np.linalg.LinAlgError:
-            L = None
-        rcond = 0.0
-        if L is not None and np.all(np.isfinite(L)):  # LAPACK's estimate from the factor: O(n^2)
-            rcond, info = lapack.dpocon(L, np.abs(YtY).sum(axis=0).max(), uplo="L")
-            rcond = rcond if info == 0 else 0.0
-        if rcond < 1e-14:
-            key = "controller.horizon" if np.all(lam_arr == 0) and N > 0 else "controller.lam"
-            raise ConfigError(
-                key,
-                f"V_N^T V_N + Lambda_N^2 (eq. 20) is numerically singular "
-                f"(reciprocal condition {rcond:.2g} < 1e-14) at N = {N}: give "
-                "controller.lam > 0, a shorter horizon, or a model whose input "
-                "reaches the weighted output",
+        # eq. (20): Y^T Y = V_N^T V_N + Lambda_N^2, Y = L^T upper triangular. With m identical
+        # decoupled channels (every Markov parameter a multiple of I_m: one double integrator per
+        # joint with the same weighting) V_N = V_s (x) I_m, and the factor is built from the
+        # single-channel problem, Y = Y_s (x) I_m exactly, rather than detected afterwards in a
+        # factor that carries round-off.
+        scalar = _scalar_channels(markov, m, p)
+        if scalar is not None:
+            Vs = np.zeros((N + 1, N + 1))
+            for i in range(N + 1):
+                Vs[i, : i + 1] = scalar[i::-1]
+            L = self._factor(Vs.T @ Vs + np.diag(lam_arr**2), lam_arr, N)
+            eye = np.eye(m)
+            self._Ys: np.ndarray | None = L.T
+            self.Y = np.kron(L.T, eye)
+            self.P_CN = np.kron(scipy.linalg.solve_triangular(L, Vs.T, lower=True), eye)
+            self.F_CN0 = -np.kron(
+                scipy.linalg.solve_triangular(L, np.diag(lam_arr**2), lower=True), eye
             )
-        assert L is not None  # else rcond = 0 and the design was refused above
-        self.Y = L.T
-        # Theorem 3.1: P_CN = Y^-T V_N^T, F_CN^0 = -Y^-T Lambda_N^2; eq. (39): C_phi = P_CN C_N A_N
-        self.P_CN = scipy.linalg.solve_triangular(L, V.T, lower=True)
-        self.F_CN0 = -scipy.linalg.solve_triangular(L, self.Lambda2, lower=True)
+        else:
+            self._Ys = None
+            L = self._factor(V.T @ V + self.Lambda2, lam_arr, N)
+            self.Y = L.T
+            # Theorem 3.1: P_CN = Y^-T V_N^T, F_CN^0 = -Y^-T Lambda_N^2
+            self.P_CN = scipy.linalg.solve_triangular(L, V.T, lower=True)
+            self.F_CN0 = -scipy.linalg.solve_triangular(L, self.Lambda2, lower=True)
+        # eq. (39): C_phi = P_CN C_N A_N
         self.C_phi = self.P_CN @ self.CNAN
         self.predictor = KStepPredictor(linear)
 
@@ -265,10 +285,33 @@ class NPGMV:
         self.last_inverse: tuple[np.ndarray, np.ndarray] | None = None
         self._kron = self._kronecker_structure()
 
+    @staticmethod
+    def _factor(YtY: np.ndarray, lam_arr: np.ndarray, N: int) -> np.ndarray:
+        """The Cholesky factor L of Y^T Y (eq. 20), refused in one line when numerically
+        singular (LAPACK's reciprocal condition estimate from the factor, O(n^2))."""
+        try:
+            L = np.linalg.cholesky(YtY)
+        except np.linalg.LinAlgError:
+            L = None
+        rcond = 0.0
+        if L is not None and np.all(np.isfinite(L)):
+            rcond, info = lapack.dpocon(L, np.abs(YtY).sum(axis=0).max(), uplo="L")
+            rcond = rcond if info == 0 else 0.0
+        if L is None or rcond < 1e-14:
+            key = "controller.horizon" if np.all(lam_arr == 0) and N > 0 else "controller.lam"
+            raise ConfigError(
+                key,
+                f"V_N^T V_N + Lambda_N^2 (eq. 20) is numerically singular "
+                f"(reciprocal condition {rcond:.2g} < 1e-14) at N = {N}: give "
+                "controller.lam > 0, a shorter horizon, or a model whose input "
+                "reaches the weighted output",
+            )
+        return L
+
     def _kronecker_structure(self) -> _KroneckerStructure | None:
-        """Detect, once, the structure `control` exploits: identical decoupled channels
-        (Y = Y_s (x) I_m, true for one double integrator per joint with the same weighting),
-        a negative diagonal F_ck and an input with `inverse_affine_at`."""
+        """The structure `control` exploits, when the design has it: identical decoupled
+        channels (Y = Y_s (x) I_m, built so in __init__: one double integrator per joint with the
+        same weighting), a negative diagonal F_ck and an input with `inverse_affine_at`."""
         m = self.n_inputs
         if (
             self._Fc_callable
@@ -280,8 +323,8 @@ class NPGMV:
         d = -np.diag(self.Fc)
         if np.any(self.Fc - np.diag(np.diag(self.Fc))) or np.any(d <= 0):
             return None
-        Ys = self.Y[::m, ::m]
-        if not np.allclose(self.Y, np.kron(Ys, np.eye(m)), rtol=0, atol=1e-12 * np.abs(Ys).max()):
+        Ys = self._Ys
+        if Ys is None:
             return None
         T = np.asfortranarray(np.kron(np.eye(m), Ys))  # LAPACK takes it without a copy
         diag_view = T.reshape(-1, order="F")[:: T.shape[0] + 1]
