@@ -67,3 +67,31 @@ def test_a_non_finite_torque_stops_the_run_with_the_time(paper):
 
     with pytest.raises(SimulationError, match=r"t = 0\.0140 s"):
         simulate(paper.plant, Broken(), paper.reference, paper.loop)
+
+
+def test_the_loop_holds_blas_to_one_thread(paper):
+    """Inside the loop every BLAS library runs one thread (threadpoolctl), whatever the
+    process's default."""
+    from threadpoolctl import threadpool_info
+
+    seen = []
+
+    class Probe:
+        name, preview_samples = "probe", 0
+
+        def reset(self):
+            pass
+
+        def step(self, q, preview):
+            if not seen:
+                seen.append(
+                    [
+                        lib["num_threads"]
+                        for lib in threadpool_info()
+                        if lib.get("user_api") == "blas"
+                    ]
+                )
+            return np.zeros(2)
+
+    simulate(paper.plant, Probe(), paper.reference, paper.loop)
+    assert seen and seen[0] and all(n == 1 for n in seen[0]), seen

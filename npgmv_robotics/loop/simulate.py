@@ -167,16 +167,22 @@ def simulate(
     against `plant` (anything with the `Plant` methods).
 
     The reference and the measurements are in joint coordinates (nv); the plant starts at q0
-    (default: the reference's first sample), at rest.
+    (default: the reference's first sample), at rest. BLAS is held to one thread for the run:
+    the step's small matrices gain nothing from threads, and on a loaded machine a second
+    OpenBLAS thread made a 24-joint step ten times slower.
     """
+    from threadpoolctl import threadpool_limits
+
     loop = ClosedLoop(plant, controller, reference, options, q0)
     ts, T = reference.ts, reference.n_samples
-    wall0 = time.perf_counter()
-    for i in range(T):
-        plant.apply(loop.command(i), ts)
-        if progress is not None:
-            progress(i + 1, T)
-    return loop.result(T, time.perf_counter() - wall0)
+    with threadpool_limits(limits=1):
+        wall0 = time.perf_counter()
+        for i in range(T):
+            plant.apply(loop.command(i), ts)
+            if progress is not None:
+                progress(i + 1, T)
+        wall = time.perf_counter() - wall0
+    return loop.result(T, wall)
 
 
 def stderr_progress(label: str) -> Callable[[int, int], None]:
