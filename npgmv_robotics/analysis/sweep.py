@@ -223,6 +223,31 @@ def run_point(task: dict, margins: bool = True) -> dict:
 
 
 # ------------------------------------------------------------------ dispatch
+def open_dask(workers: int | None, scheduler: str | None):
+    """(client, cluster): a LocalCluster of `workers` processes with one thread each (default
+    2; cluster is then to be closed after the client), or a client of the running cluster at
+    `scheduler` (cluster None). A bad count or an unreachable scheduler is one ConfigError."""
+    from dask.distributed import Client, LocalCluster
+
+    if workers is not None and workers < 1:
+        raise ConfigError("--workers", f"must be >= 1, got {workers}")
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers or 2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=50,
+        )
+        return Client(cluster), cluster
+    try:
+        return Client(scheduler, timeout=10), None
+    except (OSError, TimeoutError) as exc:
+        raise ConfigError(
+            "--scheduler", f"cannot reach the Dask scheduler at {scheduler!r} ({_one_line(exc)})"
+        ) from None
+
+
 def run_serial(
     tasks: list[dict], margins: bool = True, progress: Callable[[int, int], None] | None = None
 ) -> list[dict]:
@@ -244,28 +269,9 @@ def run_on_dask(
     """Run the tasks as Dask tasks: on a LocalCluster of `workers` processes (one thread each,
     default 2) or on the cluster at `scheduler`. Returns (rows sorted by index, interrupted):
     Ctrl-C cancels what has not finished and keeps the finished rows."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import as_completed
 
-    if workers is not None and workers < 1:
-        raise ConfigError("--workers", f"must be >= 1, got {workers}")
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers or 2,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=50,
-        )
-        client = Client(cluster)
-    else:
-        try:
-            client = Client(scheduler, timeout=10)
-        except (OSError, TimeoutError) as exc:
-            raise ConfigError(
-                "--scheduler",
-                f"cannot reach the Dask scheduler at {scheduler!r} ({_one_line(exc)})",
-            ) from None
+    client, cluster = open_dask(workers, scheduler)
     rows: list[dict] = []
     interrupted = False
     futures = client.map(run_point, tasks, margins=margins, pure=False)

@@ -211,26 +211,9 @@ class _Dispatcher:
         self.client = self.cluster = None
         if serial:
             return
-        from dask.distributed import Client, LocalCluster
+        from npgmv_robotics.analysis.sweep import open_dask
 
-        if scheduler is None:
-            self.cluster = LocalCluster(
-                n_workers=workers or 2,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=50,
-            )
-            self.client = Client(self.cluster)
-        else:
-            try:
-                self.client = Client(scheduler, timeout=10)
-            except (OSError, TimeoutError) as exc:
-                raise ConfigError(
-                    "--scheduler",
-                    f"cannot reach the Dask scheduler at "
-                    f"{scheduler!r} ({' '.join(str(exc).split())})",
-                ) from None
+        self.client, self.cluster = open_dask(workers, scheduler)
 
     def map(self, tasks: list[dict]) -> list[dict]:
         if self.client is None:

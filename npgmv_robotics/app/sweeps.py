@@ -148,6 +148,13 @@ def add_tune_parser(sub) -> None:
     _dispatch(p)
 
 
+def _say(args):
+    """One line on stderr per stage, unless --quiet or --json."""
+    if args.quiet or args.json:
+        return None
+    return lambda msg: print(f"npgmv-robotics: {msg}", file=sys.stderr, flush=True)
+
+
 def _progress(args, label: str):
     from npgmv_robotics.loop.simulate import stderr_progress
 
@@ -261,11 +268,7 @@ def sweep_command(args) -> int:
         raise ConfigError("--plot", "needs at least one --grid key")
     points = combine(plan_grid(grid), plan_monte_carlo(vary, args.samples, args.seed))
     tasks = make_tasks(args.config, args.overrides, points)
-    say = (
-        None
-        if (args.quiet or args.json)
-        else (lambda msg: print(f"npgmv-robotics: {msg}", file=sys.stderr, flush=True))
-    )
+    say = _say(args)
     if say:
         where = (
             "in this process"
@@ -301,11 +304,7 @@ def tune_command(args) -> int:
     from npgmv_robotics.analysis.tune import format_result, tune
 
     check_output_path(args.out, "--out", (".toml",))
-    say = (
-        None
-        if (args.quiet or args.json)
-        else (lambda msg: print(f"npgmv-robotics: {msg}", file=sys.stderr, flush=True))
-    )
+    say = _say(args)
     result = tune(
         args.config,
         args.overrides,

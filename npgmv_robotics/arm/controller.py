@@ -169,11 +169,7 @@ class ArmNPGMVController:
         if self._d_slice is None:
             return g
         plant_input = cast(ManipulatorInput, self.law.plant_input)  # built in __init__
-        H = (
-            plant_input.inverse_affine_at(x_pred)[0]
-            if plant_input.damping is not None
-            else self.robot.mass_matrix(q)
-        )
+        H = plant_input.inverse_affine_at(x_pred)[0]  # the law's own evaluation at x_pred
         return g - H @ x_pred[self._d_slice]
 
     def reset(self) -> None:

@@ -273,10 +273,10 @@ class NPGMV:
                 raise ConfigError("controller.Fc", "an input coupling needs Fc as a matrix")
             K = as_matrix(coupling, m, m, "input_coupling")
             self.input_coupling = K
-            self._SK = np.kron(np.tril(np.ones((N + 1, N + 1)), -1), K)
-            self._coupled_const = self.Y - np.kron(
-                np.tril(np.ones((N + 1, N + 1)), -1), self.Fc @ K
-            )
+            lower = np.tril(np.ones((N + 1, N + 1)), -1)
+            self._SK = np.kron(lower, K)
+            self._coupled_const = self.Y - np.kron(lower, self.Fc @ K)
+            self._FcN = np.kron(np.eye(N + 1), self.Fc)  # the saturating weighting's, offline
         # block views of Y for the back-substitution: diagonal blocks and the strip to their right
         self._Y_diag = [self.Y[i * m : (i + 1) * m, i * m : (i + 1) * m] for i in range(N + 1)]
         self._Y_right = [self.Y[i * m : (i + 1) * m, (i + 1) * m :] for i in range(N + 1)]
@@ -449,7 +449,7 @@ class NPGMV:
         if self.saturation is not None:
             u_max, kappa = self.saturation
             limit = np.tile(u_max, N1)
-            FcN = np.kron(np.eye(N1), self.Fc)
+            FcN = self._FcN
             M = np.kron(np.eye(N1), H) + self._SK
             for _ in range(50):
                 U = controls(U0)

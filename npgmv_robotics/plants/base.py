@@ -15,7 +15,22 @@ import numpy as np
 
 from npgmv_robotics.errors import RunStopped
 
-__all__ = ["Plant", "PlantStopped", "checked_vector"]
+__all__ = ["Plant", "PlantStopped", "checked_vector", "per_joint_friction"]
+
+
+def per_joint_friction(name: str, value, nv: int) -> np.ndarray:
+    """A friction coefficient (scalar or per joint) as a finite, non-negative (nv,) array; one
+    ConfigError naming `name` (the config key) otherwise."""
+    from npgmv_robotics.errors import ConfigError
+
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        array = np.full(nv, float(array))
+    if array.shape != (nv,):
+        raise ConfigError(name, f"has {array.size} values, the robot has {nv} joints")
+    if not np.all(np.isfinite(array)) or np.any(array < 0):
+        raise ConfigError(name, f"must be finite and >= 0, got {array.tolist()}")
+    return array
 
 
 def checked_vector(name: str, x, nv: int) -> np.ndarray:

@@ -77,7 +77,7 @@ import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError, notify
-from npgmv_robotics.plants.base import PlantStopped, checked_vector
+from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
 
 __all__ = ["MuJoCoPlant", "INTEGRATORS"]
 
@@ -91,17 +91,6 @@ _JOINT_CHILDREN_TO_DROP = ("axis", "limit", "dynamics", "mimic", "safety_control
 
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
-
-
-def _per_joint(name: str, value, nv: int) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        array = np.full(nv, float(array))
-    if array.shape != (nv,):
-        raise ConfigError(name, f"has {array.size} values, the robot has {nv} joints")
-    if not np.all(np.isfinite(array)) or np.any(array < 0):
-        raise ConfigError(name, f"must be finite and >= 0, got {array.tolist()}")
-    return array
 
 
 def _vector(text: str | None, default: tuple[float, float, float]) -> np.ndarray:
@@ -335,8 +324,8 @@ class MuJoCoPlant:
             )
         nv = robot.nv
         self.robot, self.nv, self.substeps, self.integrator = robot, nv, int(substeps), integrator
-        viscous = _per_joint("plant.viscous_friction", viscous_friction, nv)
-        coulomb = _per_joint("plant.coulomb_friction", coulomb_friction, nv)
+        viscous = per_joint_friction("plant.viscous_friction", viscous_friction, nv)
+        coulomb = per_joint_friction("plant.coulomb_friction", coulomb_friction, nv)
         if urdf_friction:
             viscous = viscous + np.maximum(robot.damping, 0.0)
             coulomb = coulomb + np.maximum(robot.coulomb_friction, 0.0)

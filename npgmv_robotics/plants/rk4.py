@@ -27,7 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.plants.base import PlantStopped, checked_vector
+from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
 
 __all__ = ["RK4Plant", "COULOMB_SMOOTHING"]
 
@@ -39,17 +39,6 @@ MILD_DAMPING = 0.1  # h * lambda_max(H^-1 B_v) below which viscous damping is le
 def _log_cosh(x: np.ndarray) -> np.ndarray:
     ax = np.abs(x)
     return ax + np.log1p(np.exp(-2.0 * ax)) - np.log(2.0)
-
-
-def _per_joint(name: str, value, nv: int) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        array = np.full(nv, float(array))
-    if array.shape != (nv,):
-        raise ConfigError(name, f"has {array.size} values, the robot has {nv} joints")
-    if not np.all(np.isfinite(array)) or np.any(array < 0):
-        raise ConfigError(name, f"must be finite and >= 0, got {array.tolist()}")
-    return array
 
 
 class RK4Plant:
@@ -79,8 +68,8 @@ class RK4Plant:
             raise ConfigError("plant.substeps", f"must be an integer >= 1, got {substeps!r}")
         self.robot, self.substeps, self.nv = robot, int(substeps), robot.nv
         nv = robot.nv
-        self.viscous = _per_joint("plant.viscous_friction", viscous_friction, nv)
-        self.coulomb = _per_joint("plant.coulomb_friction", coulomb_friction, nv)
+        self.viscous = per_joint_friction("plant.viscous_friction", viscous_friction, nv)
+        self.coulomb = per_joint_friction("plant.coulomb_friction", coulomb_friction, nv)
         if urdf_friction:
             self.viscous = self.viscous + np.maximum(robot.damping, 0.0)
             self.coulomb = self.coulomb + np.maximum(robot.coulomb_friction, 0.0)
