@@ -340,6 +340,9 @@ def test_arm_controller_evaluates_its_plant_input_at_the_predicted_state(monkeyp
     config = load_config("paper-two-link", ["controller.delay=2", "plant.delay=2"])
     setup = Setup.from_config(config)
     ctrl = build_controller(config, setup.robot)
+    # the step operation by operation, whose filter and law calls are recorded here; the fused
+    # step is the same law to round-off (tests/test_fused.py)
+    ctrl.fused = None
     law, k, n = ctrl.law, ctrl.delay, ctrl.n
     assert k == 2 and law.is_structured and law.plant_input.damping is None
     lin = ctrl.linear

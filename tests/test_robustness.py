@@ -93,7 +93,7 @@ def test_kalman_estimate_is_closer_than_the_noisy_measurement():
 
         def step(self, q, preview):
             tau = controller.step(q, preview)
-            predicted.append(controller.filter.x[:2].copy())  # x^(t+1|t), positions
+            predicted.append(controller.prediction()[:2])  # x^(t+1|t), positions
             return tau
 
     result = simulate(setup.plant, Recording(), setup.reference, setup.loop)

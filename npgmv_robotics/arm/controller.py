@@ -20,7 +20,9 @@ import scipy.linalg
 
 from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
 from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.law.channels import single_channel, single_channel_weighting, uniform
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
+from npgmv_robotics.law.fused import FusedLinearStep
 from npgmv_robotics.law.linear import (
     LinearSubsystem,
     Weighting,
@@ -72,6 +74,10 @@ class ArmNPGMVController:
         controller.model_friction = false.
     stability_check: "error" (default) refuses, "warn" warns about, "off" skips a design that
         fails Theorem 4.1's condition at the reference pose (see `check_stability`).
+    fused: True (default) runs the linear part of the step as one product built offline
+        (law/fused.py); False runs it operation by operation (the Kalman filter, the predictor,
+        the weighting of the reference and the law's own prediction), the reference the fused
+        step is tested against. Both are the same law.
     """
 
     name = "npgmv"
@@ -96,6 +102,7 @@ class ArmNPGMVController:
         stability_check: str = "error",
         antiwindup_gain: float = 0.0,
         damping: np.ndarray | None = None,
+        fused: bool = True,
     ) -> None:
         n = robot.nv
         Kp, Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
@@ -125,7 +132,18 @@ class ArmNPGMVController:
         )
         self.horizon, self.delay, self.rho = horizon, delay, rho
         self.preview_samples = self.law.preview_offset + horizon
-        self.filter = SteadyStateKalmanFilter(self.linear, meas_noise_std)
+        # one joint's model repeated on every joint (the same gains and noise): the Riccati
+        # equation and the fused product are then built for one joint (law/channels.py)
+        per_joint = (
+            n > 1
+            and single_channel(self.linear, n) is not None
+            and single_channel_weighting(self.Pc, n) is not None
+            and uniform(meas_noise_std, n) is not None
+        )
+        self.filter = SteadyStateKalmanFilter(
+            self.linear, meas_noise_std, channels=n if per_joint else 1
+        )
+        self.fused = FusedLinearStep(self.linear, self.filter, self.Pc, self.law) if fused else None
         if stability_check not in ("error", "warn", "off"):
             raise ConfigError(
                 "controller.stability_check", f"must be error, warn or off, got {stability_check!r}"
@@ -136,6 +154,7 @@ class ArmNPGMVController:
             else self.check_stability(warn_only=stability_check == "warn")
         )
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
+        self._inv_tau_limit = None if self.tau_limit is None else 1.0 / self.tau_limit
         self.reset()
 
     def check_stability(self, warn_only: bool = False) -> float:
@@ -168,9 +187,10 @@ class ArmNPGMVController:
         g = pin.computeGeneralizedGravity(self.robot.model, self.robot.data, q)
         if self._d_slice is None:
             return g
-        plant_input = cast(ManipulatorInput, self.law.plant_input)  # built in __init__
-        H = plant_input.inverse_affine_at(x_pred)[0]  # the law's own evaluation at x_pred
-        return g - H @ x_pred[self._d_slice]
+        inverse = self.law.inverse_at(x_pred)  # the law's own evaluation at x_pred, if any
+        if inverse is None:
+            inverse = cast(ManipulatorInput, self.law.plant_input).inverse_affine_at(x_pred)
+        return g - inverse[0] @ x_pred[self._d_slice]
 
     def reset(self) -> None:
         """Forget the run: the next step starts the filter at the measured pose, at rest."""
@@ -179,21 +199,34 @@ class ArmNPGMVController:
         self._zeros = np.zeros(n)
         self._started = False
         # weighted references r_p over the window, kept in a doubled ring so that the N+1 current
-        # values are always one contiguous slice
+        # values are always one contiguous slice (the reference step's; the fused one has its own)
         self._rp_ring = np.zeros((2 * (N + 1), n))
         self._rp_head = 0
         self._w_ref = np.zeros(self.Pc.n_states)
 
     def _start(self, q0: np.ndarray, preview: Preview) -> None:
+        q0 = np.asarray(q0, dtype=float)
+        preview_q = np.asarray(preview.q, dtype=float)
+        if q0.shape != (self.n,) or preview_q.shape != (self.preview_samples + 1, self.n):
+            raise ConfigError(
+                "preview",
+                f"expected q_measured ({self.n},) and preview.q "
+                f"({self.preview_samples + 1}, {self.n}) in joint "
+                f"coordinates (nv), got {q0.shape} and {preview_q.shape}",
+            )
         n = self.n
         rest = np.zeros(self.linear.n_states - self.Pc.n_states)
         rest[:n] = q0
-        self.filter.reset(np.concatenate([rest, self.Pc.rest_state(q0)]))
-        rp, self._w_ref = self.Pc.run(preview.q)
-        current = rp[self.law.preview_offset :]
-        self._rp_ring[: self.horizon + 1] = current
-        self._rp_ring[self.horizon + 1 :] = current
-        self._rp_head = 0
+        x0 = np.concatenate([rest, self.Pc.rest_state(q0)])
+        if self.fused is not None:
+            self.fused.start(x0, preview_q)
+        else:
+            self.filter.reset(x0)
+            rp, self._w_ref = self.Pc.run(preview_q)
+            current = rp[self.law.preview_offset :]
+            self._rp_ring[: self.horizon + 1] = current
+            self._rp_ring[self.horizon + 1 :] = current
+            self._rp_head = 0
         self._started = True
 
     def _advance_references(self, newest: np.ndarray) -> np.ndarray:
@@ -215,19 +248,22 @@ class ArmNPGMVController:
         newest, preview.q[-1]: windows must be consecutive), u(t) from condition (40) with
         W_1k frozen at x^(t+k|t), and the filter's time update with the u0 believed applied.
         Returns the joint torques (nv,), N·m or N."""
+        fused = self.fused
+        if fused is None:
+            return self._reference_step(q_measured, preview)
         if not self._started:
-            q_measured = np.asarray(q_measured, dtype=float)
-            if q_measured.shape != (self.n,) or np.shape(preview.q) != (
-                self.preview_samples + 1,
-                self.n,
-            ):
-                raise ConfigError(
-                    "preview",
-                    f"expected q_measured ({self.n},) and preview.q "
-                    f"({self.preview_samples + 1}, {self.n}) in joint "
-                    f"coordinates (nv), got {q_measured.shape} and "
-                    f"{np.shape(preview.q)}",
-                )
+            self._start(q_measured, preview)
+        x_pred = fused.advance(q_measured, preview.q[-1])
+        if not math.isfinite(x_pred @ x_pred):  # NaN, inf (or beyond 1e154: diverged anyway)
+            raise RunStopped(
+                f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the run was stopped"
+            )
+        tau = self.law.control_at(x_pred)
+        fused.commit(self._applied_u0(tau))
+        return tau
+
+    def _reference_step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
+        """`step` operation by operation (fused=False)."""
         delayed = self._past_u0[0] if self.delay else self._zeros
         if not self._started:
             self._start(q_measured, preview)
@@ -248,6 +284,10 @@ class ArmNPGMVController:
         else:
             self.filter.predict(u0)
         return tau
+
+    def prediction(self) -> np.ndarray:
+        """x^(t+1|t), the filter's prediction after the last step (nx, the linear state)."""
+        return self.filter.x.copy() if self.fused is None else self.fused.prediction()
 
     def linearised(self, q_star: np.ndarray) -> LinearController:
         """The whole loop of `step` (Kalman update, predictor, the law's N+1 blocks, the
@@ -306,11 +346,14 @@ class ArmNPGMVController:
         """u0(t) the model believes was applied: through the torque limit the controller knows."""
         law = self.law
         assert law.last_U0 is not None  # set by law.control
-        clipped = self.tau_limit is not None and (np.abs(tau) > self.tau_limit).any()
-        if not clipped:
+        limit = self.tau_limit
+        if limit is None:
             return law.last_U0[0]
-        assert self.tau_limit is not None  # clipped
-        applied = np.clip(tau, -self.tau_limit, self.tau_limit)
+        # |tau / limit| <= 1 as a vector clips nothing: two operations in the common case
+        ratio = tau * self._inv_tau_limit
+        if ratio @ ratio <= 1.0 or not (np.abs(tau) > limit).any():
+            return law.last_U0[0]
+        applied = np.clip(tau, -limit, limit)
         if law.last_inverse is not None and law.is_structured:
             H, n = law.last_inverse
             return scipy.linalg.solve(H, applied - n, assume_a="pos")

@@ -58,7 +58,6 @@ class ManipulatorInput:
         self.robot = robot
         self.q_slice, self.v_slice = q_slice, v_slice
         self._model, self._data = robot.model, robot.model.createData()
-        self._last_inverse: tuple | None = None
         nv = robot.nv
         self._lower = np.tril(np.ones((nv, nv), dtype=bool), -1)
         damping = None if damping is None else np.asarray(damping, float)
@@ -83,8 +82,8 @@ class ManipulatorInput:
                 self.input_coupling = self.ts * self._B
 
     def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        H = np.array(pin.crba(self._model, self._data, q))
-        np.copyto(H, H.T, where=self._lower)  # CRBA fills the upper triangle
+        H = pin.crba(self._model, self._data, q)  # a new array, the upper triangle filled
+        np.copyto(H, H.T, where=self._lower)
         return H
 
     def _bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -116,19 +115,7 @@ class ManipulatorInput:
 
     def inverse_affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(H_d, n) with tau = H_d u0 + n: eq. (47) itself, H_d = H(q) (CRBA, symmetrised)
-        without damping, n = C(q, q_dot) q_dot + g(q) (+ B_v q_dot).
-
-        The last evaluation is kept: asked again for the same state within a step (the law and
-        the gravity offset of the disturbance model both need H), it is not recomputed. The
-        arrays returned are not to be modified."""
-        last = self._last_inverse
-        if last is not None and last[0] is x_pred and np.array_equal(last[1], x_pred):
-            return last[2]
-        result = self._inverse_affine(x_pred)
-        self._last_inverse = (x_pred, x_pred.copy(), result)
-        return result
-
-    def _inverse_affine(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        without damping, n = C(q, q_dot) q_dot + g(q) (+ B_v q_dot)."""
         q, v = self.robot.configuration(x_pred[self.q_slice]), x_pred[self.v_slice]
         H = self._mass_matrix(q)
         if self.damping is not None:

@@ -7,6 +7,7 @@ import numpy as np
 import scipy.linalg
 
 from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.law.channels import single_channel, uniform
 from npgmv_robotics.law.linear import LinearSubsystem
 
 
@@ -38,15 +39,35 @@ class KStepPredictor:
         return self.A_k @ x_hat + self.T0B @ np.ravel(past_u0)
 
 
+def _steady_state_gain(linear: LinearSubsystem, std: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K, P): the steady-state Kalman gain K = P C^T (C P C^T + R)^-1 and the prediction
+    covariance P of the DARE, with R = diag(std^2)."""
+    A, C = linear.A, linear.C_meas
+    Q = linear.D @ linear.D.T
+    R = np.diag(std**2)
+    try:
+        P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ConfigError(
+            "estimator", f"no steady-state Kalman gain for this model ({exc})"
+        ) from None
+    S = C @ P @ C.T + R
+    return scipy.linalg.solve(S, C @ P, assume_a="pos").T, P
+
+
 class SteadyStateKalmanFilter:
     """A Kalman filter for eqs. (2)-(3) with the steady-state gain computed once by scipy's DARE.
 
     Process noise D xi(t) with xi of identity covariance (the paper's convention), measurement
     y_m(t) = C_meas x(t) + E_meas u0(t-k) + v(t) with covariance R_f = diag(meas_noise_std^2).
     `update` gives x^(t|t); `predict` advances to x^(t+1|t) with the input u0(t-k).
+
+    channels: c > 1 when the model is c identical decoupled channels (law/channels.py) measured
+    with the same noise: the Riccati equation is then solved for one channel and the gain
+    repeated, K = K_s (x) I_c (`channel_gain` is K_s), exactly; otherwise ValueError.
     """
 
-    def __init__(self, linear: LinearSubsystem, meas_noise_std) -> None:
+    def __init__(self, linear: LinearSubsystem, meas_noise_std, channels: int = 1) -> None:
         A, C = linear.A, linear.C_meas
         r = C.shape[0]
         std = np.broadcast_to(np.asarray(meas_noise_std, dtype=float), (r,))
@@ -54,17 +75,18 @@ class SteadyStateKalmanFilter:
             raise ConfigError(
                 "estimator.meas_noise_std", f"must be finite and > 0 (rad), got {meas_noise_std!r}"
             )
-        Q = linear.D @ linear.D.T
-        R = np.diag(std**2)
-        try:
-            P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise ConfigError(
-                "estimator", f"no steady-state Kalman gain for this model ({exc})"
-            ) from None
-        S = C @ P @ C.T + R
-        self.gain = scipy.linalg.solve(S, C @ P, assume_a="pos").T  # K = P C^T S^-1
-        self.covariance = P
+        self.channels = channels
+        if channels > 1:
+            channel = single_channel(linear, channels)
+            if channel is None or uniform(std, r) is None:
+                raise ValueError(f"the model is not {channels} identical decoupled channels")
+            gain_s, P_s = _steady_state_gain(channel, std[::channels])
+            eye = np.eye(channels)
+            self.channel_gain = gain_s
+            self.gain, self.covariance = np.kron(gain_s, eye), np.kron(P_s, eye)
+        else:
+            self.gain, self.covariance = _steady_state_gain(linear, std)
+            self.channel_gain = self.gain
         self.A, self.B, self.C, self.E = A, linear.B, C, linear.E_meas
         self._has_E = bool(np.any(self.E))
         self.x = np.zeros(A.shape[0])

@@ -11,13 +11,14 @@ Online (`future_controls`): the optimality condition (33)/(40),
 with W_1k frozen at the predicted state x^(t+k|t) (the state at which u(t) acts), so that
 U^0 = G U + w is affine in U. Y is upper triangular, so the (N+1)-block system is block upper
 triangular and is solved by block back-substitution from u(t+N) down to u(t): N+1 solves of
-size m. The first block is applied (eq. 44). See docs/theory.md.
+size m. The first block is applied (eq. 44). Designs with m identical decoupled channels take
+the structured solve of law/structured.py instead and never form the (m(N+1))^2 matrices unless
+asked for them (`Y`, `P_CN`, `F_CN0`, `V_N` are then built on first use). See docs/theory.md.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
 import numpy as np
@@ -27,6 +28,7 @@ from scipy.linalg import lapack
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.law.estimation import KStepPredictor
 from npgmv_robotics.law.linear import LinearSubsystem, as_matrix
+from npgmv_robotics.law.structured import StructuredSolve
 
 MAX_STACKED_SIZE = 20_000  # m (N+1): the dense design matrices are its square
 
@@ -71,23 +73,6 @@ class _InvertiblePlantInput(PlantInput, Protocol):
     """A `PlantInput` that also offers `inverse_affine_at` (u = H u0 + n)."""
 
     def inverse_affine_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
-
-
-@dataclass(frozen=True)
-class _KroneckerStructure:
-    """Offline data of the structured solve: Y = Y_s (x) I_m, F_ck = -diag(d), d > 0.
-
-    T is I_m (x) Y_s, block-diagonal upper triangular, whose diagonal the online step shifts by
-    the eigenvalues mu_i: T + diag(mu) (x) I = the m triangular systems (Y_s + mu_i I) z_i = c_i.
-    """
-
-    T: np.ndarray  # (m(N+1), m(N+1)) Fortran-ordered, written online on its diagonal
-    T_diag: np.ndarray  # the diagonal of I (x) Y_s
-    T_diag_view: np.ndarray  # a strided view of T's diagonal
-    sqrt_d: np.ndarray  # (m,)
-    inv_sqrt_d: np.ndarray  # (m,)
-    outer_sqrt_d: np.ndarray  # (m, m)
-    d: np.ndarray  # (m,)
 
 
 def controllable_subspace(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -191,12 +176,7 @@ class NPGMV:
         for _ in range(N):
             CA.append(CA[-1] @ A)
         self.CNAN = np.vstack(CA)
-        markov = [E_out] + [CA[i] @ B for i in range(N)]  # E, C B, C A B, ...
-        V = np.zeros(((N + 1) * p, (N + 1) * m))
-        for i in range(N + 1):
-            for j in range(i + 1):
-                V[i * p : (i + 1) * p, j * m : (j + 1) * m] = markov[i - j]
-        self.V_N = V
+        self._markov = [E_out] + [CA[i] @ B for i in range(N)]  # E, C B, C A B, ...
 
         lam_arr = (
             np.broadcast_to(np.asarray(lam, dtype=float), (N + 1,))
@@ -209,35 +189,35 @@ class NPGMV:
                 f"must be a finite scalar or {N + 1} values "
                 f"(one per step of the horizon), got {lam!r}",
             )
-        self.Lambda2 = np.kron(np.diag(lam_arr**2), np.eye(m))
+        self._lam = lam_arr
 
         # eq. (20): Y^T Y = V_N^T V_N + Lambda_N^2, Y = L^T upper triangular. With m identical
         # decoupled channels (every Markov parameter a multiple of I_m: one double integrator per
         # joint with the same weighting) V_N = V_s (x) I_m, and the factor is built from the
         # single-channel problem, Y = Y_s (x) I_m exactly, rather than detected afterwards in a
-        # factor that carries round-off.
-        scalar = _scalar_channels(markov, m, p)
+        # factor that carries round-off; the dense matrices are then built only when asked for.
+        self._dense: dict[str, np.ndarray] = {}
+        scalar = _scalar_channels(self._markov, m, p)
+        self._Ys: np.ndarray | None = None
+        self._Ps: np.ndarray | None = None
+        self._Fs0: np.ndarray | None = None
         if scalar is not None:
             Vs = np.zeros((N + 1, N + 1))
             for i in range(N + 1):
                 Vs[i, : i + 1] = scalar[i::-1]
             L = self._factor(Vs.T @ Vs + np.diag(lam_arr**2), lam_arr, N)
-            eye = np.eye(m)
-            self._Ys: np.ndarray | None = L.T
-            self.Y = np.kron(L.T, eye)
-            self.P_CN = np.kron(scipy.linalg.solve_triangular(L, Vs.T, lower=True), eye)
-            self.F_CN0 = -np.kron(
-                scipy.linalg.solve_triangular(L, np.diag(lam_arr**2), lower=True), eye
-            )
+            self._Ys = L.T
+            self._Vs = Vs
+            # Theorem 3.1 per channel: P_s = Y_s^-T V_s^T, F_s^0 = -Y_s^-T Lambda^2
+            self._Ps = scipy.linalg.solve_triangular(L, Vs.T, lower=True)
+            self._Fs0 = -scipy.linalg.solve_triangular(L, np.diag(lam_arr**2), lower=True)
         else:
-            self._Ys = None
+            V = self.V_N
             L = self._factor(V.T @ V + self.Lambda2, lam_arr, N)
-            self.Y = L.T
+            self._dense["Y"] = L.T
             # Theorem 3.1: P_CN = Y^-T V_N^T, F_CN^0 = -Y^-T Lambda_N^2
-            self.P_CN = scipy.linalg.solve_triangular(L, V.T, lower=True)
-            self.F_CN0 = -scipy.linalg.solve_triangular(L, self.Lambda2, lower=True)
-        # eq. (39): C_phi = P_CN C_N A_N
-        self.C_phi = self.P_CN @ self.CNAN
+            self._dense["P_CN"] = scipy.linalg.solve_triangular(L, V.T, lower=True)
+            self._dense["F_CN0"] = -scipy.linalg.solve_triangular(L, self.Lambda2, lower=True)
         self.predictor = KStepPredictor(linear)
 
         self.plant_input = plant_input
@@ -277,13 +257,14 @@ class NPGMV:
             self._SK = np.kron(lower, K)
             self._coupled_const = self.Y - np.kron(lower, self.Fc @ K)
             self._FcN = np.kron(np.eye(N + 1), self.Fc)  # the saturating weighting's, offline
-        # block views of Y for the back-substitution: diagonal blocks and the strip to their right
-        self._Y_diag = [self.Y[i * m : (i + 1) * m, i * m : (i + 1) * m] for i in range(N + 1)]
-        self._Y_right = [self.Y[i * m : (i + 1) * m, (i + 1) * m :] for i in range(N + 1)]
         self.last_U0: np.ndarray | None = None
         self.last_affine: tuple[np.ndarray | None, np.ndarray | None] | None = None
         self.last_inverse: tuple[np.ndarray, np.ndarray] | None = None
+        self._inverse_at: np.ndarray | None = None
         self._kron = self._kronecker_structure()
+        # E = R - C_N A_N x^(t+k|t) (N+1, p) is written here (`error`): the structured solve's
+        # own buffer, so that the fused step (law/fused.py) writes it where it is read
+        self.error = self._kron.error if self._kron is not None else np.zeros((N + 1, p))
 
     @staticmethod
     def _factor(YtY: np.ndarray, lam_arr: np.ndarray, N: int) -> np.ndarray:
@@ -308,13 +289,14 @@ class NPGMV:
             )
         return L
 
-    def _kronecker_structure(self) -> _KroneckerStructure | None:
+    def _kronecker_structure(self) -> StructuredSolve | None:
         """The structure `control` exploits, when the design has it: identical decoupled
         channels (Y = Y_s (x) I_m, built so in __init__: one double integrator per joint with the
         same weighting), a negative diagonal F_ck and an input with `inverse_affine_at`."""
-        m = self.n_inputs
         if (
-            self._Fc_callable
+            self._Ys is None
+            or self._Ps is None
+            or self._Fc_callable
             or self.saturation is not None
             or self.input_coupling is not None
             or not hasattr(self.plant_input, "inverse_affine_at")
@@ -323,69 +305,142 @@ class NPGMV:
         d = -np.diag(self.Fc)
         if np.any(self.Fc - np.diag(np.diag(self.Fc))) or np.any(d <= 0):
             return None
-        Ys = self._Ys
-        if Ys is None:
-            return None
-        T = np.asfortranarray(np.kron(np.eye(m), Ys))  # LAPACK takes it without a copy
-        diag_view = T.reshape(-1, order="F")[:: T.shape[0] + 1]
-        assert np.shares_memory(diag_view, T)
-        sqrt_d = np.sqrt(d)
-        return _KroneckerStructure(
-            T=T,
-            T_diag=np.diag(T).copy(),
-            T_diag_view=diag_view,
-            sqrt_d=sqrt_d,
-            inv_sqrt_d=1.0 / sqrt_d,
-            outer_sqrt_d=np.outer(sqrt_d, sqrt_d),
-            d=d,
-        )
+        return StructuredSolve(self._Ys, self._Ps, d)
+
+    # ------------------------------------------------- the dense design, built on first use
+    def _dense_matrix(self, name: str) -> np.ndarray:
+        """Y, P_CN, F_CN0, V_N or Lambda2 as dense (m(N+1))-sized matrices: formed in __init__
+        for a general design, and on first use (from the single-channel factors) for a
+        structured one, whose online step never needs them."""
+        M = self._dense.get(name)
+        if M is not None:
+            return M
+        N1, m, p = self.horizon + 1, self.n_inputs, self.n_outputs
+        if name == "V_N":
+            M = np.zeros((N1 * p, N1 * m))
+            for i in range(N1):
+                for j in range(i + 1):
+                    M[i * p : (i + 1) * p, j * m : (j + 1) * m] = self._markov[i - j]
+        elif name == "Lambda2":
+            M = np.kron(np.diag(self._lam**2), np.eye(m))
+        else:  # structured: the single-channel factors exist
+            factor = {"Y": self._Ys, "P_CN": self._Ps, "F_CN0": self._Fs0}[name]
+            assert factor is not None
+            M = np.kron(factor, np.eye(m))
+        self._dense[name] = M
+        return M
+
+    @property
+    def Y(self) -> np.ndarray:
+        """The upper-triangular factor of eq. (20), (m(N+1), m(N+1))."""
+        return self._dense_matrix("Y")
+
+    @property
+    def P_CN(self) -> np.ndarray:
+        """P_CN = Y^-T V_N^T (Theorem 3.1)."""
+        return self._dense_matrix("P_CN")
+
+    @property
+    def F_CN0(self) -> np.ndarray:
+        """F_CN^0 = -Y^-T Lambda_N^2 (Theorem 3.1)."""
+        return self._dense_matrix("F_CN0")
+
+    @property
+    def V_N(self) -> np.ndarray:
+        """The block lower-triangular Toeplitz matrix of Markov parameters (eq. 7)."""
+        return self._dense_matrix("V_N")
+
+    @property
+    def Lambda2(self) -> np.ndarray:
+        """Lambda_N^2 = diag(lambda_j^2) (x) I_m (eq. 13)."""
+        return self._dense_matrix("Lambda2")
+
+    @property
+    def C_phi(self) -> np.ndarray:
+        """C_phi = P_CN C_N A_N (eq. 39), (m(N+1), n_states)."""
+        C = self._dense.get("C_phi")
+        if C is None:
+            if self._Ps is not None:  # (P_s (x) I) C_N A_N, block by block
+                N1, p = self.horizon + 1, self.n_outputs
+                blocks = self.CNAN.reshape(N1, p * self.linear.n_states)
+                C = (self._Ps @ blocks).reshape(N1 * p, -1)
+            else:
+                C = self.P_CN @ self.CNAN
+            self._dense["C_phi"] = C
+        return C
+
+    def _first_block_C_phi(self) -> np.ndarray:
+        """The first block row of C_phi (m x n_states) from the single-channel factor."""
+        assert self._Ps is not None
+        N1, p = self.horizon + 1, self.n_outputs
+        return (self._Ps[0] @ self.CNAN.reshape(N1, -1)).reshape(p, -1)
+
+    def _first_block_Y(self) -> np.ndarray:
+        """Y_1, the first diagonal block of Y (m x m)."""
+        if self._Ys is not None:
+            return self._Ys[0, 0] * np.eye(self.n_inputs)
+        return self.Y[: self.n_inputs, : self.n_inputs]
 
     @property
     def is_structured(self) -> bool:
         """True when `control` uses the structured solve (see `_kronecker_structure`)."""
         return self._kron is not None
 
+    @property
+    def solve_path(self) -> str:
+        """How `control` solves condition (40) for this design, in words (analyze, bench)."""
+        if self._kron is not None:
+            return self._kron.description
+        size = (self.horizon + 1) * self.n_inputs
+        if self.input_coupling is not None:
+            return f"coupled: one dense solve of size {size}"
+        if self._Fc_callable or self.saturation is not None:
+            return f"general: block back-substitution, Newton per block ({size} values)"
+        return f"general: block back-substitution ({size} values)"
+
+    # ------------------------------------------------------------------ online
     def control(
         self, x_hat: np.ndarray, references: np.ndarray, past_u0: np.ndarray | None = None
     ) -> np.ndarray:
         """u(t), the first block of the solution of condition (40) (eq. 44); equal to
-        `future_controls(...)[0]`, and cheaper when the design is structured.
+        `future_controls(...)[0]`, and cheaper when the design is structured
+        (law/structured.py: one eigendecomposition of size m and triangular solves).
 
-        Structured solve: with U = H U0 + n, F_ck = -diag(d) and Y = Y_s (x) I, condition (40) is
-        the Sylvester equation  D H X + X Y_s^T = C  for X = [u0(t), ..., u0(t+N)] (m x (N+1)),
-        D = diag(d). With D^1/2 H D^1/2 = Q diag(mu) Q^T (one symmetric eigendecomposition of
-        size m) and P = D^1/2 Q, row i of Z = P^-1 X solves the upper-triangular system
-        (Y_s + mu_i I) z_i = (P^-1 C)_i: together one triangular solve of size m(N+1). Then
-        u0(t) = P Z[:, 0] and u(t) = H u0(t) + n.
+        x_hat: x^(t|t); references: (N+1, p) weighted references r_p(t+preview_offset+i);
+        past_u0: (k, m) last k values of u0, oldest first (eq. 9).
         """
-        S = self._kron
-        if S is None:
-            return self.future_controls(x_hat, references, past_u0)[0]
-        N1 = self.horizon + 1
         past = np.zeros((self.delay, self.n_inputs)) if past_u0 is None else past_u0
         x_pred = self.predictor.predict(x_hat, past) if self.delay else x_hat
-        b = self.weighted_error_term(x_pred, references)
+        N1, p = self.horizon + 1, self.n_outputs
+        np.subtract(references, (self.CNAN @ x_pred).reshape(N1, p), out=self.error)
+        return self.control_at(x_pred)
+
+    def control_at(self, x_pred: np.ndarray) -> np.ndarray:
+        """u(t) from the predicted state x^(t+k|t) and the predicted free error
+        E = R - C_N A_N x^(t+k|t) (eq. 17) that the caller has written into `error` (N+1, p):
+        the online step after the linear part (law/fused.py computes both in one product)."""
+        S = self._kron
+        if S is None:
+            b = self.P_CN @ self.error.ravel()
+            return self._general_controls(x_pred, b)[0]
         # S is not None: the input has inverse_affine_at (_kronecker_structure)
         H, n = cast(_InvertiblePlantInput, self.plant_input).inverse_affine_at(x_pred)
         self.last_inverse = (H, n)
-        # C_j = b_j - F_ck (n - u_bar) for every block j, since F_ck u = F_ck (H u0 + n - u_bar)
-        shift = (
-            S.d * (self.control_offset(x_pred) - n) if self.control_offset is not None else -S.d * n
-        )
-        mu, Q, info = lapack.dsyev(H * S.outer_sqrt_d)
-        if info:
-            raise np.linalg.LinAlgError("eigendecomposition of the weighted inertia failed")
-        Pinv = Q.T * S.inv_sqrt_d
-        rhs = Pinv @ (b.reshape(N1, -1).T + shift[:, None])
-        np.add(S.T_diag, np.repeat(mu, N1), out=S.T_diag_view)
-        Z, info = lapack.dtrtrs(S.T, rhs.ravel())
-        if info:
-            raise np.linalg.LinAlgError("singular triangular system in the structured solve")
-        u0 = S.sqrt_d * (Q @ Z[::N1])
+        u_bar = None
+        if self.control_offset is not None:
+            self._inverse_at = x_pred  # the offset may reuse (H, n): `inverse_at`
+            u_bar = self.control_offset(x_pred)
+            self._inverse_at = None
+        u, u0 = S.solve(H, n, u_bar)
         self.last_U0 = u0[None, :]
-        return H @ u0 + n
+        return u
 
-    # ------------------------------------------------------------------ online
+    def inverse_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(H, n) of u = H u0 + n as the structured solve evaluated it at this very x_pred, for a
+        control offset called from within that solve (the arm's disturbance model needs H there:
+        it is not evaluated twice); None anywhere else."""
+        return self.last_inverse if x_pred is self._inverse_at else None
+
     def weighted_error_term(self, x_pred: np.ndarray, references: np.ndarray) -> np.ndarray:
         """b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_phi x^(t+k|t)  (eqs. 17, 39)."""
         return self.P_CN @ references.ravel() - self.C_phi @ x_pred
@@ -398,10 +453,17 @@ class NPGMV:
         x_hat: x^(t|t); references: (N+1, p) weighted references r_p(t+preview_offset+i);
         past_u0: (k, m) last k values of u0, oldest first (eq. 9).
         """
-        N, m = self.horizon, self.n_inputs
-        past = np.zeros((self.delay, m)) if past_u0 is None else past_u0
+        past = np.zeros((self.delay, self.n_inputs)) if past_u0 is None else past_u0
         x_pred = self.predictor.predict(x_hat, past)
-        b = self.weighted_error_term(x_pred, np.asarray(references))
+        return self._general_controls(
+            x_pred, self.weighted_error_term(x_pred, np.asarray(references))
+        )
+
+    def _general_controls(self, x_pred: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """U_t,N from x^(t+k|t) and b = P_CN (R - C_N A_N x^(t+k|t)): block back-substitution
+        (Y block upper triangular), or the coupled solve."""
+        N, m = self.horizon, self.n_inputs
+        self.last_inverse = None
         if self.plant_input is None:
             G, w = None, None
         else:
@@ -412,11 +474,13 @@ class NPGMV:
         if self.input_coupling is not None:
             assert G is not None and w is not None  # an input coupling comes with a plant_input
             return self._coupled_controls(x_pred, b, G, w)
+        Y = self.Y
         U = np.empty((N + 1, m))
         U0 = np.empty((N + 1) * m)
         for i in range(N, -1, -1):
-            c = b[i * m : (i + 1) * m] - self._Y_right[i] @ U0[(i + 1) * m :]
-            u = self._solve_block(self._Y_diag[i], G, w, c)
+            rows = slice(i * m, (i + 1) * m)
+            c = b[rows] - Y[rows, (i + 1) * m :] @ U0[(i + 1) * m :]
+            u = self._solve_block(Y[rows, rows], G, w, c)
             U[i] = u
             U0[i * m : (i + 1) * m] = u if G is None else G @ u + w
         self.last_U0 = U0.reshape(N + 1, m)
@@ -516,12 +580,13 @@ class NPGMV:
             raise ConfigError("controller.Fc", "the stability check needs Fc as a matrix")
         m = self.n_inputs
         W0 = as_matrix(W0, m, m, "W0")
-        D = self.Y[:m, :m] @ W0 - self.Fc
+        D = self._first_block_Y() @ W0 - self.Fc
         if np.linalg.cond(D) > 1e12:
             return np.array([np.inf])  # no causal inverse at all
         A, B = self.linear.A, self.linear.B @ W0
         Tc = controllable_subspace(A, B)
-        A_c, B_c, C_c = Tc.T @ A @ Tc, Tc.T @ B, self.C_phi[:m] @ Tc
+        C_phi_1 = self.C_phi[:m] if self._Ps is None else self._first_block_C_phi()
+        A_c, B_c, C_c = Tc.T @ A @ Tc, Tc.T @ B, C_phi_1 @ Tc
         return np.linalg.eigvals(A_c - B_c @ np.linalg.solve(D, C_c))
 
     def condition_residual(

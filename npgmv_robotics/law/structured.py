@@ -1,0 +1,113 @@
+"""The structured solve of condition (40) for m identical decoupled channels (Y = Y_s (x) I_m),
+a diagonal weighting F_ck = -diag(d), d > 0, and an input u = H u0 + n with H symmetric
+positive definite (an arm: H(q) its inertia). See `NPGMV.control` and docs/theory.md.
+
+With the predicted free error E = R - C_N A_N x^(t+k|t) (N+1, m) and P_CN = P_s (x) I_m,
+condition (40) for X = [u0(t), ..., u0(t+N)] (m x (N+1)) is the Sylvester equation
+
+    D H X + X Y_s^T = C,   C = (P_s E)^T + s 1^T,   s = d (u_bar - n)
+
+(u_bar the unpenalised control, zero without an offset). With D^1/2 H D^1/2 = Q diag(mu) Q^T
+(one symmetric eigendecomposition of size m) and X = D^1/2 Q Z, row i of Z solves the
+upper-triangular system (Y_s + mu_i I) z_i = (Q^T D^-1/2 C)_i, and u0(t) = D^1/2 Q Z[:, 0].
+
+The m shifted systems are solved either as one triangular system I_m (x) Y_s + diag(mu) (x) I
+of size m (N+1) (few calls, (m (N+1))^2 / 2 flops) or one system of size N+1 per channel
+(m calls, m (N+1)^2 / 2 flops), whichever the size rule `uses_one_triangular_system` says is
+cheaper. Neither forms a matrix of size (m (N+1))^2 beyond that rule's small cases.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import blas, lapack
+
+
+def uses_one_triangular_system(m: int, n_blocks: int) -> bool:
+    """True when one block-diagonal triangular system of size m (N+1) is cheaper than m
+    systems of size N+1 (n_blocks = N+1). Measured here with LAPACK's dtrtrs: the block-diagonal
+    system costs about 1.15e-4 µs per entry squared, a per-channel solve about 1.07 µs of call
+    overhead plus 1.5e-4 µs per entry squared; the rule compares the two."""
+    return (m * n_blocks) ** 2 < m * (9300 + 1.3 * n_blocks**2)
+
+
+class StructuredSolve:
+    """The offline data and the work buffers of the structured solve (module docstring).
+
+    `error` is the (N+1, m) buffer the caller writes E into; `solve(H, n, u_bar)` returns
+    (u(t), u0(t)) and writes nothing the caller owns. The returned arrays are new each call.
+    one_system: force the triangular form (None: `uses_one_triangular_system`).
+    """
+
+    def __init__(
+        self, Ys: np.ndarray, Ps: np.ndarray, d: np.ndarray, one_system: bool | None = None
+    ) -> None:
+        N1, m = Ys.shape[0], d.size
+        self.m, self.n_blocks = m, N1
+        self.d = d
+        self.sqrt_d = np.sqrt(d)
+        self.inv_sqrt_d = 1.0 / self.sqrt_d
+        self.outer_sqrt_d = np.outer(self.sqrt_d, self.sqrt_d)
+        # [P_s^T; 1^T]: one product gives (P_s E)^T + s 1^T from [E; s^T]
+        self._PsT_ones = np.vstack([Ps.T, np.ones((1, N1))])
+        self._E_s = np.zeros((N1 + 1, m))
+        self.error = self._E_s[:N1]  # (N+1, m), C-contiguous
+        self._s = self._E_s[N1]
+        self.one_system = uses_one_triangular_system(m, N1) if one_system is None else one_system
+        Ys_diag = np.diag(Ys).copy()
+        if self.one_system:
+            # I_m (x) Y_s, Fortran-ordered so LAPACK takes it without a copy; its diagonal is
+            # rewritten in place with Y_s,jj + mu_i at every step
+            self._T = np.asfortranarray(np.kron(np.eye(m), Ys))
+            view = self._T.reshape(-1, order="F")[:: m * N1 + 1]
+            assert np.shares_memory(view, self._T)
+            self._T_diag = view.reshape(m, N1)
+            self._Ys_diag = np.broadcast_to(Ys_diag, (m, N1))
+        else:
+            self._T = np.asfortranarray(Ys.copy())
+            self._T_diag = self._T.reshape(-1, order="F")[:: N1 + 1]
+            assert np.shares_memory(self._T_diag, self._T)
+            self._Ys_diag = Ys_diag
+            self._z0 = np.empty(m)
+
+    @property
+    def description(self) -> str:
+        """Which triangular form the solve takes, in words."""
+        m, N1 = self.m, self.n_blocks
+        if self.one_system:
+            return f"structured: one triangular system of size {m * N1}"
+        return f"structured: {m} triangular systems of size {N1}"
+
+    def solve(
+        self, H: np.ndarray, n: np.ndarray, u_bar: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(u(t), u0(t)) for E in `error`, with u = H u0 + n and F_ck(u) = -D (u - u_bar)."""
+        s = self._s
+        if u_bar is None:
+            np.negative(n, out=s)
+        else:
+            np.subtract(u_bar, n, out=s)
+        s *= self.d
+        mu, Q, info = lapack.dsyev(H * self.outer_sqrt_d)
+        if info:
+            raise np.linalg.LinAlgError("eigendecomposition of the weighted inertia failed")
+        rhs = (Q.T * self.inv_sqrt_d) @ (self._E_s.T @ self._PsT_ones)
+        if self.one_system:
+            np.add(self._Ys_diag, mu[:, None], out=self._T_diag)
+            Z, info = lapack.dtrtrs(self._T, rhs.ravel())
+            if info:
+                raise np.linalg.LinAlgError("singular triangular system in the structured solve")
+            z0 = Z[:: self.n_blocks]
+        else:
+            z0 = self._z0
+            T, diag, Ys_diag, dtrtrs = self._T, self._T_diag, self._Ys_diag, lapack.dtrtrs
+            for i in range(self.m):
+                np.add(Ys_diag, mu[i], out=diag)
+                z, info = dtrtrs(T, rhs[i])
+                if info:
+                    raise np.linalg.LinAlgError(
+                        "singular triangular system in the structured solve"
+                    )
+                z0[i] = z[0]
+        u0 = self.sqrt_d * (Q @ z0)
+        return blas.dgemv(1.0, H, u0, 1.0, n), u0  # H u0 + n
