@@ -91,7 +91,8 @@ def test_the_arm_models_are_built_per_joint_and_per_joint_gains_are_not():
     ctrl = build_controller(setup.config, setup.robot)
     assert ctrl.fused.channels == 7 and ctrl.filter.channels == 7
     rows, cols = ctrl.fused.size
-    assert cols < 12 and rows < 4 * (ctrl.horizon + 1)  # one joint's product, not 7 joints'
+    N1 = ctrl.horizon + 1
+    assert cols <= N1 + 12 and rows <= 2 * N1 + 12  # one joint's product, not 7 joints'
     setup2 = Setup.from_config(load_config("paper-two-link", ["controller.kp=[900.0, 1400.0]"]))
     ctrl2 = build_controller(setup2.config, setup2.robot)
     assert ctrl2.fused.channels == 1 and ctrl2.filter.channels == 1
@@ -134,12 +135,11 @@ def test_both_triangular_forms_solve_the_sylvester_equation(m, N1):
     big = np.kron(Ys, np.eye(m)) + np.kron(np.eye(N1), np.diag(d) @ H)
     X = np.linalg.solve(big, C.T.ravel()).reshape(N1, m).T
     for one_system in (True, False):
-        S = StructuredSolve(Ys, Ps, d, one_system=one_system)
-        S.error[:] = E
-        u, u0 = S.solve(H, n, u_bar)
+        S = StructuredSolve(Ys, d, one_system=one_system)
+        u, u0 = S.solve(np.triu(H), n, u_bar, Ps @ E)  # the upper triangle is enough
         np.testing.assert_allclose(u0, X[:, 0], rtol=1e-9, atol=1e-12 * np.abs(X).max())
         np.testing.assert_allclose(u, H @ X[:, 0] + n, rtol=1e-9, atol=1e-12 * np.abs(u).max())
-    assert StructuredSolve(Ys, Ps, d).one_system == uses_one_triangular_system(m, N1)
+    assert StructuredSolve(Ys, d).one_system == uses_one_triangular_system(m, N1)
 
 
 def test_the_size_rule_keeps_large_designs_off_the_dense_system():

@@ -12,11 +12,13 @@ from __future__ import annotations
 import copy
 import math
 import warnings
+from collections.abc import Callable
 from typing import cast
 
 import numpy as np
 import pinocchio as pin
 import scipy.linalg
+import scipy.linalg.blas
 
 from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
 from npgmv_robotics.errors import ConfigError, RunStopped
@@ -153,6 +155,8 @@ class ArmNPGMVController:
             if stability_check == "off"
             else self.check_stability(warn_only=stability_check == "warn")
         )
+        self._last_upper_inverse: tuple[np.ndarray, np.ndarray] | None = None
+        self._arm_solve = self._structured_arm_solve()
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
         self._inv_tau_limit = None if self.tau_limit is None else 1.0 / self.tau_limit
         self.reset()
@@ -258,9 +262,54 @@ class ArmNPGMVController:
             raise RunStopped(
                 f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the run was stopped"
             )
-        tau = self.law.control_at(x_pred)
+        solve = self._arm_solve
+        tau = self.law.control_at(x_pred, fused.b) if solve is None else solve()
         fused.commit(self._applied_u0(tau))
         return tau
+
+    def _structured_arm_solve(self) -> Callable[[], np.ndarray] | None:
+        """`law.control_at(fused.x_pred, fused.b)` for the common design (structured, mild or no
+        damping modelled, revolute and prismatic joints only), with its Pinocchio calls made
+        directly on views of x^(t+k|t): CRBA's upper triangle is all the structured solve reads,
+        so H is not symmetrised, and the gravity offset is evaluated without a second call
+        through the plant input. The same law (tests/test_fused.py); None where it does not
+        apply."""
+        law, fused = self.law, self.fused
+        plant_input = law.plant_input
+        if (
+            fused is None
+            or law._kron is None
+            or not isinstance(plant_input, ManipulatorInput)
+            or plant_input.exact_damping
+            or not self.robot.is_euclidean
+        ):
+            return None
+        b_v = plant_input.damping  # mild: H_d = H + B_v Ts / 2, n + B_v q_dot (plant_input.py)
+        half_ts_B = None if b_v is None else np.diag(0.5 * plant_input.ts * b_v)
+        model, data = plant_input._model, plant_input._data
+        q, v = fused.x_pred[plant_input.q_slice], fused.x_pred[plant_input.v_slice]
+        d = None if self._d_slice is None else fused.x_pred[self._d_slice]
+        crba, nle, gravity = pin.crba, pin.nonLinearEffects, pin.computeGeneralizedGravity
+        solve, b, dsymv = law._kron.solve, fused.b, scipy.linalg.blas.dsymv
+        offset = law.control_offset is not None
+
+        def arm_solve() -> np.ndarray:
+            H = crba(model, data, q)  # upper triangle
+            n = nle(model, data, q, v)
+            if b_v is not None:
+                H += half_ts_B
+                n += b_v * v
+            u_bar = None
+            if offset:
+                u_bar = gravity(model, data, q)
+                if d is not None:  # less the torque of the estimated disturbance, H d
+                    u_bar = u_bar - dsymv(1.0, H, d)
+            u, u0 = solve(H, n, u_bar, b)
+            law.last_U0 = u0[None, :]
+            self._last_upper_inverse = (H, n)
+            return u
+
+        return arm_solve
 
     def _reference_step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         """`step` operation by operation (fused=False)."""
@@ -354,6 +403,10 @@ class ArmNPGMVController:
         if ratio @ ratio <= 1.0 or not (np.abs(tau) > limit).any():
             return law.last_U0[0]
         applied = np.clip(tau, -limit, limit)
+        if self.fused is not None and self._arm_solve is not None:
+            assert self._last_upper_inverse is not None  # set by the step that gave tau
+            H, n = self._last_upper_inverse  # the upper triangle: what cholesky reads
+            return scipy.linalg.solve(H, applied - n, assume_a="pos", lower=False)
         if law.last_inverse is not None and law.is_structured:
             H, n = law.last_inverse
             return scipy.linalg.solve(H, applied - n, assume_a="pos")

@@ -4,23 +4,23 @@ Everything in a step that is linear depends only on the design: the Kalman measu
 (x^(t|t) = x^(t|t-1) + K (y - C x^(t|t-1) - E u0(t-k))), its time update
 (x^(t|t-1) = A x^(t-1|t-1) + B u0(t-k-1)), the k-step predictor (eqs. 9-10), the weighting of
 the newest reference sample (y_p = P_c r, eq. 5) and the predicted free output C_N A_N
-x^(t+k|t) (eq. 11). With the step's state kept in one vector
+x^(t+k|t) (eq. 11), and with it b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_phi x^(t+k|t)
+(eqs. 17, 39). With the step's state kept in one vector
 
-    s = [x^(t-1|t-1), u0(t-k-1) ... u0(t-1), w, z0, y(t), r(t+L)]
+    s = [x^(t-1|t-1), u0(t-k-1) ... u0(t-1), w, z0, R, y(t), r(t+L)]
 
-(w the weighting's state, z0 the initial x^(0|-1), zero after the first sample, y the
-measurement and r the newest preview sample, both written in place), one product M s gives the
-next state, x^(t+k|t), C_N A_N x^(t+k|t) and the new weighted reference r_p(t+L). The reference
-window R lives in a doubled ring, so E = R - C_N A_N x^(t+k|t) (eq. 17) is one subtraction,
-written into the law's `error` buffer. The nonlinear work that is left per sample is the law's
-(W_1k at x^(t+k|t), its solve): `NPGMV.control_at`.
+(w the weighting's state, z0 the initial x^(0|-1), zero after the first sample, R the window of
+weighted references r_p before this sample, y the measurement and r the newest preview sample,
+both written in place), one product M s gives the next state (the window shifted by one with
+r_p(t+L) = P_c r(t+L) appended), x^(t+k|t) and b. The nonlinear work that is left per sample is
+the law's (W_1k at x^(t+k|t), its solve): `NPGMV.control_at(x_pred, b)`.
 
 With c identical decoupled channels (law/channels.py: one double integrator per joint, the same
 PD weighting and measurement noise on every joint) M is built for one channel and acts on s seen
 as an (n_s, c) matrix: the product is M_s S, (n_s x c), with M = M_s (x) I_c never formed.
 
 The step writes only into buffers made here; `x_pred` is a view into them, valid until the next
-`advance`.
+`advance`. (Pinocchio and LAPACK return their small results, m x m at most, as new arrays.)
 """
 
 from __future__ import annotations
@@ -59,8 +59,9 @@ class FusedLinearStep:
         if p * c != law.n_outputs or p != channel.C.shape[0]:
             raise ValueError("the weighting's outputs are not the law's weighted outputs")
 
-        # columns of s (per channel)
-        sizes = {"xu": nx, "h": (k + 1) * mi, "w": nw, "z0": nx, "y": r, "r": ni}
+        # columns of s (per channel); R is the window r_p(t+o-1+i), i = 0..N (o the preview
+        # offset) that the sample advances by one
+        sizes = {"xu": nx, "h": (k + 1) * mi, "w": nw, "z0": nx, "R": N1 * p, "y": r, "r": ni}
         cols, start = {}, 0
         for name, size in sizes.items():
             cols[name] = slice(start, start + size)
@@ -69,7 +70,7 @@ class FusedLinearStep:
 
         def select(name: str, offset: int = 0, size: int | None = None) -> np.ndarray:
             block = cols[name]
-            size = block.stop - block.start if size is None else size
+            size = block.stop - block.start - offset if size is None else size
             S = np.zeros((size, ns))
             S[:, block.start + offset : block.start + offset + size] = np.eye(size)
             return S
@@ -87,14 +88,17 @@ class FusedLinearStep:
         CA = [channel.C @ np.linalg.matrix_power(A, lead)]
         for _ in range(N1 - 1):
             CA.append(CA[-1] @ A)
+        rp = Pc.Cw @ select("w") + Pc.Dw @ select("r")  # r_p(t+L) = P_c r(t+L)
+        window = np.vstack([select("R", p), rp])  # r_p(t+o+i), i = 0..N
         rows = {
             "xu": X_upd,
             "h": np.vstack([*h[1:], np.zeros((mi, ns))]),
             "w": Pc.Aw @ select("w") + Pc.Bw @ select("r"),
             "z0": np.zeros((nx, ns)),
+            "R": window,
             "x_pred": X_pred,
-            "free": np.vstack(CA) @ X_pred,  # C_N A_N x^(t+k|t), eq. (11)
-            "rp": Pc.Cw @ select("w") + Pc.Dw @ select("r"),
+            # b = P_CN (R - C_N A_N x^(t+k|t)), eqs. (11), (17), (39)
+            "b": law.channel_P_CN(c) @ (window - np.vstack(CA) @ X_pred),
         }
         self._M = np.vstack(list(rows.values()))
         out_rows, start = {}, 0
@@ -110,17 +114,14 @@ class FusedLinearStep:
         self._out = np.zeros(self._M.shape[0] * c)
         self._Out = self._out.reshape(-1, c)
         self._y, self._r = self._s[flat(cols["y"])], self._s[flat(cols["r"])]
-        self._state = flat(slice(0, cols["z0"].stop))  # xu, h, w, z0: the same in s and out
+        self._state = flat(slice(0, cols["R"].stop))  # xu, h, w, z0, R: the same in s and out
         self._z0 = self._s[flat(cols["z0"])]
         self._w = self._s[flat(cols["w"])]
+        self._R = self._s[flat(cols["R"])].reshape(N1, p * c)
         self._u0_slot = self._out[flat(out_rows["h"])][k * mi * c :]
         self.x_pred = self._out[flat(out_rows["x_pred"])]
-        self._free = self._out[flat(out_rows["free"])].reshape(N1, p * c)
-        self._rp = self._out[flat(out_rows["rp"])]
-        self._ring = np.zeros((2 * N1, p * c))
-        self._head = 0
+        self.b = self._out[flat(out_rows["b"])].reshape(N1, -1)
         self._n_blocks = N1
-        self._error = law.error
         self._weighting = weighting
         self._offset = law.preview_offset
         self._A, self._B, self._xu, self._h0 = A, B, flat(cols["xu"]), flat(cols["h"])
@@ -135,7 +136,7 @@ class FusedLinearStep:
         """Begin a run: x^(0|-1) = x0 and the weighting run over the preview's first L samples
         (preview_q: (L+1, p_in), the window of the first sample), so that the first `advance`
         completes the window exactly as every later one does."""
-        Pc, N1, offset = self._weighting, self._n_blocks, self._offset
+        Pc, offset = self._weighting, self._offset
         self._s[:] = 0.0
         self._z0[:] = x0
         head = preview_q[:-1]
@@ -144,23 +145,17 @@ class FusedLinearStep:
             window = rp[offset - 1 :] if offset else np.vstack([rp[:1], rp])
         else:  # L = 0: nothing before the newest sample
             w = Pc.rest_state(preview_q[0])
-            window = np.zeros((N1, self._ring.shape[1]))
+            window = np.zeros(self._R.shape)
         self._w[:] = w
-        self._ring[:N1] = window
-        self._ring[N1:] = window
-        self._head = 0
+        self._R[:] = window
 
     def advance(self, y: np.ndarray, r_newest: np.ndarray) -> np.ndarray:
-        """The linear part of the sample: measurement y(t), newest preview sample r(t+L).
-        Writes E = R - C_N A_N x^(t+k|t) into the law's `error` and returns x^(t+k|t)."""
+        """The linear part of the sample, one product: measurement y(t), newest preview sample
+        r(t+L). Returns x^(t+k|t) and leaves b = P_CN (R - C_N A_N x^(t+k|t)) in `b`
+        ((N+1, p) for identical channels, (N+1, m) rows of P_CN's otherwise)."""
         self._y[:] = y
         self._r[:] = r_newest
         np.dot(self._M, self._S, out=self._Out)
-        head, N1, ring = self._head, self._n_blocks, self._ring
-        ring[head] = self._rp
-        ring[head + N1] = self._rp
-        self._head = head = (head + 1) % N1
-        np.subtract(ring[head : head + N1], self._free, out=self._error)
         return self.x_pred
 
     def commit(self, u0: np.ndarray) -> None:

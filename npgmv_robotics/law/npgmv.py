@@ -262,9 +262,6 @@ class NPGMV:
         self.last_inverse: tuple[np.ndarray, np.ndarray] | None = None
         self._inverse_at: np.ndarray | None = None
         self._kron = self._kronecker_structure()
-        # E = R - C_N A_N x^(t+k|t) (N+1, p) is written here (`error`): the structured solve's
-        # own buffer, so that the fused step (law/fused.py) writes it where it is read
-        self.error = self._kron.error if self._kron is not None else np.zeros((N + 1, p))
 
     @staticmethod
     def _factor(YtY: np.ndarray, lam_arr: np.ndarray, N: int) -> np.ndarray:
@@ -305,7 +302,7 @@ class NPGMV:
         d = -np.diag(self.Fc)
         if np.any(self.Fc - np.diag(np.diag(self.Fc))) or np.any(d <= 0):
             return None
-        return StructuredSolve(self._Ys, self._Ps, d)
+        return StructuredSolve(self._Ys, d)
 
     # ------------------------------------------------- the dense design, built on first use
     def _dense_matrix(self, name: str) -> np.ndarray:
@@ -411,18 +408,15 @@ class NPGMV:
         """
         past = np.zeros((self.delay, self.n_inputs)) if past_u0 is None else past_u0
         x_pred = self.predictor.predict(x_hat, past) if self.delay else x_hat
-        N1, p = self.horizon + 1, self.n_outputs
-        np.subtract(references, (self.CNAN @ x_pred).reshape(N1, p), out=self.error)
-        return self.control_at(x_pred)
+        return self.control_at(x_pred, self.weighted_error_term(x_pred, np.asarray(references)))
 
-    def control_at(self, x_pred: np.ndarray) -> np.ndarray:
-        """u(t) from the predicted state x^(t+k|t) and the predicted free error
-        E = R - C_N A_N x^(t+k|t) (eq. 17) that the caller has written into `error` (N+1, p):
-        the online step after the linear part (law/fused.py computes both in one product)."""
+    def control_at(self, x_pred: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """u(t) from the predicted state x^(t+k|t) and b = P_CN (R - C_N A_N x^(t+k|t))
+        (eqs. 17, 39; N+1 blocks of m, any shape): the online step after the linear part
+        (law/fused.py computes both in one product)."""
         S = self._kron
         if S is None:
-            b = self.P_CN @ self.error.ravel()
-            return self._general_controls(x_pred, b)[0]
+            return self._general_controls(x_pred, b.reshape(-1))[0]
         # S is not None: the input has inverse_affine_at (_kronecker_structure)
         H, n = cast(_InvertiblePlantInput, self.plant_input).inverse_affine_at(x_pred)
         self.last_inverse = (H, n)
@@ -431,9 +425,18 @@ class NPGMV:
             self._inverse_at = x_pred  # the offset may reuse (H, n): `inverse_at`
             u_bar = self.control_offset(x_pred)
             self._inverse_at = None
-        u, u0 = S.solve(H, n, u_bar)
+        u, u0 = S.solve(H, n, u_bar, b.reshape(self.horizon + 1, self.n_inputs))
         self.last_U0 = u0[None, :]
         return u
+
+    def channel_P_CN(self, c: int) -> np.ndarray:
+        """P_CN for one of c identical channels: P_s when c is the number of inputs of a design
+        built per channel, P_CN itself for c = 1."""
+        if c == 1:
+            return self.P_CN
+        if self._Ps is None or c != self.n_inputs:
+            raise ValueError(f"the design is not {c} identical channels")
+        return self._Ps
 
     def inverse_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(H, n) of u = H u0 + n as the structured solve evaluated it at this very x_pred, for a
@@ -442,8 +445,13 @@ class NPGMV:
         return self.last_inverse if x_pred is self._inverse_at else None
 
     def weighted_error_term(self, x_pred: np.ndarray, references: np.ndarray) -> np.ndarray:
-        """b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_phi x^(t+k|t)  (eqs. 17, 39)."""
-        return self.P_CN @ references.ravel() - self.C_phi @ x_pred
+        """b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_phi x^(t+k|t)  (eqs. 17, 39), flat;
+        with the single-channel factor P_s when the design has one."""
+        N1, p = self.horizon + 1, self.n_outputs
+        E = np.asarray(references, float).reshape(N1, p) - (self.CNAN @ x_pred).reshape(N1, p)
+        if self._Ps is not None:
+            return (self._Ps @ E).ravel()
+        return self.P_CN @ E.ravel()
 
     def future_controls(
         self, x_hat: np.ndarray, references: np.ndarray, past_u0: np.ndarray | None = None

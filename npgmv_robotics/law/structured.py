@@ -2,10 +2,10 @@
 a diagonal weighting F_ck = -diag(d), d > 0, and an input u = H u0 + n with H symmetric
 positive definite (an arm: H(q) its inertia). See `NPGMV.control` and docs/theory.md.
 
-With the predicted free error E = R - C_N A_N x^(t+k|t) (N+1, m) and P_CN = P_s (x) I_m,
-condition (40) for X = [u0(t), ..., u0(t+N)] (m x (N+1)) is the Sylvester equation
+With b = P_CN (R - C_N A_N x^(t+k|t)) as N+1 rows of m (P_CN = P_s (x) I_m), condition (40)
+for X = [u0(t), ..., u0(t+N)] (m x (N+1)) is the Sylvester equation
 
-    D H X + X Y_s^T = C,   C = (P_s E)^T + s 1^T,   s = d (u_bar - n)
+    D H X + X Y_s^T = C,   C = b^T + s 1^T,   s = d (u_bar - n)
 
 (u_bar the unpenalised control, zero without an offset). With D^1/2 H D^1/2 = Q diag(mu) Q^T
 (one symmetric eigendecomposition of size m) and X = D^1/2 Q Z, row i of Z solves the
@@ -18,6 +18,8 @@ cheaper. Neither forms a matrix of size (m (N+1))^2 beyond that rule's small cas
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 from scipy.linalg import blas, lapack
@@ -34,25 +36,21 @@ def uses_one_triangular_system(m: int, n_blocks: int) -> bool:
 class StructuredSolve:
     """The offline data and the work buffers of the structured solve (module docstring).
 
-    `error` is the (N+1, m) buffer the caller writes E into; `solve(H, n, u_bar)` returns
-    (u(t), u0(t)) and writes nothing the caller owns. The returned arrays are new each call.
+    `solve(H, n, u_bar, b)` returns (u(t), u0(t)) for b (N+1, m), u = H u0 + n and
+    F_ck(u) = -D (u - u_bar) (u_bar None: zero), and writes nothing the caller owns; the
+    returned arrays are new each call. H may hold its upper triangle only (as CRBA fills it).
     one_system: force the triangular form (None: `uses_one_triangular_system`).
     """
 
-    def __init__(
-        self, Ys: np.ndarray, Ps: np.ndarray, d: np.ndarray, one_system: bool | None = None
-    ) -> None:
+    def __init__(self, Ys: np.ndarray, d: np.ndarray, one_system: bool | None = None) -> None:
         N1, m = Ys.shape[0], d.size
         self.m, self.n_blocks = m, N1
         self.d = d
         self.sqrt_d = np.sqrt(d)
         self.inv_sqrt_d = 1.0 / self.sqrt_d
         self.outer_sqrt_d = np.outer(self.sqrt_d, self.sqrt_d)
-        # [P_s^T; 1^T]: one product gives (P_s E)^T + s 1^T from [E; s^T]
-        self._PsT_ones = np.vstack([Ps.T, np.ones((1, N1))])
-        self._E_s = np.zeros((N1 + 1, m))
-        self.error = self._E_s[:N1]  # (N+1, m), C-contiguous
-        self._s = self._E_s[N1]
+        self._s = np.zeros(m)
+        self._C = np.zeros((N1, m))  # C^T = b + 1 s^T
         self.one_system = uses_one_triangular_system(m, N1) if one_system is None else one_system
         Ys_diag = np.diag(Ys).copy()
         if self.one_system:
@@ -68,7 +66,7 @@ class StructuredSolve:
             self._T_diag = self._T.reshape(-1, order="F")[:: N1 + 1]
             assert np.shares_memory(self._T_diag, self._T)
             self._Ys_diag = Ys_diag
-            self._z0 = np.empty(m)
+        self.solve = self._build_solve()
 
     @property
     def description(self) -> str:
@@ -78,36 +76,56 @@ class StructuredSolve:
             return f"structured: one triangular system of size {m * N1}"
         return f"structured: {m} triangular systems of size {N1}"
 
-    def solve(
-        self, H: np.ndarray, n: np.ndarray, u_bar: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(u(t), u0(t)) for E in `error`, with u = H u0 + n and F_ck(u) = -D (u - u_bar)."""
-        s = self._s
-        if u_bar is None:
-            np.negative(n, out=s)
-        else:
-            np.subtract(u_bar, n, out=s)
-        s *= self.d
-        mu, Q, info = lapack.dsyev(H * self.outer_sqrt_d)
-        if info:
-            raise np.linalg.LinAlgError("eigendecomposition of the weighted inertia failed")
-        rhs = (Q.T * self.inv_sqrt_d) @ (self._E_s.T @ self._PsT_ones)
-        if self.one_system:
-            np.add(self._Ys_diag, mu[:, None], out=self._T_diag)
-            Z, info = lapack.dtrtrs(self._T, rhs.ravel())
+    def _build_solve(self) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+        """`solve`, with every array and routine it touches bound once (it runs every sample:
+        attribute lookups are a good part of its cost at m = 7)."""
+        s, C, d, outer, inv_sqrt_d, sqrt_d = (
+            self._s,
+            self._C,
+            self.d,
+            self.outer_sqrt_d,
+            self.inv_sqrt_d,
+            self.sqrt_d,
+        )
+        T, T_diag, Ys_diag, N1, m = self._T, self._T_diag, self._Ys_diag, self.n_blocks, self.m
+        one_system = self.one_system
+        z0_buffer = np.empty(m)
+        add, subtract, negative, multiply = np.add, np.subtract, np.negative, np.multiply
+        dsyev, dtrtrs, dsymv = lapack.dsyev, lapack.dtrtrs, blas.dsymv
+
+        def solve(
+            H: np.ndarray, n: np.ndarray, u_bar: np.ndarray | None, b: np.ndarray
+        ) -> tuple[np.ndarray, np.ndarray]:
+            """(u(t), u0(t)) for b (N+1, m), with u = H u0 + n, F_ck(u) = -D (u - u_bar)."""
+            if u_bar is None:
+                negative(n, out=s)
+            else:
+                subtract(u_bar, n, out=s)
+            multiply(s, d, out=s)
+            mu, Q, info = dsyev(H * outer)
             if info:
-                raise np.linalg.LinAlgError("singular triangular system in the structured solve")
-            z0 = Z[:: self.n_blocks]
-        else:
-            z0 = self._z0
-            T, diag, Ys_diag, dtrtrs = self._T, self._T_diag, self._Ys_diag, lapack.dtrtrs
-            for i in range(self.m):
-                np.add(Ys_diag, mu[i], out=diag)
-                z, info = dtrtrs(T, rhs[i])
+                raise np.linalg.LinAlgError("eigendecomposition of the weighted inertia failed")
+            add(b, s, out=C)
+            rhs = (Q.T * inv_sqrt_d) @ C.T
+            if one_system:
+                add(Ys_diag, mu[:, None], out=T_diag)
+                Z, info = dtrtrs(T, rhs.ravel())
                 if info:
                     raise np.linalg.LinAlgError(
                         "singular triangular system in the structured solve"
                     )
-                z0[i] = z[0]
-        u0 = self.sqrt_d * (Q @ z0)
-        return blas.dgemv(1.0, H, u0, 1.0, n), u0  # H u0 + n
+                z0 = Z[::N1]
+            else:
+                z0 = z0_buffer
+                for i in range(m):
+                    add(Ys_diag, mu[i], out=T_diag)
+                    z, info = dtrtrs(T, rhs[i])
+                    if info:
+                        raise np.linalg.LinAlgError(
+                            "singular triangular system in the structured solve"
+                        )
+                    z0[i] = z[0]
+            u0 = sqrt_d * (Q @ z0)
+            return dsymv(1.0, H, u0, 1.0, n), u0  # H u0 + n from H's upper triangle
+
+        return solve
