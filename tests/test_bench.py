@@ -173,3 +173,60 @@ def test_tuned_scenarios_ship_the_bench_settings():
         for item in bench.TUNED_OVERRIDES:
             key, value = item.split("=")
             assert cfg.get(key) == float(value), (name, key)
+
+
+def test_rows_carry_the_plant_cost_the_build_and_the_solve_path(tiny):
+    report, _ = tiny
+    rows = {r["controller"]: r for r in report["rows"]}
+    for row in rows.values():
+        assert 0 < row["plant_us_median"] < 1e4  # the loop's own RK4 samples, timed
+        assert row["build_ms"] > 0
+    npgmv = rows["npgmv"]
+    assert npgmv["solve_path"] == "structured: one triangular system of size 6"  # 2 x (N+1)
+    assert 0 < npgmv["held_mib"] < 1
+    assert rows["pd"]["solve_path"] is None and rows["pd"]["held_mib"] is None
+    table = bench.format_table(report)
+    assert "plant us" in table and "structured: one triangular system of size 6" in table
+
+
+def _fake_row(robot, controller, horizon, iterations=None, step_us=10.0, aba=2.0, **extra):
+    row = {
+        "robot": robot,
+        "controller": controller,
+        "horizon": horizon,
+        "iterations": iterations,
+        "error": None,
+        "step_us_median": step_us,
+        "step_median_aba": step_us / aba,
+        "held_mib": None,
+        "build_ms": None,
+    }
+    row.update(extra)
+    return row
+
+
+def test_targets_are_ratios_of_rows_of_the_same_run():
+    report = {
+        "rows": [
+            _fake_row("panda", "npgmv", 10, step_us=16.0),
+            _fake_row("panda", "npgmv", 100, step_us=40.0),
+            _fake_row("panda", "nmpc", 10, 1, step_us=200.0),
+            _fake_row("chain24", "npgmv", 50, step_us=151.0, held_mib=1.5, build_ms=20.0),
+        ]
+    }
+    targets = {t["target"]: t for t in bench._targets(report)}
+    assert targets["panda NPGMV N=10 step, in aba calls"]["value"] == 8.0
+    assert targets["panda NPGMV N=10 step, in aba calls"]["met"]
+    assert targets["panda NPGMV N=10 step / NMPC N=10 1-iteration step"]["value"] == 0.08
+    assert targets["panda NPGMV step N=100 / N=10"]["value"] == 2.5
+    assert not targets["chain24 NPGMV N=50 step"]["met"]
+    assert targets["chain24 NPGMV N=50 memory held"]["met"]
+    assert targets["chain24 NPGMV N=50 build"]["met"]
+    report["rows"][2]["error"] = "crocoddyl refused"  # a failed row gives no ratio
+    assert len(bench._targets(report)) == 5
+
+
+def test_the_long_horizon_and_the_large_arm_are_benched():
+    assert 100 in bench.ROBOT_HORIZONS["panda"][0]
+    assert 50 in bench.ROBOT_HORIZONS["chain24"][1]  # the quick run checks it too
+    assert "chain24" in bench.BENCH_ROBOTS

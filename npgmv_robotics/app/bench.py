@@ -27,6 +27,7 @@ from __future__ import annotations
 import os
 import platform
 import time
+import tracemalloc
 import types
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, cast
@@ -59,6 +60,14 @@ __all__ = [
 
 HORIZONS = (1, 5, 10, 20)
 QUICK_HORIZONS = (1, 10)
+# arms benched at other horizons than HORIZONS / QUICK_HORIZONS: panda also at a long horizon,
+# the 24-joint chain where its size matters (full run, quick run)
+ROBOT_HORIZONS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "panda": ((*HORIZONS, 100), QUICK_HORIZONS),
+    "chain24": ((10, 50), (10, 50)),
+}
+UNTUNED = ("chain24",)  # no tuned rows: TUNED_OVERRIDES were tuned on the two-link arm
+NMPC_ONE_ITERATION_ONLY = ("chain24",)  # 24 joints, 50 knots: FDDP to convergence takes minutes
 MIN_STEPS = 2000  # steps of a full run, at least (the reference's hold is extended)
 QUICK_STEPS = 400  # steps of a quick run (the reference is cut there)
 NMPC_CONVERGED_ITERATIONS = 50
@@ -69,6 +78,9 @@ BENCH_ROBOTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "panda": ("arm", ("robot.model=panda",)),
     "ur5": ("arm", ("robot.model=ur5",)),
     "two_link": ("paper-two-link", ()),
+    # a 24-joint chain of our own (urdf/chain24.urdf); rho = 0.1: at rho = 1 the default design
+    # lags the long chain's motion by more than 0.1 rad
+    "chain24": ("arm", ("robot.urdf=urdf/chain24.urdf", "controller.rho=0.1")),
 }
 
 
@@ -213,6 +225,8 @@ def _row(
     err = np.asarray(result.q_ref, float) - np.asarray(result.q, float)
     rms = np.sqrt(np.mean(err**2, axis=0))
     duration = len(steps) * result.ts
+    plant_times = result.plant_time_s
+    plant_us = None if plant_times is None else float(np.median(plant_times)) * 1e6
     row = {
         "robot": robot_name,
         "label": label,
@@ -226,6 +240,7 @@ def _row(
         "step_p99_aba": p99 / aba_s,
         "rms_error_rad": [float(x) for x in rms],
         "rms_error_max_rad": float(rms.max()),
+        "plant_us_median": plant_us,
         "sim_wall_s": float(result.wall_s),
         "real_time_factor": duration / result.wall_s if result.wall_s > 0 else None,
         "error": None,
@@ -248,8 +263,12 @@ def _failed_row(robot_name, label, controller, horizon, iterations, message) -> 
         "step_p99_aba": None,
         "rms_error_rad": None,
         "rms_error_max_rad": None,
+        "plant_us_median": None,
         "sim_wall_s": None,
         "real_time_factor": None,
+        "build_ms": None,
+        "held_mib": None,
+        "solve_path": None,
         "error": message,
     }
 
@@ -258,23 +277,19 @@ PLANT_ENGINES = ("rk4", "mujoco")
 
 
 def time_plant(plant, robot, ts: float, samples: int, seed: int = 0) -> np.ndarray:
-    """Wall time (s) of each of `samples` calls plant.apply(tau, ts), under a PD hold of the
-    reference pose with gravity compensation and seeded torque noise (the torque is computed
-    outside the timed call), from rest at the reference pose."""
+    """Wall time (s) of each of `samples` calls plant.apply(tau, ts), under a computed-torque hold
+    of the reference pose (tau = H(q) (400 e - 40 q_dot + 5 xi) + C q_dot + g, xi seeded
+    noise; stable on any arm, the 24-joint chain included) computed outside the timed call,
+    from rest at the reference pose."""
     rng = np.random.default_rng(seed)
     theta0 = robot.coordinates(robot.reference_pose())
     plant.reset(theta0, np.zeros(robot.nv))
-    H = np.diag(robot.mass_matrix(robot.reference_pose()))
-    kp, kd = 400.0 * H, 40.0 * H
     times = np.empty(samples)
     for i in range(samples):
         q, v = plant.state()
-        tau = (
-            robot.gravity(robot.configuration(q))
-            + kp * (theta0 - q)
-            - kd * v
-            + 5.0 * H * rng.standard_normal(robot.nv)
-        )
+        config = robot.configuration(q)
+        accel = 400.0 * (theta0 - q) - 40.0 * v + 5.0 * rng.standard_normal(robot.nv)
+        tau = robot.mass_matrix(config) @ accel + robot.nle(config, v)
         t0 = time.perf_counter()
         plant.apply(tau, ts)
         times[i] = time.perf_counter() - t0
@@ -343,15 +358,19 @@ def run_bench(
     """Run the benchmark and return its report (a dict of plain Python values, JSON-ready).
 
     quick: horizons QUICK_HORIZONS, runs cut to QUICK_STEPS steps, fewer aba calls timed (a
-    smoke run); otherwise HORIZONS and runs of at least MIN_STEPS steps. `robots` (names of
+    smoke run); otherwise HORIZONS and runs of at least MIN_STEPS steps (ROBOT_HORIZONS for the
+    arms benched at others). `robots` (names of
     BENCH_ROBOTS), `horizons` and `steps` (runs cut to that many steps) override those choices;
     nmpc=False leaves the NMPC rows out. `progress` receives one line per stage.
 
     Keys: quick, ts, horizons, machine, versions, robots (name -> nq, nv, aba_us, n_steps,
     duration_s, scenario), nmpc (included, skipped: robot -> reason, converged_max_iterations),
     rows (one per run: robot, label, controller, horizon, iterations, n_steps, step_us_median,
-    step_us_p99, step_median_aba, step_p99_aba, rms_error_rad, rms_error_max_rad, sim_wall_s,
-    real_time_factor, error, and for NMPC mean_iterations), plants (one per arm and plant engine:
+    step_us_p99, step_median_aba, step_p99_aba, plant_us_median (the loop's own RK4 samples),
+    rms_error_rad, rms_error_max_rad, sim_wall_s, real_time_factor, build_ms, held_mib (NPGMV:
+    the bytes the built controller holds), solve_path (NPGMV: `NPGMV.solve_path`), error, and for
+    NMPC mean_iterations), targets (the speed targets met or not, from this run's rows), plants
+    (one per arm and plant engine:
     robot, engine, integrator, substeps, samples, sample_us_median, sample_us_p99,
     sample_median_aba, real_time_factor, error), wall_s.
     """
@@ -363,6 +382,7 @@ def run_bench(
             raise ConfigError(
                 "bench.robots", f"unknown robot {name!r}; known: {', '.join(BENCH_ROBOTS)}"
             )
+    given_horizons = horizons
     horizons = list(QUICK_HORIZONS if quick else HORIZONS) if horizons is None else list(horizons)
     if not horizons or any((not isinstance(h, (int, np.integer))) or h < 1 for h in horizons):
         raise ConfigError("bench.horizons", f"must be integers >= 1, got {horizons!r}")
@@ -420,7 +440,10 @@ def run_bench(
                 lambda: build_controller(config, robot, "computed_torque"),
             ),
         ]
-        for N in horizons:
+        arm_horizons = horizons
+        if given_horizons is None and name in ROBOT_HORIZONS:
+            arm_horizons = list(ROBOT_HORIZONS[name][1 if quick else 0])
+        for N in arm_horizons:
             runs.append(
                 (
                     f"NPGMV N={N}",
@@ -431,7 +454,7 @@ def run_bench(
                 )
             )
         tuned = _tuned_config(name, config)
-        for N in horizons:
+        for N in [] if name in UNTUNED else arm_horizons:
             runs.append(
                 (
                     f"NPGMV tuned N={N}",
@@ -453,8 +476,11 @@ def run_bench(
             assert nmpc_module is not None  # nmpc_ok: it was imported
             report["nmpc"]["included"] = True
             weights = _nmpc_weights(name, robot)
-            for N in horizons:
-                for iters in (1, int(nmpc_converged_iterations)):
+            iteration_counts = (
+                (1,) if name in NMPC_ONE_ITERATION_ONLY else (1, nmpc_converged_iterations)
+            )
+            for N in arm_horizons:
+                for iters in iteration_counts:
                     label = f"NMPC N={N} " + ("1 it" if iters == 1 else f"<={iters} it")
                     runs.append(
                         (
@@ -470,7 +496,7 @@ def run_bench(
         for i, (label, kind, horizon, max_iters, make) in enumerate(runs):
             say(f"{name}: [{i + 1}/{len(runs)}] {label}")
             try:
-                controller = make()
+                controller, build = _built(make, memory=kind.startswith("npgmv"))
                 result = simulate(plant, controller, ref, loop)
             except Exception as exc:  # one failed run is a row of the report, not the end
                 message = _one_line(exc)
@@ -479,10 +505,12 @@ def run_bench(
                 report["rows"].append(_failed_row(name, label, kind, horizon, max_iters, message))
                 say(f"{name}: {label} failed: {message}")
                 continue
-            extra: dict | None = None
+            extra: dict = dict(build)
             if kind == "nmpc":
                 iterations = cast("CrocoddylNMPC", controller).iterations
-                extra = {"mean_iterations": float(np.mean(iterations))}
+                extra["mean_iterations"] = float(np.mean(iterations))
+            law = getattr(controller, "law", None)
+            extra["solve_path"] = None if law is None else law.solve_path
             row = _row(name, label, kind, horizon, max_iters, result, aba_s, extra)
             report["rows"].append(row)
             say(
@@ -490,9 +518,76 @@ def run_bench(
                 f"({row['step_median_aba']:.1f} aba), RMS max {row['rms_error_max_rad']:.2e} rad, "
                 f"RTF {row['real_time_factor']:.1f}"
             )
+    report["targets"] = _targets(report)
     report["wall_s"] = time.perf_counter() - wall0
     report["machine"]["load_average_end"] = _machine()["load_average"]
     return report
+
+
+def _built(make: Callable[[], Controller], memory: bool) -> tuple[Controller, dict]:
+    """The controller `make()` builds, and its build: wall time (ms) and, with memory, the
+    bytes it holds once built (traced by tracemalloc in a second, untimed build)."""
+    t0 = time.perf_counter()
+    controller = make()
+    build = {"build_ms": (time.perf_counter() - t0) * 1e3, "held_mib": None}
+    if memory:
+        tracemalloc.start()
+        try:
+            before = tracemalloc.get_traced_memory()[0]
+            twin = make()
+            build["held_mib"] = (tracemalloc.get_traced_memory()[0] - before) / 2**20
+            del twin
+        finally:
+            tracemalloc.stop()
+    return controller, build
+
+
+def _row_of(report: dict, robot: str, controller: str, horizon: int | None, iterations=None):
+    for row in report["rows"]:
+        if (row["robot"], row["controller"], row["horizon"], row["iterations"]) == (
+            robot,
+            controller,
+            horizon,
+            iterations,
+        ) and not row["error"]:
+            return row
+    return None
+
+
+def _targets(report: dict) -> list[dict]:
+    """The speed targets of docs/benchmarks.md, as ratios from this run (those whose rows ran)."""
+    targets = []
+
+    def add(what: str, value: float, limit: float, unit: str) -> None:
+        targets.append(
+            {"target": what, "value": value, "limit": limit, "unit": unit, "met": value <= limit}
+        )
+
+    p10 = _row_of(report, "panda", "npgmv", 10)
+    if p10 is not None:
+        add("panda NPGMV N=10 step, in aba calls", p10["step_median_aba"], 8.0, "aba")
+        nmpc = _row_of(report, "panda", "nmpc", 10, 1)
+        if nmpc is not None:
+            add(
+                "panda NPGMV N=10 step / NMPC N=10 1-iteration step",
+                p10["step_us_median"] / nmpc["step_us_median"],
+                0.1,
+                "",
+            )
+        p100 = _row_of(report, "panda", "npgmv", 100)
+        if p100 is not None:
+            add(
+                "panda NPGMV step N=100 / N=10",
+                p100["step_us_median"] / p10["step_us_median"],
+                3.0,
+                "",
+            )
+    c50 = _row_of(report, "chain24", "npgmv", 50)
+    if c50 is not None:
+        add("chain24 NPGMV N=50 step", c50["step_us_median"], 150.0, "us")
+        add("chain24 NPGMV N=50 memory held", c50["held_mib"], 5.0, "MiB")
+        add("chain24 NPGMV N=50 build", c50["build_ms"], 100.0, "ms")
+    return targets
 
 
 def _fmt(value, spec: str, missing: str = "-") -> str:
@@ -511,16 +606,18 @@ def format_table(report: dict) -> str:
         f"Ts = {_fmt(report['ts'], 'g')} s; "
         + ("quick run; " if report["quick"] else "")
         + "times: controller step (Python call included), also as multiples of one "
-        "pinocchio.aba call on the same arm; RTF: simulated time / wall time of the loop",
+        "pinocchio.aba call on the same arm; plant: one RK4 sample of the same loop; RTF: "
+        "simulated time / wall time of the loop; build: the controller's construction",
     ]
     for name, r in report["robots"].items():
         lines.append(
             f"{name}: nv = {r['nv']}, {r['n_steps']} steps ({r['duration_s']:.2f} s), "
-            f"aba {r['aba_us']:.2f} us; scenario {r['scenario']}"
+            f"aba {r['aba_us']:.2f} us with pinocchio {v['pinocchio']}; scenario {r['scenario']}"
         )
     header = (
         f"{'robot':<9} {'controller':<24} {'step med us':>11} {'p99 us':>9} "
-        f"{'med/aba':>8} {'p99/aba':>8} {'RMS max rad':>11} {'RTF':>7}  RMS per joint [rad]"
+        f"{'med/aba':>8} {'p99/aba':>8} {'plant us':>8} {'RMS max rad':>11} {'RTF':>7} "
+        f"{'build ms':>8} {'MiB':>6}  solve; RMS per joint [rad]"
     )
     lines += ["", header, "-" * len(header)]
     for row in report["rows"]:
@@ -531,10 +628,14 @@ def format_table(report: dict) -> str:
         if row.get("mean_iterations") is not None and row["iterations"] != 1:
             label = f"{label} ({row['mean_iterations']:.1f})"
         rms = " ".join(f"{x:.1e}" for x in row["rms_error_rad"])
+        path = row.get("solve_path")
+        path = f"{path}; " if path else ""
         lines.append(
             f"{row['robot']:<9} {label:<24} {row['step_us_median']:11.1f} "
             f"{row['step_us_p99']:9.1f} {row['step_median_aba']:8.1f} {row['step_p99_aba']:8.1f} "
-            f"{row['rms_error_max_rad']:11.2e} {_fmt(row['real_time_factor'], '7.1f')}  {rms}"
+            f"{_fmt(row.get('plant_us_median'), '8.1f')} "
+            f"{row['rms_error_max_rad']:11.2e} {_fmt(row['real_time_factor'], '7.1f')} "
+            f"{_fmt(row.get('build_ms'), '8.1f')} {_fmt(row.get('held_mib'), '6.2f')}  {path}{rms}"
         )
     if report.get("plants"):
         head = (
@@ -572,5 +673,13 @@ def format_table(report: dict) -> str:
             "NMPC '<=K it': FDDP up to K iterations per step (to convergence); the mean "
             "iterations taken in parentheses"
         )
+    if report.get("targets"):
+        lines += ["", "targets (ratios and figures from this run):"]
+        for t in report["targets"]:
+            unit = f" {t['unit']}" if t["unit"] else ""
+            lines.append(
+                f"  {t['target']}: {t['value']:.3g}{unit} (target <= {t['limit']:g}{unit}): "
+                + ("met" if t["met"] else "NOT met")
+            )
     lines.append(f"bench wall time {report['wall_s']:.1f} s")
     return "\n".join(lines)

@@ -44,7 +44,8 @@ class LoopOptions:
 class SimulationResult:
     """Sampled closed-loop signals, row i at t = i Ts: q (joint coordinates, `Robot.coordinates`:
     the joint angles, also for continuous joints), v (true), q_ref, tau (applied after
-    saturation and delay), tau_cmd (what the controller asked), step_time_s per control step."""
+    saturation and delay), tau_cmd (what the controller asked), step_time_s per control step,
+    plant_time_s per plant sample (`plant.apply`; None where the loop did not time it)."""
 
     controller: str
     ts: float
@@ -56,6 +57,7 @@ class SimulationResult:
     tau_cmd: np.ndarray
     step_time_s: np.ndarray
     wall_s: float
+    plant_time_s: np.ndarray | None = None
 
 
 class ClosedLoop:
@@ -89,6 +91,7 @@ class ClosedLoop:
         self.L = controller.preview_samples
         self.q, self.v = np.empty((T, nv)), np.empty((T, nv))
         self.tau, self.cmd, self.times = np.empty((T, nv)), np.empty((T, nv)), np.empty(T)
+        self.plant_times: np.ndarray | None = None  # filled by simulate
         self.step_start = self.step_end = 0.0  # perf_counter around the last controller step
         controller.reset()
 
@@ -140,6 +143,7 @@ class ClosedLoop:
                 self.cmd,
                 self.times,
                 wall_s,
+                self.plant_times,
             )
         return SimulationResult(
             self.controller.name,
@@ -152,6 +156,7 @@ class ClosedLoop:
             self.cmd[:n],
             self.times[:n],
             wall_s,
+            None if self.plant_times is None else self.plant_times[:n],
         )
 
 
@@ -175,13 +180,18 @@ def simulate(
 
     loop = ClosedLoop(plant, controller, reference, options, q0)
     ts, T = reference.ts, reference.n_samples
+    loop.plant_times = plant_times = np.empty(T)
+    clock = time.perf_counter
     with threadpool_limits(limits=1):
-        wall0 = time.perf_counter()
+        wall0 = clock()
         for i in range(T):
-            plant.apply(loop.command(i), ts)
+            tau = loop.command(i)
+            t0 = clock()
+            plant.apply(tau, ts)
+            plant_times[i] = clock() - t0
             if progress is not None:
                 progress(i + 1, T)
-        wall = time.perf_counter() - wall0
+        wall = clock() - wall0
     return loop.result(T, wall)
 
 
