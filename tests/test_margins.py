@@ -189,6 +189,9 @@ def test_analyze_paper_two_link_json_reports_all_three_controllers(capsys, tmp_p
         assert lo < 1 < hi
         assert len(row["per_pose"]) == len(report["poses"]) >= 9
     assert rows["npgmv"]["horizon"] == 10 and rows["npgmv"]["delay_margin"] == 1
+    # which path the online step takes (docs/theory.md, "The online step")
+    assert rows["npgmv"]["solve_path"] == "structured: one triangular system of size 22"
+    assert rows["npgmv"]["fused_channels"] == 2 and rows["pd"]["solve_path"] is None
     assert png.stat().st_size > 20_000
 
 

@@ -40,9 +40,14 @@ def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, mar
         margins=margins,
     )
     worst = max(results, key=lambda r: r.radius)
+    law = getattr(controller, "law", None)
+    fused = getattr(controller, "fused", None)
     row: dict[str, Any] = {
         "controller": kind,
         "horizon": horizon if kind == "npgmv" else None,
+        # how the online step runs: the solve of condition (40), and the fused linear part
+        "solve_path": None if law is None else law.solve_path,
+        "fused_channels": None if fused is None else fused.channels,
         "worst_radius": worst.radius,
         "worst_pose": worst.label,
         "worst_q": [float(x) for x in worst.q],
@@ -109,6 +114,15 @@ def format_table(report: dict) -> str:
             f"{row['worst_pose']}"
             + ("" if row["stable"] else f" (mode: {', '.join(row['mode_joints'])})")
         )
+    for row in report["controllers"]:
+        if row.get("solve_path"):
+            c = row["fused_channels"]
+            linear = (
+                f"linear part fused and built per joint ({c} identical channels)"
+                if c and c > 1
+                else "linear part fused as one dense product"
+            )
+            lines.append(f"online step of {row['controller']}: {row['solve_path']}; {linear}")
     return "\n".join(lines)
 
 
