@@ -230,3 +230,17 @@ def test_the_long_horizon_and_the_large_arm_are_benched():
     assert 100 in bench.ROBOT_HORIZONS["panda"][0]
     assert 50 in bench.ROBOT_HORIZONS["chain24"][1]  # the quick run checks it too
     assert "chain24" in bench.BENCH_ROBOTS
+
+
+def test_markdown_tables_have_a_line_per_row(tiny):
+    report, _ = tiny
+    text = bench.format_markdown(report)
+    lines = text.splitlines()
+    runs = [line for line in lines if line.startswith("| two_link | ") and "µs" not in line]
+    assert len([r for r in runs if "rk4" not in r and "mujoco" not in r]) == len(report["rows"])
+    assert f"pinocchio {report['versions']['pinocchio']}" in text
+    assert "two_link " + f"{report['robots']['two_link']['aba_us']:.2f} µs" in text
+    header = next(line for line in lines if line.startswith("| robot | controller |"))
+    assert header.count("|") == next(
+        line for line in lines if line.startswith("| two_link | NPGMV N=2 |")
+    ).count("|")

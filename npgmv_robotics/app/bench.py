@@ -48,6 +48,7 @@ if TYPE_CHECKING:
 __all__ = [
     "run_bench",
     "format_table",
+    "format_markdown",
     "time_aba",
     "BENCH_ROBOTS",
     "TUNED_OVERRIDES",
@@ -682,4 +683,64 @@ def format_table(report: dict) -> str:
                 + ("met" if t["met"] else "NOT met")
             )
     lines.append(f"bench wall time {report['wall_s']:.1f} s")
+    return "\n".join(lines)
+
+
+def format_markdown(report: dict) -> str:
+    """The report as the Markdown tables of docs/benchmarks.md: the environment (with the aba time
+    of each arm in it), one row per run, the plants, and the targets."""
+    m, v = report["machine"], report["versions"]
+    lines = [
+        f"Machine: {m['cpu']}, {m['cores']} cores, {m['platform']}, Python {m['python']}; "
+        f"numpy {v['numpy']}, pinocchio {v['pinocchio']}, "
+        f"crocoddyl {v['crocoddyl'] or 'not installed'}; load average {m.get('load_average')} "
+        f"at the start, {m.get('load_average_end')} at the end; bench wall time "
+        f"{report['wall_s']:.0f} s.",
+        "",
+        "pinocchio.aba in this environment: "
+        + ", ".join(f"{name} {r['aba_us']:.2f} µs" for name, r in report["robots"].items())
+        + ".",
+        "",
+        "| robot | controller | step median [µs] | p99 [µs] | median / aba | plant sample [µs] "
+        "| RMS error, worst joint [rad] | real-time factor | build [ms] | held [MiB] | solve |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in report["rows"]:
+        if row["error"]:
+            lines.append(f"| {row['robot']} | {row['label']} | failed: {row['error']} |")
+            continue
+        label = row["label"]
+        if row.get("mean_iterations") is not None and row["iterations"] != 1:
+            label = f"{label} ({row['mean_iterations']:.1f} it)"
+        lines.append(
+            f"| {row['robot']} | {label} | {row['step_us_median']:.1f} | {row['step_us_p99']:.1f} "
+            f"| {row['step_median_aba']:.1f} | {_fmt(row.get('plant_us_median'), '.1f')} "
+            f"| {row['rms_error_max_rad']:.2e} | {_fmt(row['real_time_factor'], '.1f')} "
+            f"| {_fmt(row.get('build_ms'), '.1f')} | {_fmt(row.get('held_mib'), '.2f')} "
+            f"| {row.get('solve_path') or '-'} |"
+        )
+    if report.get("plants"):
+        lines += [
+            "",
+            "| robot | plant | integrator | substeps | sample median [µs] | p99 [µs] | median / aba "
+            "| real-time factor |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for row in report["plants"]:
+            if row["error"]:
+                lines.append(f"| {row['robot']} | {row['engine']} | skipped: {row['error']} |")
+                continue
+            lines.append(
+                f"| {row['robot']} | {row['engine']} | {row['integrator']} | {row['substeps']} "
+                f"| {row['sample_us_median']:.1f} | {row['sample_us_p99']:.1f} "
+                f"| {row['sample_median_aba']:.1f} | {row['real_time_factor']:.0f} |"
+            )
+    if report.get("targets"):
+        lines += ["", "| target | measured | met |", "|---|---|---|"]
+        for t in report["targets"]:
+            unit = f" {t['unit']}" if t["unit"] else ""
+            lines.append(
+                f"| {t['target']} ≤ {t['limit']:g}{unit} | {t['value']:.3g}{unit} "
+                f"| {'yes' if t['met'] else '**no**'} |"
+            )
     return "\n".join(lines)

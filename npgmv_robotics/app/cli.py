@@ -81,6 +81,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--quick", action="store_true", help="a short smoke run")
     bench.add_argument("--json", action="store_true", help="print the report as JSON")
+    bench.add_argument(
+        "--markdown",
+        action="store_true",
+        help="print the report as the Markdown tables of docs/benchmarks.md",
+    )
     bench.add_argument("--quiet", action="store_true", help="no progress output on stderr")
     analyze = sub.add_parser(
         "analyze",
@@ -142,13 +147,16 @@ def _robots(args) -> int:
 
 
 def _bench(args) -> int:
-    from npgmv_robotics.app.bench import format_table, run_bench
+    from npgmv_robotics.app.bench import format_markdown, format_table, run_bench
 
     say = (
         None if (args.quiet or args.json) else (lambda msg: print(msg, file=sys.stderr, flush=True))
     )
     report = run_bench(quick=args.quick, progress=say)
-    print(json.dumps(report) if args.json else format_table(report))
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(format_markdown(report) if args.markdown else format_table(report))
     return 0
 
 

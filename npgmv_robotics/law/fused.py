@@ -11,8 +11,9 @@ x^(t+k|t) (eq. 11), and with it b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_ph
 
 (w the weighting's state, z0 the initial x^(0|-1), zero after the first sample, R the window of
 weighted references r_p before this sample, y the measurement and r the newest preview sample,
-both written in place), one product M s gives the next state (the window shifted by one with
-r_p(t+L) = P_c r(t+L) appended), x^(t+k|t) and b. The nonlinear work that is left per sample is
+both written in place), one product M s gives the next state, x^(t+k|t), b and
+r_p(t+L) = P_c r(t+L), which `commit` appends to the window (a shift: cheaper than a block of
+M at long horizons). The nonlinear work that is left per sample is
 the law's (W_1k at x^(t+k|t), its solve): `NPGMV.control_at(x_pred, b)`.
 
 With c identical decoupled channels (law/channels.py: one double integrator per joint, the same
@@ -95,10 +96,10 @@ class FusedLinearStep:
             "h": np.vstack([*h[1:], np.zeros((mi, ns))]),
             "w": Pc.Aw @ select("w") + Pc.Bw @ select("r"),
             "z0": np.zeros((nx, ns)),
-            "R": window,
             "x_pred": X_pred,
             # b = P_CN (R - C_N A_N x^(t+k|t)), eqs. (11), (17), (39)
             "b": law.channel_P_CN(c) @ (window - np.vstack(CA) @ X_pred),
+            "rp": rp,  # the window itself is shifted by `commit`, not by the product
         }
         self._M = np.vstack(list(rows.values()))
         out_rows, start = {}, 0
@@ -114,10 +115,13 @@ class FusedLinearStep:
         self._out = np.zeros(self._M.shape[0] * c)
         self._Out = self._out.reshape(-1, c)
         self._y, self._r = self._s[flat(cols["y"])], self._s[flat(cols["r"])]
-        self._state = flat(slice(0, cols["R"].stop))  # xu, h, w, z0, R: the same in s and out
+        self._state = flat(slice(0, cols["z0"].stop))  # xu, h, w, z0: the same in s and out
         self._z0 = self._s[flat(cols["z0"])]
         self._w = self._s[flat(cols["w"])]
-        self._R = self._s[flat(cols["R"])].reshape(N1, p * c)
+        self._R_flat = self._s[flat(cols["R"])]
+        self._R = self._R_flat.reshape(N1, p * c)
+        self._rp = self._out[flat(out_rows["rp"])]
+        self._pc = p * c
         self._u0_slot = self._out[flat(out_rows["h"])][k * mi * c :]
         self.x_pred = self._out[flat(out_rows["x_pred"])]
         self.b = self._out[flat(out_rows["b"])].reshape(N1, -1)
@@ -159,9 +163,13 @@ class FusedLinearStep:
         return self.x_pred
 
     def commit(self, u0: np.ndarray) -> None:
-        """End the sample with the u0(t) the model believes was applied."""
+        """End the sample with the u0(t) the model believes was applied: the state advanced, the
+        window shifted by one sample with r_p(t+L) appended."""
         self._u0_slot[:] = u0
         self._s[self._state] = self._out[self._state]
+        R, pc = self._R_flat, self._pc
+        R[:-pc] = R[pc:]
+        R[-pc:] = self._rp
 
     def prediction(self) -> np.ndarray:
         """x^(t+1|t) after `commit` (x^(0|-1) before the first sample), in the full layout."""
