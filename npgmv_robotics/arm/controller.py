@@ -407,8 +407,8 @@ class ArmNPGMVController:
             assert self._last_upper_inverse is not None  # set by the step that gave tau
             H, n = self._last_upper_inverse  # the upper triangle: what cholesky reads
             return scipy.linalg.solve(H, applied - n, assume_a="pos", lower=False)
-        if law.last_inverse is not None and law.is_structured:
-            H, n = law.last_inverse
+        if law.last_inverse is not None and (law.is_structured or law.input_coupling is not None):
+            H, n = law.last_inverse  # u0(t) = H^-1 (u(t) - n): no coupling in the first block
             return scipy.linalg.solve(H, applied - n, assume_a="pos")
         # future_controls ran, with the arm's input: G and w are arrays
         G, w = cast("tuple[np.ndarray, np.ndarray]", law.last_affine)

@@ -472,15 +472,23 @@ class NPGMV:
         (Y block upper triangular), or the coupled solve."""
         N, m = self.horizon, self.n_inputs
         self.last_inverse = None
-        if self.plant_input is None:
-            G, w = None, None
-        else:
-            G, w = self.plant_input.affine_at(x_pred)
+        coupled = self.input_coupling is not None
+        plant_input = self.plant_input
+        G: np.ndarray | None = None
+        w: np.ndarray | None = None
+        if plant_input is not None:
+            if coupled and hasattr(plant_input, "inverse_affine_at"):
+                # the coupled solve needs u = H u0 + n only: one evaluation of W_1k^-1
+                self.last_inverse = plant_input.inverse_affine_at(x_pred)
+            else:
+                G, w = plant_input.affine_at(x_pred)
         self.last_affine = (G, w)
         if self.control_offset is not None:  # F_ck(u) = Fc (u - u_bar): move Fc u_bar to the right
-            b = b - np.tile(self.Fc @ self.control_offset(x_pred), N + 1)
-        if self.input_coupling is not None:
-            assert G is not None and w is not None  # an input coupling comes with a plant_input
+            self._inverse_at = x_pred if self.last_inverse is not None else None
+            u_bar = self.control_offset(x_pred)
+            self._inverse_at = None
+            b = b - np.tile(self.Fc @ u_bar, N + 1)
+        if coupled:
             return self._coupled_controls(x_pred, b, G, w)
         Y = self.Y
         U = np.empty((N + 1, m))
@@ -495,24 +503,27 @@ class NPGMV:
         return U
 
     def _coupled_controls(
-        self, x_pred: np.ndarray, b: np.ndarray, G: np.ndarray, w: np.ndarray
+        self, x_pred: np.ndarray, b: np.ndarray, G: np.ndarray | None, w: np.ndarray | None
     ) -> np.ndarray:
         """Condition (40) with W_1k,N along the horizon (`input_coupling`), all N+1 blocks at
         once: (Y - F M) U0 = b + F (1 (x) n), F = I (x) Fc, one dense solve of size m(N+1);
         with a saturation-aware weighting, semi-smooth Newton from that solution."""
         N1, m = self.horizon + 1, self.n_inputs
-        plant_input = self.plant_input
-        if plant_input is not None and hasattr(plant_input, "inverse_affine_at"):
-            H, n = plant_input.inverse_affine_at(x_pred)
+        if self.last_inverse is not None:  # evaluated by _general_controls
+            H, n = self.last_inverse
         else:
+            assert G is not None and w is not None  # an input coupling comes with a plant_input
             H = np.linalg.inv(G)
             n = -H @ w
-        self.last_inverse = (H, n)
+            self.last_inverse = (H, n)
         A = self._coupled_const.copy()
-        FH = self.Fc @ H
-        for j in range(N1):
-            A[j * m : (j + 1) * m, j * m : (j + 1) * m] -= FH
-        rhs = b + np.tile(self.Fc @ n, N1)
+        # the N+1 diagonal blocks of A, as one (N+1, m, m) view: A_jj -= Fc H for every j
+        row, col = A.strides
+        blocks = np.lib.stride_tricks.as_strided(
+            A, shape=(N1, m, m), strides=(m * (row + col), row, col), writeable=True
+        )
+        blocks -= self.Fc @ H
+        rhs = (b.reshape(N1, m) + self.Fc @ n).ravel()
         U0 = np.linalg.solve(A, rhs)
 
         def controls(U0):
