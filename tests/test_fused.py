@@ -168,3 +168,110 @@ def test_a_structured_design_never_forms_the_dense_matrices():
     # asked for, they are the Kronecker products of the single-channel factors
     Y = ctrl.law.Y
     assert Y.shape == (7 * 61, 7 * 61) and channel_block(Y, 7) is not None
+
+
+def test_the_linear_part_allocates_nothing_of_the_problems_size():
+    """advance + commit on the 24-joint chain at N = 50 (b alone is 51 x 24 doubles, 9.8 kB):
+    the traced peak grows by less than 2 kB, a few Python view objects at most."""
+    import tracemalloc
+
+    setup = Setup.from_config(
+        load_config(
+            "arm",
+            ["robot.urdf=urdf/chain24.urdf", "controller.rho=0.1", "controller.horizon=50"],
+        )
+    )
+    ctrl = build_controller(setup.config, setup.robot)
+    fused, ref = ctrl.fused, setup.reference
+    ctrl.reset()
+    ctrl.step(
+        np.array(ref.q[0]), Preview(0, 0.0, ref.window(0, ctrl.preview_samples), ref.v[0], ref.a[0])
+    )
+    q, r = np.array(ref.q[1]), np.array(ref.q[ctrl.preview_samples])
+    u0 = np.zeros(ctrl.n)
+    fused.advance(q, r)
+    fused.commit(u0)
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        for _ in range(5):
+            fused.advance(q, r)
+            fused.commit(u0)
+        current, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert fused.b.nbytes >= 9000
+    assert peak - base < 2048 and current - base < 1024, (peak - base, current - base)
+
+
+@pytest.mark.parametrize(
+    "seed, delay, nw, proper",
+    [(0, 0, 0, False), (1, 1, 2, True), (2, 3, 1, False), (3, 2, 3, True), (4, 0, 1, True)],
+)
+def test_the_fused_product_is_the_linear_step_on_random_systems(seed, delay, nw, proper):
+    """Not an arm: a random stable plant (4 states, 2 inputs, 2 outputs; E != 0 when proper:
+    the law then predicts from t+k, preview offset k, 0 in the last case), a random weighting
+    with nw states, delay k; x^(t+k|t) and b from the product against the filter, the
+    predictor, the weighting and `weighted_error_term` run one by one."""
+    from npgmv_robotics.law.fused import FusedLinearStep
+    from npgmv_robotics.law.linear import LinearSubsystem, Weighting, augment_weighting
+    from npgmv_robotics.law.npgmv import NPGMV
+
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(4, 4))
+    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+    plant = LinearSubsystem(
+        A,
+        rng.normal(size=(4, 2)),
+        rng.normal(size=(2, 4)),
+        D=rng.normal(size=(4, 4)),
+        E=rng.normal(size=(2, 2)) if proper else None,
+        delay=delay,
+    )
+    Aw = rng.normal(size=(nw, nw))
+    if nw:
+        Aw *= 0.5 / max(abs(np.linalg.eigvals(Aw)))
+    Pc = Weighting(
+        Aw=Aw, Bw=rng.normal(size=(nw, 2)), Cw=rng.normal(size=(2, nw)), Dw=rng.normal(size=(2, 2))
+    )
+    linear = augment_weighting(plant, Pc)
+    law = NPGMV(linear, horizon=4, lam=0.3)
+    kf = SteadyStateKalmanFilter(linear, 0.1)
+    fused = FusedLinearStep(linear, kf, Pc, law)
+    assert fused.channels == 1 and law.lead == (0 if proper else 1)
+    L = law.preview_offset + law.horizon
+    signal = rng.normal(size=(40 + L, 2))  # the reference, row i = r(i)
+    x0 = rng.normal(size=linear.n_states)
+    fused.start(x0, signal[: L + 1])
+    # the same, one operation at a time
+    z, past = x0.copy(), np.zeros((delay, 2))
+    rp, w = Pc.run(signal[: L + 1])
+    window = rp[law.preview_offset :]
+    worst = 0.0
+    for t in range(40):
+        y = rng.normal(size=2)
+        if t:
+            rp_new = Pc.Cw @ w + Pc.Dw @ signal[t + L]
+            w = Pc.Aw @ w + Pc.Bw @ signal[t + L]
+            window = np.vstack([window[1:], rp_new])
+        delayed = past[0] if delay else np.zeros(2)
+        x_hat = z + kf.gain @ (y - kf.C @ z - (kf.E @ delayed if delay else 0.0))
+        x_pred = law.predictor.predict(x_hat, past)
+        b = law.weighted_error_term(x_pred, window)
+        x_fused = fused.advance(y, signal[t + L])
+        scale = max(1.0, np.abs(b).max())
+        worst = max(
+            worst,
+            np.abs(x_fused - x_pred).max() / max(1.0, np.abs(x_pred).max()),
+            np.abs(fused.b.ravel() - b).max() / scale,
+        )
+        u0 = rng.normal(size=2)
+        fused.commit(u0)
+        if delay:
+            z = linear.A @ x_hat + linear.B @ past[0]
+            past = np.vstack([past[1:], u0])
+        else:
+            z = linear.A @ x_hat + linear.B @ u0
+        np.testing.assert_allclose(fused.prediction(), z, rtol=1e-9, atol=1e-9)
+    assert worst < 1e-10, worst

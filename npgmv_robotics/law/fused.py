@@ -168,7 +168,7 @@ class FusedLinearStep:
         self._u0_slot[:] = u0
         self._s[self._state] = self._out[self._state]
         R, pc = self._R_flat, self._pc
-        R[:-pc] = R[pc:]
+        R[:-pc] = R[pc:]  # an overlapping copy: a memmove, no temporary
         R[-pc:] = self._rp
 
     def prediction(self) -> np.ndarray:
