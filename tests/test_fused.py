@@ -44,6 +44,17 @@ DESIGNS = {
         ],
     ),
     "damped arm (coupled)": ("arm", ["robot.urdf=urdf/damped_arm.urdf", "controller.horizon=10"]),
+    "z1 (exact damping, coupled)": ("arm", ["robot.model=z1", "controller.horizon=10"]),
+    "kinova (continuous joints)": ("arm", ["robot.model=kinova", "controller.horizon=5"]),
+    "ur5, per-joint gains, delay 2": (
+        "arm",
+        [
+            "robot.model=ur5",
+            "controller.kp=[2000.0, 1500.0, 2000.0, 900.0, 2000.0, 2500.0]",
+            "controller.delay=2",
+            "plant.delay=2",
+        ],
+    ),
 }
 
 
