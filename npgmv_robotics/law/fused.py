@@ -49,8 +49,8 @@ class FusedLinearStep:
         c = filter.channels
         channel = single_channel(linear, c) if c > 1 else linear
         Pc = single_channel_weighting(weighting, c) if c > 1 else weighting
-        if channel is None or Pc is None:  # the weighting is not per channel: all at once
-            c, channel, Pc = 1, linear, weighting
+        if channel is None or Pc is None or (c > 1 and not law.has_channel_factors(c)):
+            c, channel, Pc = 1, linear, weighting  # not per channel after all: all at once
         K = filter.channel_gain if c > 1 else filter.gain
         self.channels = c
         A, B, Cm, Em = channel.A, channel.B, channel.C_meas, channel.E_meas

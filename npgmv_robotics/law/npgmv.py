@@ -429,14 +429,16 @@ class NPGMV:
         self.last_U0 = u0[None, :]
         return u
 
+    def has_channel_factors(self, c: int) -> bool:
+        """True when the design was built from one of c identical channels (P_s, Y_s)."""
+        return c == 1 or (self._Ps is not None and c == self.n_inputs)
+
     def channel_P_CN(self, c: int) -> np.ndarray:
         """P_CN for one of c identical channels: P_s when c is the number of inputs of a design
         built per channel, P_CN itself for c = 1."""
-        if c == 1:
-            return self.P_CN
-        if self._Ps is None or c != self.n_inputs:
+        if not self.has_channel_factors(c):
             raise ValueError(f"the design is not {c} identical channels")
-        return self._Ps
+        return self.P_CN if c == 1 else cast(np.ndarray, self._Ps)
 
     def inverse_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(H, n) of u = H u0 + n as the structured solve evaluated it at this very x_pred, for a
