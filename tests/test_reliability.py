@@ -52,7 +52,18 @@ def one_error_line(err: str) -> str:
     "args, key",
     [
         (["run", "paper-two-link", "--set", "controller.horizon=1000000000"], "controller.horizon"),
-        (["run", "paper-two-link", "--set", "controller.horizon=2000"], "controller.horizon"),
+        (["run", "paper-two-link", "--set", "controller.horizon=5000"], "controller.horizon"),
+        (
+            [
+                "run",
+                "paper-two-link",
+                "--set",
+                "controller.kp=[2000.0, 1000.0]",
+                "--set",
+                "controller.horizon=2000",
+            ],
+            "controller.horizon",
+        ),
         (["run", "paper-two-link", "--set", "plant.delay=1000000000"], "plant.delay"),
         (["run", "paper-two-link", "--set", "controller.delay=1000000000"], "controller.delay"),
         (["run", "paper-two-link", "--set", "plant.substeps=1000000000"], "plant.substeps"),

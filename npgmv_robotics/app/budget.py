@@ -3,9 +3,12 @@ samples) is checked against the memory and time it would take, before anything i
 
 The estimates are deliberately simple, and generous to the user:
 
-- the NPGMV design holds about 8 dense (m(N+1))² matrices (V_N, Y, P_CN, F_CN⁰, the structured
-  solve's triangular matrix, ...) and costs about (m(N+1))³ flops to factor, plus one Python
-  iteration per block pair (N+1)²; the online step about 2 (m(N+1))² flops;
+- a general NPGMV design holds about 8 dense (m(N+1))² matrices (V_N, Y, P_CN, F_CN⁰, ...) and
+  costs about (m(N+1))³ flops to factor, plus one Python iteration per block pair (N+1)²; its
+  online step about 2 (m(N+1))² flops;
+- a structured design (the same gains on every joint: law/structured.py, law/fused.py) holds
+  about 14 single-channel (N+1)² matrices and the m(N+1) x n_x predictions, costs about
+  4 (N+1)³ flops to build and its step about 2 m (N+1)² flops;
 - the predictor holds k blocks n_x × m; the closed-loop analysis eigen-solves matrices of size
   2m + d_p m + n_x + k m at each pose;
 - a run holds about 10 arrays of T × nv samples and costs T (4 substeps aba + a step).
@@ -16,9 +19,8 @@ estimated to take more than `WARN_RUN_S` is warned about.
 
 from __future__ import annotations
 
-import math
-
 from npgmv_robotics.errors import ConfigError, notify
+from npgmv_robotics.law.npgmv import MAX_STACKED_SIZE
 
 __all__ = [
     "MEMORY_LIMIT_BYTES",
@@ -47,22 +49,41 @@ def _duration(s: float) -> str:
     return f"{s:.3g} s" if s < 120 else f"{s / 60:.3g} min" if s < 7200 else f"{s / 3600:.3g} h"
 
 
+def _design_memory(nv: int, N: int, structured: bool) -> float:
+    if structured:
+        return 8.0 * (14 * (N + 1) ** 2 + 3 * nv * (N + 1) * 4 * nv)
+    return 8.0 * 8 * (nv * (N + 1)) ** 2
+
+
 def check_design_sizes(
-    config, nv: int, horizon: int | None = None, key: str = "controller.horizon"
+    config,
+    nv: int,
+    horizon: int | None = None,
+    key: str = "controller.horizon",
+    structured: bool = False,
 ) -> None:
-    """Refuse a horizon or delays whose design would not fit the budget (before any allocation)."""
+    """Refuse a horizon or delays whose design would not fit the budget (before any
+    allocation). structured: the design takes the structured solve
+    (`scenario.npgmv_is_structured`), whose matrices are per joint."""
     c, p = config.sections["controller"], config.sections["plant"]
     N = c["horizon"] if horizon is None else horizon
-    size = nv * (N + 1)
-    memory = 8.0 * size * size * 8
-    build_s = _build_s(size, N)
+    size = (N + 1) if structured else nv * (N + 1)
+    memory = _design_memory(nv, N, structured)
+    build_s = _build_s(nv, N, structured)
+    if nv * (N + 1) > MAX_STACKED_SIZE:
+        raise ConfigError(
+            key,
+            f"N = {N} with {nv} joints stacks {nv * (N + 1)} values over the horizon; the "
+            f"limit is {MAX_STACKED_SIZE}: choose N <= {max_horizon(nv, structured)}",
+        )
     if memory > MEMORY_LIMIT_BYTES or build_s > MAX_BUILD_S:
+        kind = "per-joint matrices" if structured else "matrices"
         raise ConfigError(
             key,
             f"N = {N} with {nv} joints needs about {_gib(memory)} and "
-            f"{_duration(build_s)} to build (matrices of size {size}); the limit "
+            f"{_duration(build_s)} to build ({kind} of size {size}); the limit "
             f"is {_gib(MEMORY_LIMIT_BYTES)} and {_duration(MAX_BUILD_S)}: choose "
-            f"N <= {max_horizon(nv)}",
+            f"N <= {max_horizon(nv, structured)}",
         )
     n_x = nv * 4
     analysis = 2 * nv + p["delay"] * nv + n_x + c["delay"] * nv
@@ -93,45 +114,61 @@ def check_design_sizes(
         )
 
 
-def _build_s(size: int, N: int) -> float:
+def _build_s(nv: int, N: int, structured: bool = False) -> float:
+    if structured:  # the single-channel factor, P_s and the fused product: a few (N+1)^3
+        return 4.0 * (N + 1) ** 3 / _FLOPS + (N + 1) * 2e-6
     # Cholesky, two triangular solves with many right sides, products: a few size^3; and the
     # Python loops over block pairs
+    size = nv * (N + 1)
     return 3.0 * size**3 / _FLOPS + (N + 1) ** 2 * 2e-6
 
 
-def max_horizon(nv: int) -> int:
-    """The largest N whose design fits the budget."""
-    N = max(0, int(math.sqrt(MEMORY_LIMIT_BYTES / 64)) // nv - 1)
-    while N > 0 and _build_s(nv * (N + 1), N) > MAX_BUILD_S:
-        N = int(N * 0.95)
-    return N
+def max_horizon(nv: int, structured: bool = False) -> int:
+    """The largest N whose design fits the budget (and NPGMV's MAX_STACKED_SIZE)."""
+    cap = MAX_STACKED_SIZE // max(nv, 1) - 1
+    N = 1
+    while (
+        _design_memory(nv, 2 * N, structured) <= MEMORY_LIMIT_BYTES
+        and _build_s(nv, 2 * N, structured) <= MAX_BUILD_S
+    ):
+        N *= 2
+    lo, hi = N, 2 * N  # lo fits, hi does not
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        fits = (
+            _design_memory(nv, mid, structured) <= MEMORY_LIMIT_BYTES
+            and _build_s(nv, mid, structured) <= MAX_BUILD_S
+        )
+        lo, hi = (mid, hi) if fits else (lo, mid)
+    return min(lo, cap)
 
 
-def _sample_cost_s(config, nv: int) -> float:
+def _sample_cost_s(config, nv: int, structured: bool = False) -> float:
     c, p = config.sections["controller"], config.sections["plant"]
-    size = nv * (c["horizon"] + 1)
-    step = 40e-6 + 4 * size * size / _FLOPS
+    N1 = c["horizon"] + 1
+    flops = 2 * nv * N1**2 if structured else 4 * (nv * N1) ** 2
+    step = 40e-6 + flops / _FLOPS
     plant = p["substeps"] * 4 * _ABA_S * max(1.0, nv / 7)
     return step + plant
 
 
-def max_reference_samples(config, nv: int) -> int:
+def max_reference_samples(config, nv: int, structured: bool = False) -> int:
     """The most reference samples a run may have: its arrays within the memory limit and its
     estimated time within the time limit."""
     by_memory = MEMORY_LIMIT_BYTES / (10 * 8 * max(nv, 1))
-    by_time = TIME_LIMIT_S / _sample_cost_s(config, nv)
+    by_time = TIME_LIMIT_S / _sample_cost_s(config, nv, structured)
     return int(min(by_memory, by_time))
 
 
-def estimate_run_s(config, nv: int, n_samples: int) -> float:
+def estimate_run_s(config, nv: int, n_samples: int, structured: bool = False) -> float:
     """Seconds for one run: the design and the samples."""
     N = config.get("controller.horizon")
-    return _build_s(nv * (N + 1), N) + n_samples * _sample_cost_s(config, nv)
+    return _build_s(nv, N, structured) + n_samples * _sample_cost_s(config, nv, structured)
 
 
-def warn_if_long(config, nv: int, n_samples: int, runs: int = 1) -> float:
+def warn_if_long(config, nv: int, n_samples: int, runs: int = 1, structured: bool = False) -> float:
     """Notify when the runs are estimated to take more than WARN_RUN_S; returns the estimate."""
-    estimate = runs * estimate_run_s(config, nv, n_samples)
+    estimate = runs * estimate_run_s(config, nv, n_samples, structured)
     if estimate > WARN_RUN_S:
         notify(
             f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "

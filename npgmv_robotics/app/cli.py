@@ -14,7 +14,7 @@ from collections.abc import Iterator, Sequence
 
 from npgmv_robotics.app.arguments import scenario_arguments
 from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup
+from npgmv_robotics.app.scenario import Setup, npgmv_is_structured
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.simulate import stderr_progress
 
@@ -279,7 +279,12 @@ def _run(args) -> int:
     _warn_overload(setup)
     kind = config.get("controller.type")
     horizon = config.get("controller.horizon") if kind == "npgmv" else None
-    warn_if_long(config, setup.robot.nv, setup.reference.n_samples)
+    warn_if_long(
+        config,
+        setup.robot.nv,
+        setup.reference.n_samples,
+        structured=npgmv_is_structured(config, setup.robot),
+    )
     check_closed_loop(setup, kind, horizon, config.get("controller.stability_check"))
     timing = None
     try:
@@ -403,8 +408,20 @@ def _compare(args) -> int:
     setup = Setup.from_config(config)
     assert setup.plant_robot is not None  # set by Setup.__post_init__
     for n in args.horizons:  # every horizon within the budget before the first run
-        check_design_sizes(config, setup.robot.nv, n, key="--horizons")
-    warn_if_long(config, setup.robot.nv, setup.reference.n_samples, runs=1 + len(args.horizons))
+        check_design_sizes(
+            config,
+            setup.robot.nv,
+            n,
+            key="--horizons",
+            structured=npgmv_is_structured(config, setup.robot, n),
+        )
+    warn_if_long(
+        config,
+        setup.robot.nv,
+        setup.reference.n_samples,
+        runs=1 + len(args.horizons),
+        structured=npgmv_is_structured(config, setup.robot),
+    )
     if args.html:
         setup.plant_robot.check_meshes()
     _warn_overload(setup)

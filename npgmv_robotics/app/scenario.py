@@ -11,7 +11,7 @@ from npgmv_robotics.app.config import Config
 from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
 from npgmv_robotics.arm.controller import ArmNPGMVController
 from npgmv_robotics.arm.default_reference import default_trajectory
-from npgmv_robotics.arm.plant_input import ManipulatorInput
+from npgmv_robotics.arm.plant_input import ManipulatorInput, damping_is_coupled
 from npgmv_robotics.arm.robot import Robot, usable_limit
 from npgmv_robotics.errors import ConfigError, notify
 from npgmv_robotics.law.linear import Weighting, filtered_pd_weighting
@@ -79,7 +79,9 @@ def load_reference(
                 f"has {robot.nv} joint coordinates ({', '.join(robot.joint_names_v)})",
             )
     if max_samples is None:
-        max_samples = max_reference_samples(config, robot.nv)
+        max_samples = max_reference_samples(
+            config, robot.nv, structured=npgmv_is_structured(config, robot)
+        )
     if tr["targets"] is not None:
         limits, names = robot.coordinate_limits(), robot.joint_names_v
         targets = parse_targets(
@@ -133,6 +135,25 @@ def pd_gains(config: Config, n: int) -> tuple[np.ndarray, np.ndarray]:
         np.diag(per_joint_vector(config, "controller.kp", n)),
         np.diag(per_joint_vector(config, "controller.kd", n)),
     )
+
+
+def npgmv_is_structured(config: Config, robot: Robot, horizon: int | None = None) -> bool:
+    """Whether the scenario's NPGMV design takes the structured solve (law/structured.py: no
+    matrix of size (m(N+1))^2), predicted from the config before anything is built, for the
+    budget. The conditions are those of `NPGMV._kronecker_structure` for an arm: the same PD
+    gains on every joint, no user weighting, no saturation-aware weighting, no damping
+    propagated over the horizon. False when in doubt (the dense estimate is the larger)."""
+    c = config.sections["controller"]
+    if config.sections["weighting"]["D"] is not None:
+        return False
+    for K in pd_gains(config, robot.nv):
+        if not np.array_equal(K, K[0, 0] * np.eye(robot.nv)):
+            return False
+    if c["antiwindup_gain"] and c["knows_tau_limit"]:
+        return False
+    N = c["horizon"] if horizon is None else horizon
+    damping = robot.damping if c["model_friction"] else None
+    return not damping_is_coupled(robot, damping, c["ts"], N)
 
 
 def torque_scale(config: Config, robot: Robot) -> np.ndarray:
@@ -316,7 +337,8 @@ class Setup:
         """The robot, reference, loop options and plant a validated config names, sizes
         checked against the budget first."""
         robot = load_robot(config)
-        check_design_sizes(config, robot.nv)  # before anything is allocated for them
+        # before anything is allocated for them
+        check_design_sizes(config, robot.nv, structured=npgmv_is_structured(config, robot))
         return cls(
             config,
             robot,

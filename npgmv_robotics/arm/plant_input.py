@@ -35,6 +35,21 @@ MILD_DAMPING = 0.05  # Ts * lambda_max(H^-1 B_v) below which H_d = H + B_v Ts / 
 COUPLING_THRESHOLD = 2.0
 
 
+def damping_rate(robot, damping: np.ndarray) -> float:
+    """lambda_max(H(q_ref)^-1 B_v) (1/s) at the reference pose: how fast the damping eats a
+    joint velocity (its product with Ts decides `MILD_DAMPING`, with N Ts the coupling)."""
+    H = robot.mass_matrix(robot.reference_pose())
+    return float(np.max(np.linalg.eigvals(np.linalg.solve(H, np.diag(damping))).real))
+
+
+def damping_is_coupled(robot, damping: np.ndarray | None, ts: float, horizon: int) -> bool:
+    """True when `ManipulatorInput` propagates the damping over the horizon (`input_coupling`,
+    NPGMV's coupled solve): N Ts lambda_max >= COUPLING_THRESHOLD."""
+    if damping is None or not np.any(damping) or horizon <= 0:
+        return False
+    return horizon * damping_rate(robot, damping) * ts >= COUPLING_THRESHOLD
+
+
 class ManipulatorInput:
     """W_1k for a Pinocchio arm, read off the linear state x at slices `q_slice` (joint
     coordinates, `Robot.coordinates`) and `v_slice` (joint velocities).
@@ -75,8 +90,7 @@ class ManipulatorInput:
                 raise ValueError("ts (s) is needed to discretise the damping")
             self.ts = float(ts)
             self._B = np.diag(self.damping)
-            H = self._mass_matrix(robot.reference_pose())
-            lam_max = float(np.max(np.linalg.eigvals(np.linalg.solve(H, self._B)).real))
+            lam_max = damping_rate(robot, self.damping)
             self.exact_damping = lam_max * self.ts >= MILD_DAMPING
             if horizon * lam_max * self.ts >= COUPLING_THRESHOLD:
                 self.input_coupling = self.ts * self._B
