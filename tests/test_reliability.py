@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from unittest import mock
 
 import pytest
 
@@ -406,17 +407,20 @@ def check_outcome(code: int, out: str, err: str) -> None:
 @given(key=st.sampled_from(KEYS), literal=LITERALS)
 def test_any_value_for_any_key_gets_a_clean_outcome(key, literal, capsys):
     t0 = time.perf_counter()
-    code, out, err = run_cli(
-        capsys,
-        "run",
-        "paper-two-link",
-        "--set",
-        "trajectory.settle_s=0",
-        "--set",
-        f"{key}={literal}",
-        "--json",
-        "--quiet",
-    )
+    # a run of hours is a valid outcome (announced); here the budget's time limit is lowered so
+    # that such a draw (trajectory.settle_s = 7113) ends at once, refused in one line
+    with mock.patch("npgmv_robotics.app.budget.TIME_LIMIT_S", 20.0):
+        code, out, err = run_cli(
+            capsys,
+            "run",
+            "paper-two-link",
+            "--set",
+            "trajectory.settle_s=0",
+            "--set",
+            f"{key}={literal}",
+            "--json",
+            "--quiet",
+        )
     check_outcome(code, out, err)
     assert time.perf_counter() - t0 < 60
 
