@@ -13,8 +13,8 @@ x^(t+k|t) (eq. 11), and with it b = P_CN (R - C_N A_N x^(t+k|t)) = P_CN R - C_ph
 weighted references r_p before this sample, y the measurement and r the newest preview sample,
 both written in place), one product M s gives the next state, x^(t+k|t), b and
 r_p(t+L) = P_c r(t+L), which `commit` appends to the window (a shift: cheaper than a block of
-M at long horizons). The nonlinear work that is left per sample is
-the law's (W_1k at x^(t+k|t), its solve): `NPGMV.control_at(x_pred, b)`.
+M at long horizons). The nonlinear work left per sample is the law's (W_1k at x^(t+k|t), its
+solve): `NPGMV.control_at(x_pred, b)`.
 
 With c identical decoupled channels (law/channels.py: one double integrator per joint, the same
 PD weighting and measurement noise on every joint) M is built for one channel and acts on s seen
@@ -155,8 +155,8 @@ class FusedLinearStep:
 
     def advance(self, y: np.ndarray, r_newest: np.ndarray) -> np.ndarray:
         """The linear part of the sample, one product: measurement y(t), newest preview sample
-        r(t+L). Returns x^(t+k|t) and leaves b = P_CN (R - C_N A_N x^(t+k|t)) in `b`
-        ((N+1, p) for identical channels, (N+1, m) rows of P_CN's otherwise)."""
+        r(t+L). Returns x^(t+k|t) and leaves b = P_CN (R - C_N A_N x^(t+k|t)) in `b`, as N+1
+        rows of m (eqs. 17, 39)."""
         self._y[:] = y
         self._r[:] = r_newest
         np.dot(self._M, self._S, out=self._Out)
