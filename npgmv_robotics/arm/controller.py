@@ -275,10 +275,10 @@ class ArmNPGMVController:
         through the plant input. The same law (tests/test_fused.py); None where it does not
         apply."""
         law, fused = self.law, self.fused
-        plant_input = law.plant_input
+        plant_input, structured = law.plant_input, law.structured_solve
         if (
             fused is None
-            or law._kron is None
+            or structured is None
             or not isinstance(plant_input, ManipulatorInput)
             or plant_input.exact_damping
             or not self.robot.is_euclidean
@@ -290,7 +290,7 @@ class ArmNPGMVController:
         q, v = fused.x_pred[plant_input.q_slice], fused.x_pred[plant_input.v_slice]
         d = None if self._d_slice is None else fused.x_pred[self._d_slice]
         crba, nle, gravity = pin.crba, pin.nonLinearEffects, pin.computeGeneralizedGravity
-        solve, b, dsymv = law._kron.solve, fused.b, scipy.linalg.blas.dsymv
+        solve, b, dsymv = structured.solve, fused.b, scipy.linalg.blas.dsymv
         offset = law.control_offset is not None
 
         def arm_solve() -> np.ndarray:

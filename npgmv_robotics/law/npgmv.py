@@ -379,6 +379,11 @@ class NPGMV:
         return self.Y[: self.n_inputs, : self.n_inputs]
 
     @property
+    def structured_solve(self) -> StructuredSolve | None:
+        """The structured solve `control_at` uses for this design, or None (general path)."""
+        return self._kron
+
+    @property
     def is_structured(self) -> bool:
         """True when `control` uses the structured solve (see `_kronecker_structure`)."""
         return self._kron is not None
