@@ -64,7 +64,8 @@ class SteadyStateKalmanFilter:
 
     channels: c > 1 when the model is c identical decoupled channels (law/channels.py) measured
     with the same noise: the Riccati equation is then solved for one channel and the gain
-    repeated, K = K_s (x) I_c (`channel_gain` is K_s), exactly; otherwise ValueError.
+    repeated, K = K_s (x) I_c (`channel_gain` is K_s, `channel_model` the one channel's
+    subsystem), exactly; otherwise ValueError.
     """
 
     def __init__(self, linear: LinearSubsystem, meas_noise_std, channels: int = 1) -> None:
@@ -82,11 +83,11 @@ class SteadyStateKalmanFilter:
                 raise ValueError(f"the model is not {channels} identical decoupled channels")
             gain_s, P_s = _steady_state_gain(channel, std[::channels])
             eye = np.eye(channels)
-            self.channel_gain = gain_s
+            self.channel_gain, self.channel_model = gain_s, channel
             self.gain, self.covariance = np.kron(gain_s, eye), np.kron(P_s, eye)
         else:
             self.gain, self.covariance = _steady_state_gain(linear, std)
-            self.channel_gain = self.gain
+            self.channel_gain, self.channel_model = self.gain, linear
         self.A, self.B, self.C, self.E = A, linear.B, C, linear.E_meas
         self._has_E = bool(np.any(self.E))
         self.x = np.zeros(A.shape[0])

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from npgmv_robotics.law.channels import single_channel, single_channel_weighting
+from npgmv_robotics.law.channels import single_channel_weighting
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
 from npgmv_robotics.law.linear import LinearSubsystem, Weighting
 from npgmv_robotics.law.npgmv import NPGMV
@@ -46,12 +46,10 @@ class FusedLinearStep:
         weighting: Weighting,
         law: NPGMV,
     ) -> None:
-        c = filter.channels
-        channel = single_channel(linear, c) if c > 1 else linear
+        c, channel, K = filter.channels, filter.channel_model, filter.channel_gain
         Pc = single_channel_weighting(weighting, c) if c > 1 else weighting
-        if channel is None or Pc is None or (c > 1 and not law.has_channel_factors(c)):
-            c, channel, Pc = 1, linear, weighting  # not per channel after all: all at once
-        K = filter.channel_gain if c > 1 else filter.gain
+        if Pc is None or not law.has_channel_factors(c):  # not per channel after all: at once
+            c, channel, Pc, K = 1, linear, weighting, filter.gain
         self.channels = c
         A, B, Cm, Em = channel.A, channel.B, channel.C_meas, channel.E_meas
         k, N1, lead = linear.delay, law.horizon + 1, law.lead

@@ -367,8 +367,10 @@ class NPGMV:
         return C
 
     def _first_block_C_phi(self) -> np.ndarray:
-        """The first block row of C_phi (m x n_states) from the single-channel factor."""
-        assert self._Ps is not None
+        """The first block row of C_phi (m x n_states), from the single-channel factor when the
+        design has one (no dense C_phi formed)."""
+        if self._Ps is None:
+            return self.C_phi[: self.n_inputs]
         N1, p = self.horizon + 1, self.n_outputs
         return (self._Ps[0] @ self.CNAN.reshape(N1, -1)).reshape(p, -1)
 
@@ -611,8 +613,7 @@ class NPGMV:
             return np.array([np.inf])  # no causal inverse at all
         A, B = self.linear.A, self.linear.B @ W0
         Tc = controllable_subspace(A, B)
-        C_phi_1 = self.C_phi[:m] if self._Ps is None else self._first_block_C_phi()
-        A_c, B_c, C_c = Tc.T @ A @ Tc, Tc.T @ B, C_phi_1 @ Tc
+        A_c, B_c, C_c = Tc.T @ A @ Tc, Tc.T @ B, self._first_block_C_phi() @ Tc
         return np.linalg.eigvals(A_c - B_c @ np.linalg.solve(D, C_c))
 
     def condition_residual(
