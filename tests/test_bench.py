@@ -10,6 +10,7 @@ import pytest
 from npgmv_robotics.app import bench
 from npgmv_robotics.arm.nmpc import crocoddyl_version
 from npgmv_robotics.arm.robot import Robot
+from npgmv_robotics.law import compiled
 
 
 @pytest.fixture(scope="module")
@@ -182,11 +183,16 @@ def test_rows_carry_the_plant_cost_the_build_and_the_solve_path(tiny):
         assert 0 < row["plant_us_median"] < 1e4  # the loop's own RK4 samples, timed
         assert row["build_ms"] > 0
     npgmv = rows["npgmv"]
-    assert npgmv["solve_path"] == "structured: one triangular system of size 6"  # 2 x (N+1)
+    path = (  # 2 x (N+1)
+        "structured: 2 triangular systems of size 3, one back-substitution, in the compiled kernel"
+        if compiled.available()
+        else "structured: one triangular system of size 6"
+    )
+    assert npgmv["solve_path"] == path
     assert 0 < npgmv["held_mib"] < 1
     assert rows["pd"]["solve_path"] is None and rows["pd"]["held_mib"] is None
     table = bench.format_table(report)
-    assert "plant us" in table and "structured: one triangular system of size 6" in table
+    assert "plant us" in table and path in table
 
 
 def _fake_row(robot, controller, horizon, iterations=None, step_us=10.0, aba=2.0, **extra):

@@ -12,6 +12,7 @@ import pytest
 
 from npgmv_robotics.app.config import load_config
 from npgmv_robotics.app.scenario import Setup, build_controller
+from npgmv_robotics.law import compiled
 from npgmv_robotics.law.channels import channel_block, single_channel
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
 from npgmv_robotics.law.structured import StructuredSolve, uses_one_triangular_system
@@ -58,6 +59,19 @@ DESIGNS = {
 }
 
 
+# the designs the compiled kernel runs: structured, mild or no damping, no continuous joints
+COMPILED_DESIGNS = {
+    "two-link",
+    "two-link, delay 2",
+    "two-link, N 0",
+    "two-link, N 1, lam",
+    "two-link, disturbance",
+    "two-link, filtered derivative",
+    "panda",
+    "panda, delay 1, disturbance",
+}
+
+
 def _recorded_inputs(setup, controller, steps, noise_std, seed=0):
     """The measurements and previews of a closed loop run by `controller`, with noise."""
     rng = np.random.default_rng(seed)
@@ -76,12 +90,19 @@ def _recorded_inputs(setup, controller, steps, noise_std, seed=0):
     return inputs
 
 
+@pytest.mark.parametrize("path", ["numpy", "compiled"])
 @pytest.mark.parametrize("name", list(DESIGNS))
-def test_the_fused_step_is_the_reference_step(name):
+def test_the_fused_step_is_the_reference_step(name, path):
+    """The fused step in NumPy, and in the compiled kernel where the design takes it
+    (law/compiled.py; the other designs run the NumPy step in both cases)."""
     scenario, overrides = DESIGNS[name]
     setup = Setup.from_config(load_config(scenario, overrides))
     fused = build_controller(setup.config, setup.robot)
     assert fused.fused is not None
+    if path == "numpy":
+        fused.compiled = None
+    elif compiled.available():
+        assert (fused.compiled is not None) == (name in COMPILED_DESIGNS), name
     reference = build_controller(setup.config, setup.robot)
     reference.fused = None
     inputs = _recorded_inputs(setup, reference, 150, noise_std=1e-3)

@@ -4,6 +4,7 @@ data, and a fresh virtual environment with it runs the paper's example from anot
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -27,6 +28,9 @@ def test_the_wheel_runs_the_papers_example_from_another_folder(tmp_path):
         "npgmv_robotics/app/scenarios/paper-two-link.toml",
     ):
         assert shipped in names
+    compiler = bool(shutil.which("cc") or shutil.which("gcc"))
+    # the optional compiled kernel (setup.py) is in the wheel wherever a compiler built it
+    assert any(n.startswith("npgmv_robotics/_armstep") for n in names) == compiler, names
     venv = tmp_path / "venv"
     # the dependencies (pin, ruckig, ...) come from this interpreter's site-packages; the
     # package itself only from the wheel
@@ -39,14 +43,16 @@ def test_the_wheel_runs_the_papers_example_from_another_folder(tmp_path):
     )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    where = subprocess.run(
-        [str(python), "-c", "import npgmv_robotics; print(npgmv_robotics.__file__)"],
-        cwd=elsewhere,
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
+    probe = (
+        "import npgmv_robotics.law.compiled as c; "
+        "print(c.__file__, c._armstep.__file__ if c.available() else '-')"
+    )
+    where, kernel = subprocess.run(
+        [str(python), "-c", probe], cwd=elsewhere, check=True, capture_output=True, text=True
+    ).stdout.split()
     assert where.startswith(str(venv)), where
+    if compiler:  # the wheel's own kernel loads (not an editable install's beside it)
+        assert kernel.startswith(str(venv)), kernel
     proc = subprocess.run(
         [
             str(venv / "bin" / "npgmv-robotics"),

@@ -22,6 +22,7 @@ from npgmv_robotics.app.cli import main
 from npgmv_robotics.app.config import load_config
 from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import RunStopped
+from npgmv_robotics.law import compiled
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ["trajectory.amplitude=0.1", "trajectory.dwell_s=0.2", "trajectory.settle_s=0.6"]
@@ -190,7 +191,11 @@ def test_analyze_paper_two_link_json_reports_all_three_controllers(capsys, tmp_p
         assert len(row["per_pose"]) == len(report["poses"]) >= 9
     assert rows["npgmv"]["horizon"] == 10 and rows["npgmv"]["delay_margin"] == 1
     # which path the online step takes (docs/theory.md, "The online step")
-    assert rows["npgmv"]["solve_path"] == "structured: one triangular system of size 22"
+    assert rows["npgmv"]["solve_path"] == (
+        "structured: 2 triangular systems of size 11, one back-substitution, in the compiled kernel"
+        if compiled.available()
+        else "structured: one triangular system of size 22"
+    )
     assert rows["npgmv"]["fused_channels"] == 2 and rows["pd"]["solve_path"] is None
     assert png.stat().st_size > 20_000
 

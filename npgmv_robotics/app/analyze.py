@@ -40,13 +40,12 @@ def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, mar
         margins=margins,
     )
     worst = max(results, key=lambda r: r.radius)
-    law = getattr(controller, "law", None)
     fused = getattr(controller, "fused", None)
     row: dict[str, Any] = {
         "controller": kind,
         "horizon": horizon if kind == "npgmv" else None,
         # how the online step runs: the solve of condition (40), and the fused linear part
-        "solve_path": None if law is None else law.solve_path,
+        "solve_path": getattr(controller, "step_path", None),
         "fused_channels": None if fused is None else fused.channels,
         "worst_radius": worst.radius,
         "worst_pose": worst.label,

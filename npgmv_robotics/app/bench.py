@@ -369,7 +369,7 @@ def run_bench(
     rows (one per run: robot, label, controller, horizon, iterations, n_steps, step_us_median,
     step_us_p99, step_median_aba, step_p99_aba, plant_us_median (the loop's own RK4 samples),
     rms_error_rad, rms_error_max_rad, sim_wall_s, real_time_factor, build_ms, held_mib (NPGMV:
-    the bytes the built controller holds), solve_path (NPGMV: `NPGMV.solve_path`), error, and for
+    the bytes the built controller holds), solve_path (NPGMV: `ArmNPGMVController.step_path`), error, and for
     NMPC mean_iterations), targets (the speed targets met or not, from this run's rows), plants
     (one per arm and plant engine:
     robot, engine, integrator, substeps, samples, sample_us_median, sample_us_p99,
@@ -510,8 +510,7 @@ def run_bench(
             if kind == "nmpc":
                 iterations = cast("CrocoddylNMPC", controller).iterations
                 extra["mean_iterations"] = float(np.mean(iterations))
-            law = getattr(controller, "law", None)
-            extra["solve_path"] = None if law is None else law.solve_path
+            extra["solve_path"] = getattr(controller, "step_path", None)  # NPGMV only
             row = _row(name, label, kind, horizon, max_iters, result, aba_s, extra)
             report["rows"].append(row)
             say(

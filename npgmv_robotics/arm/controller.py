@@ -23,6 +23,8 @@ import scipy.linalg.blas
 from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.law.channels import single_channel, single_channel_weighting, uniform
+from npgmv_robotics.law.compiled import CompiledStructuredStep
+from npgmv_robotics.law.compiled import available as compiled_kernel_available
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
 from npgmv_robotics.law.fused import FusedLinearStep
 from npgmv_robotics.law.linear import (
@@ -80,6 +82,11 @@ class ArmNPGMVController:
         (law/fused.py); False runs it operation by operation (the Kalman filter, the predictor,
         the weighting of the reference and the law's own prediction), the reference the fused
         step is tested against. Both are the same law.
+    compiled: True (default) runs the structured step in the compiled kernel
+        (law/compiled.py) where the design takes the direct arm path (`_structured_arm_solve`)
+        and the kernel was built with the package: `compiled` is then the compiled step, None
+        otherwise (set it to None to run the NumPy step). The same law either way
+        (tests/test_compiled.py).
     """
 
     name = "npgmv"
@@ -105,6 +112,7 @@ class ArmNPGMVController:
         antiwindup_gain: float = 0.0,
         damping: np.ndarray | None = None,
         fused: bool = True,
+        compiled: bool = True,
     ) -> None:
         n = robot.nv
         Kp, Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
@@ -159,6 +167,7 @@ class ArmNPGMVController:
         self._arm_solve = self._structured_arm_solve()
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
         self._inv_tau_limit = None if self.tau_limit is None else 1.0 / self.tau_limit
+        self.compiled = self._compiled_arm_step() if compiled else None
         self.reset()
 
     def check_stability(self, warn_only: bool = False) -> float:
@@ -257,6 +266,14 @@ class ArmNPGMVController:
             return self._reference_step(q_measured, preview)
         if not self._started:
             self._start(q_measured, preview)
+        compiled = self.compiled
+        if compiled is not None:
+            tau = compiled(q_measured, preview.q[-1])
+            if tau is None:
+                raise RunStopped(
+                    f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the run was stopped"
+                )
+            return tau
         x_pred = fused.advance(q_measured, preview.q[-1])
         if not math.isfinite(x_pred @ x_pred):  # NaN, inf (or beyond 1e154: diverged anyway)
             raise RunStopped(
@@ -310,6 +327,59 @@ class ArmNPGMVController:
             return u
 
         return arm_solve
+
+    @property
+    def step_path(self) -> str:
+        """How the online step solves condition (40), in words (analyze, bench)."""
+        if self.compiled is None or self.fused is None:
+            return self.law.solve_path
+        m, N1 = self.n, self.horizon + 1
+        return (
+            f"structured: {m} triangular systems of size {N1}, one back-substitution, "
+            "in the compiled kernel"
+        )
+
+    def _compiled_arm_step(self) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None:
+        """`step` after the start in two calls into the compiled kernel around the three
+        Pinocchio calls, for the designs `_structured_arm_solve` takes; None where it does not
+        apply or the kernel was not built. Returns None for a non-finite x^(t+k|t)."""
+        if self._arm_solve is None or not compiled_kernel_available():
+            return None
+        law, fused = self.law, self.fused
+        plant_input = cast(ManipulatorInput, law.plant_input)
+        structured = law.structured_solve
+        assert fused is not None and structured is not None  # _arm_solve applies
+        x_pred = fused.x_pred
+        q, v = x_pred[plant_input.q_slice], x_pred[plant_input.v_slice]
+        b_v = plant_input.damping
+        kernel = CompiledStructuredStep(
+            fused,
+            structured,
+            offset=law.control_offset is not None,
+            damping=None if b_v is None else (0.5 * plant_input.ts * b_v, b_v, v),
+            disturbance=None if self._d_slice is None else x_pred[self._d_slice],
+            tau_limit=self.tau_limit,
+        )
+        law.last_U0 = kernel.u0[None, :]  # the kernel writes u0(t) there at every step
+        advance, finish = kernel.advance, kernel.finish
+        model, data = plant_input._model, plant_input._data
+        crba, nle, gravity = pin.crba, pin.nonLinearEffects, pin.computeGeneralizedGravity
+
+        if law.control_offset is None:
+
+            def step(y: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+                if not advance(y, r):
+                    return None
+                return finish(crba(model, data, q), nle(model, data, q, v), None)
+
+        else:
+
+            def step(y: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+                if not advance(y, r):
+                    return None
+                return finish(crba(model, data, q), nle(model, data, q, v), gravity(model, data, q))
+
+        return step
 
     def _reference_step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         """`step` operation by operation (fused=False)."""

@@ -129,6 +129,27 @@ class FusedLinearStep:
         self._A, self._B, self._xu, self._h0 = A, B, flat(cols["xu"]), flat(cols["h"])
         self._mi = mi
 
+    def buffers(self) -> dict[str, np.ndarray]:
+        """The arrays the step works in, by name (law/compiled.py's kernel works in the same
+        ones): M, the state s and the product out, the views y and r (written by `advance`),
+        x_pred and b (read after it), the state rows copied out -> s by `commit` (state_src,
+        state_dst), the window R and r_p(t+L) appended to it (window, rp), and the slot of the
+        u0 believed applied (u0_slot)."""
+        return {
+            "M": self._M,
+            "s": self._s,
+            "out": self._out,
+            "y": self._y,
+            "r": self._r,
+            "x_pred": self.x_pred,
+            "state_src": self._out[self._state],
+            "state_dst": self._s[self._state],
+            "window": self._R_flat,
+            "rp": self._rp,
+            "u0_slot": self._u0_slot,
+            "b": self.b,
+        }
+
     @property
     def size(self) -> tuple[int, int]:
         """The shape of the fused matrix M_s (rows, columns): the per-channel product."""

@@ -46,6 +46,7 @@ class StructuredSolve:
         N1, m = Ys.shape[0], d.size
         self.m, self.n_blocks = m, N1
         self.d = d
+        self.Ys = np.ascontiguousarray(Ys, dtype=float)  # upper triangular (N+1) x (N+1)
         self.sqrt_d = np.sqrt(d)
         self.inv_sqrt_d = 1.0 / self.sqrt_d
         self.outer_sqrt_d = np.outer(self.sqrt_d, self.sqrt_d)

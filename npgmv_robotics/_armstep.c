@@ -1,0 +1,441 @@
+/* The structured NPGMV step in one compiled kernel: the fused linear product (law/fused.py)
+ * and the structured solve of condition (40) (law/structured.py), with the torque limit's
+ * applied u0 and the commit of the fused state. Python keeps the buffers and the Pinocchio
+ * calls; see npgmv_robotics/law/compiled.py, which builds an `ArmStep` and documents the maths.
+ *
+ * Plain C on the buffer protocol (no NumPy headers). LAPACK's dsyev and dposv and BLAS's
+ * dgemm come from SciPy's cython_lapack / cython_blas capsules, so the kernel links against
+ * nothing and uses the LAPACK SciPy ships. Every array is row-major float64.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+typedef void (*dsyev_t)(char *, char *, int *, double *, int *, double *, double *, int *,
+                        int *);
+typedef void (*dposv_t)(char *, int *, int *, double *, int *, double *, int *, int *);
+typedef void (*dgemm_t)(char *, char *, int *, int *, int *, double *, double *, int *,
+                        double *, int *, double *, double *, int *);
+
+static dsyev_t dsyev_ptr;
+static dposv_t dposv_ptr;
+static dgemm_t dgemm_ptr;
+static PyObject *LinAlgError;      /* numpy.linalg.LinAlgError */
+static PyObject *as_float_vector;  /* numpy.ascontiguousarray, for inputs that are not float64 */
+
+/* ---------------------------------------------------------------- buffers held by the kernel */
+
+enum { B_M, B_S, B_OUT, B_Y, B_R, B_XPRED, B_STATE_SRC, B_STATE_DST, B_WINDOW, B_RP, B_U0_SLOT,
+       B_B, B_YS, B_D, B_SQRT_D, B_INV_SQRT_D, B_HALF_TS_B, B_B_V, B_V, B_DIST, B_LIMIT, B_TAU,
+       B_U0, N_BUFFERS };
+
+static const char *buffer_names[N_BUFFERS] = {
+    "M", "s", "out", "y", "r", "x_pred", "state_src", "state_dst", "window", "rp", "u0_slot",
+    "b", "Ys", "d", "sqrt_d", "inv_sqrt_d", "half_ts_b", "b_v", "v", "disturbance",
+    "tau_limit", "tau", "u0"};
+
+typedef struct {
+    PyObject_HEAD
+    Py_buffer view[N_BUFFERS];
+    int held[N_BUFFERS];
+    double *p[N_BUFFERS];
+    int m, n_blocks, channels, rows, ns, offset, lwork;
+    Py_ssize_t pc;
+    double *work; /* one allocation: Hw, A, mu, s, n_w, rhs (n_blocks x m), applied, lapack */
+    double *Hw, *A, *mu, *sv, *nw, *rhs, *applied, *lwork_buf;
+    PyObject *tau_copy; /* tau.copy, bound once */
+} ArmStep;
+
+static int hold(ArmStep *self, int which, PyObject *obj, Py_ssize_t size, int writable)
+{
+    if (obj == NULL || obj == Py_None) {
+        self->p[which] = NULL;
+        return 0;
+    }
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &self->view[which], flags) < 0)
+        return -1;
+    self->held[which] = 1;
+    Py_buffer *v = &self->view[which];
+    if (v->format == NULL || strcmp(v->format, "d") != 0 || v->itemsize != 8) {
+        PyErr_Format(PyExc_TypeError, "ArmStep: %s must be float64", buffer_names[which]);
+        return -1;
+    }
+    if (size >= 0 && v->len != size * 8) {
+        PyErr_Format(PyExc_ValueError, "ArmStep: %s has %zd values, expected %zd",
+                     buffer_names[which], v->len / 8, size);
+        return -1;
+    }
+    self->p[which] = (double *)v->buf;
+    return 0;
+}
+
+static Py_ssize_t length(ArmStep *self, int which) { return self->view[which].len / 8; }
+
+static void ArmStep_dealloc(ArmStep *self)
+{
+    for (int i = 0; i < N_BUFFERS; i++)
+        if (self->held[i])
+            PyBuffer_Release(&self->view[i]);
+    PyMem_Free(self->work);
+    Py_XDECREF(self->tau_copy);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
+{
+    static char *keywords[] = {
+        "M", "s", "out", "y", "r", "x_pred", "state_src", "state_dst", "window", "rp", "u0_slot",
+        "b", "Ys", "d", "sqrt_d", "inv_sqrt_d", "half_ts_b", "b_v", "v", "disturbance",
+        "tau_limit", "tau", "u0", "channels", "offset", NULL};
+    PyObject *o[N_BUFFERS];
+    int channels, offset;
+    if (!PyArg_ParseTupleAndKeywords(
+            args, kwds, "OOOOOOOOOOOOOOOOOOOOOOOip:ArmStep", keywords, &o[0], &o[1], &o[2],
+            &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13],
+            &o[14], &o[15], &o[16], &o[17], &o[18], &o[19], &o[20], &o[21], &o[22], &channels,
+            &offset))
+        return -1;
+    if (self->work != NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "ArmStep: already initialised");
+        return -1;
+    }
+    /* sizes follow from d (m), Ys (N+1)^2, M's rows x columns and the channels */
+    if (hold(self, B_D, o[B_D], -1, 0) < 0 || hold(self, B_YS, o[B_YS], -1, 0) < 0)
+        return -1;
+    Py_ssize_t m = length(self, B_D), N1 = (Py_ssize_t)sqrt((double)length(self, B_YS));
+    if (m < 1 || N1 < 1 || N1 * N1 != length(self, B_YS) || channels < 1) {
+        PyErr_SetString(PyExc_ValueError, "ArmStep: d, Ys or channels have no valid size");
+        return -1;
+    }
+    if (hold(self, B_S, o[B_S], -1, 1) < 0 || hold(self, B_OUT, o[B_OUT], -1, 1) < 0 ||
+        hold(self, B_M, o[B_M], -1, 0) < 0)
+        return -1;
+    Py_ssize_t ns = length(self, B_S) / channels, rows = length(self, B_OUT) / channels;
+    if (ns * channels != length(self, B_S) || rows * channels != length(self, B_OUT) ||
+        rows * ns != length(self, B_M)) {
+        PyErr_SetString(PyExc_ValueError, "ArmStep: M, s and out do not agree");
+        return -1;
+    }
+    const Py_ssize_t sizes[N_BUFFERS] = {
+        [B_Y] = -1, [B_R] = -1, [B_XPRED] = -1, [B_STATE_SRC] = -1, [B_STATE_DST] = -1,
+        [B_WINDOW] = -1, [B_RP] = -1, [B_U0_SLOT] = m, [B_B] = N1 * m, [B_SQRT_D] = m,
+        [B_INV_SQRT_D] = m, [B_HALF_TS_B] = m, [B_B_V] = m, [B_V] = m, [B_DIST] = m,
+        [B_LIMIT] = m, [B_TAU] = m, [B_U0] = m};
+    const int writable[N_BUFFERS] = {
+        [B_Y] = 1, [B_R] = 1, [B_STATE_DST] = 1, [B_WINDOW] = 1, [B_U0_SLOT] = 1, [B_TAU] = 1,
+        [B_U0] = 1};
+    for (int i = B_Y; i < N_BUFFERS; i++) {
+        if (i == B_YS || i == B_D)
+            continue;
+        if (hold(self, i, o[i], sizes[i], writable[i]) < 0)
+            return -1;
+    }
+    const int required[] = {B_Y, B_R, B_XPRED, B_STATE_SRC, B_STATE_DST, B_WINDOW, B_RP,
+                            B_U0_SLOT, B_B, B_SQRT_D, B_INV_SQRT_D, B_TAU, B_U0};
+    for (size_t i = 0; i < sizeof required / sizeof required[0]; i++)
+        if (self->p[required[i]] == NULL) {
+            PyErr_Format(PyExc_TypeError, "ArmStep: %s is required", buffer_names[required[i]]);
+            return -1;
+        }
+    if ((self->p[B_HALF_TS_B] == NULL) != (self->p[B_B_V] == NULL) ||
+        (self->p[B_B_V] != NULL && self->p[B_V] == NULL) ||
+        length(self, B_STATE_SRC) != length(self, B_STATE_DST) ||
+        length(self, B_WINDOW) < length(self, B_RP)) {
+        PyErr_SetString(PyExc_ValueError, "ArmStep: inconsistent optional buffers");
+        return -1;
+    }
+    self->m = (int)m, self->n_blocks = (int)N1, self->channels = channels;
+    self->rows = (int)rows, self->ns = (int)ns, self->offset = offset;
+    self->pc = length(self, B_RP);
+
+    /* dsyev's workspace, asked of LAPACK once */
+    int mi = (int)m, query = -1, info = 0;
+    double best = 0.0, dummy = 0.0;
+    dsyev_ptr("V", "U", &mi, &dummy, &mi, &dummy, &best, &query, &info);
+    self->lwork = info == 0 && best >= 3 * m - 1 ? (int)best : (int)(3 * m - 1 > 1 ? 3 * m - 1 : 1);
+    Py_ssize_t total = 2 * m * m + 5 * m + N1 * m + self->lwork;
+    self->work = PyMem_Calloc((size_t)total, sizeof(double));
+    if (self->work == NULL) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    double *w = self->work;
+    self->Hw = w, w += m * m;
+    self->A = w, w += m * m;
+    self->mu = w, w += m;
+    self->sv = w, w += m;
+    self->nw = w, w += m;
+    self->applied = w, w += 2 * m;
+    self->rhs = w, w += N1 * m;
+    self->lwork_buf = w;
+    self->tau_copy = PyObject_GetAttrString(o[B_TAU], "copy");
+    return self->tau_copy == NULL ? -1 : 0;
+}
+
+/* -------------------------------------------------------------------------- reading inputs */
+
+/* Copies a length-n vector of any float64 buffer (any stride), or of anything
+ * numpy.ascontiguousarray makes float64, into dst. */
+static int read_vector(PyObject *obj, Py_ssize_t n, double *dst, const char *name)
+{
+    Py_buffer v;
+    PyObject *converted = NULL;
+    int held = PyObject_GetBuffer(obj, &v, PyBUF_STRIDES | PyBUF_FORMAT) == 0;
+    if (!held || v.ndim != 1 || v.format == NULL || strcmp(v.format, "d") != 0) {
+        if (held)
+            PyBuffer_Release(&v);
+        PyErr_Clear();
+        converted = PyObject_CallFunction(as_float_vector, "Os", obj, "float64");
+        if (converted == NULL)
+            return -1;
+        if (PyObject_GetBuffer(converted, &v, PyBUF_STRIDES | PyBUF_FORMAT) < 0) {
+            Py_DECREF(converted);
+            return -1;
+        }
+    }
+    int ok = v.ndim == 1 && v.shape[0] == n;
+    if (ok)
+        for (Py_ssize_t i = 0; i < n; i++)
+            dst[i] = *(double *)((char *)v.buf + i * v.strides[0]);
+    PyBuffer_Release(&v);
+    Py_XDECREF(converted);
+    if (!ok)
+        PyErr_Format(PyExc_ValueError, "%s must have %zd values", name, n);
+    return ok ? 0 : -1;
+}
+
+/* The upper triangle of an n x n float64 matrix (any strides) into the full symmetric dst. */
+static int read_upper(PyObject *obj, int n, double *dst)
+{
+    Py_buffer v;
+    if (PyObject_GetBuffer(obj, &v, PyBUF_STRIDES | PyBUF_FORMAT) < 0)
+        return -1;
+    int ok = v.ndim == 2 && v.shape[0] == n && v.shape[1] == n && v.format != NULL &&
+             strcmp(v.format, "d") == 0;
+    if (ok)
+        for (int i = 0; i < n; i++)
+            for (int j = i; j < n; j++)
+                dst[i * n + j] = dst[j * n + i] =
+                    *(double *)((char *)v.buf + i * v.strides[0] + j * v.strides[1]);
+    PyBuffer_Release(&v);
+    if (!ok)
+        PyErr_Format(PyExc_ValueError, "H must be a %d x %d float64 matrix", n, n);
+    return ok ? 0 : -1;
+}
+
+/* ------------------------------------------------------------------------------- the step */
+
+static PyObject *ArmStep_advance(ArmStep *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "advance(y, r_newest) takes 2 arguments");
+        return NULL;
+    }
+    if (read_vector(args[0], length(self, B_Y), self->p[B_Y], "y") < 0 ||
+        read_vector(args[1], length(self, B_R), self->p[B_R], "r_newest") < 0)
+        return NULL;
+    /* Out (rows x c) = M (rows x ns) S (ns x c), row-major: column-major Out^T = S^T M^T */
+    int c = self->channels, rows = self->rows, ns = self->ns;
+    double one = 1.0, zero = 0.0;
+    dgemm_ptr("N", "N", &c, &rows, &ns, &one, self->p[B_S], &c, self->p[B_M], &ns, &zero,
+              self->p[B_OUT], &c);
+    const double *x = self->p[B_XPRED];
+    double squares = 0.0;
+    for (Py_ssize_t i = 0, n = length(self, B_XPRED); i < n; i++)
+        squares += x[i] * x[i];
+    return PyBool_FromLong(isfinite(squares));
+}
+
+static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "finish(H, n, g) takes 3 arguments");
+        return NULL;
+    }
+    const int m = self->m, N1 = self->n_blocks;
+    double *Hw = self->Hw, *A = self->A, *mu = self->mu, *s = self->sv, *nw = self->nw;
+    double *rhs = self->rhs, *u0 = self->p[B_U0], *tau = self->p[B_TAU];
+    const double *d = self->p[B_D], *sqrt_d = self->p[B_SQRT_D];
+    const double *inv_sqrt_d = self->p[B_INV_SQRT_D], *Ys = self->p[B_YS], *b = self->p[B_B];
+    if (read_upper(args[0], m, Hw) < 0 || read_vector(args[1], m, nw, "n") < 0)
+        return NULL;
+    if (self->p[B_B_V] != NULL) /* mild damping: H + B_v Ts / 2, n + B_v q_dot */
+        for (int i = 0; i < m; i++) {
+            Hw[i * m + i] += self->p[B_HALF_TS_B][i];
+            nw[i] += self->p[B_B_V][i] * self->p[B_V][i];
+        }
+    /* s = d (u_bar - n), u_bar = g - H d_est (the offset) or zero */
+    if (self->offset) {
+        if (read_vector(args[2], m, s, "g") < 0)
+            return NULL;
+        const double *dist = self->p[B_DIST];
+        if (dist != NULL)
+            for (int i = 0; i < m; i++) {
+                double h = 0.0;
+                for (int j = 0; j < m; j++)
+                    h += Hw[i * m + j] * dist[j];
+                s[i] -= h;
+            }
+    } else
+        memset(s, 0, (size_t)m * sizeof(double));
+    for (int i = 0; i < m; i++)
+        s[i] = d[i] * (s[i] - nw[i]);
+    /* D^1/2 H D^1/2 = Q diag(mu) Q^T; symmetric, so row- and column-major agree */
+    for (int i = 0; i < m * m; i++)
+        A[i] = Hw[i] * sqrt_d[i / m] * sqrt_d[i % m];
+    int mi = m, info = 0;
+    dsyev_ptr("V", "U", &mi, A, &mi, mu, self->lwork_buf, &self->lwork, &info);
+    if (info != 0) {
+        PyErr_SetString(LinAlgError, "eigendecomposition of the weighted inertia failed");
+        return NULL;
+    }
+    /* A now holds Q column-major: Q[l][i] = A[l + i m]. rhs[j][i] = ((Q^T D^-1/2 C)_i)_j with
+     * C^T = b + 1 s^T; then (Y_s + mu_i I) z_i = rhs_i by back-substitution on all i at once */
+    for (int j = 0; j < N1; j++) {
+        double *r = rhs + (size_t)j * m;
+        const double *bj = b + (size_t)j * m;
+        for (int i = 0; i < m; i++) {
+            double acc = 0.0;
+            for (int l = 0; l < m; l++)
+                acc += (bj[l] + s[l]) * inv_sqrt_d[l] * A[l + i * m];
+            r[i] = acc;
+        }
+    }
+    for (int j = N1 - 1; j >= 0; j--) {
+        double *zj = rhs + (size_t)j * m;
+        const double *yj = Ys + (size_t)j * N1;
+        for (int l = j + 1; l < N1; l++) {
+            const double y = yj[l], *zl = rhs + (size_t)l * m;
+            if (y != 0.0)
+                for (int i = 0; i < m; i++)
+                    zj[i] -= y * zl[i];
+        }
+        for (int i = 0; i < m; i++) {
+            double pivot = yj[j] + mu[i];
+            if (pivot == 0.0 || !isfinite(pivot)) {
+                PyErr_SetString(LinAlgError, "singular triangular system in the structured solve");
+                return NULL;
+            }
+            zj[i] /= pivot;
+        }
+    }
+    /* u0 = D^1/2 Q z_0 and u = H u0 + n */
+    for (int l = 0; l < m; l++) {
+        double acc = 0.0;
+        for (int i = 0; i < m; i++)
+            acc += A[l + i * m] * rhs[i];
+        u0[l] = sqrt_d[l] * acc;
+    }
+    int clipped = 0;
+    const double *limit = self->p[B_LIMIT];
+    for (int i = 0; i < m; i++) {
+        double acc = nw[i];
+        for (int j = 0; j < m; j++)
+            acc += Hw[i * m + j] * u0[j];
+        tau[i] = acc;
+        if (limit != NULL && fabs(acc) > limit[i])
+            clipped = 1;
+    }
+    /* the u0 the model believes applied (the torque limit it knows), then the commit */
+    double *slot = self->p[B_U0_SLOT];
+    if (clipped) {
+        double *x = self->applied;
+        for (int i = 0; i < m; i++) {
+            double t = tau[i] > limit[i] ? limit[i] : (tau[i] < -limit[i] ? -limit[i] : tau[i]);
+            x[i] = t - nw[i];
+        }
+        memcpy(A, Hw, (size_t)m * m * sizeof(double));
+        int one = 1;
+        dposv_ptr("U", &mi, &one, A, &mi, x, &mi, &info);
+        if (info != 0) {
+            PyErr_SetString(LinAlgError, "the inertia is not positive definite");
+            return NULL;
+        }
+        memcpy(slot, x, (size_t)m * sizeof(double));
+    } else
+        memcpy(slot, u0, (size_t)m * sizeof(double));
+    memcpy(self->p[B_STATE_DST], self->p[B_STATE_SRC],
+           (size_t)length(self, B_STATE_DST) * sizeof(double));
+    double *window = self->p[B_WINDOW];
+    Py_ssize_t n_window = length(self, B_WINDOW), pc = self->pc;
+    memmove(window, window + pc, (size_t)(n_window - pc) * sizeof(double));
+    memcpy(window + n_window - pc, self->p[B_RP], (size_t)pc * sizeof(double));
+    return PyObject_CallNoArgs(self->tau_copy);
+}
+
+static PyMethodDef ArmStep_methods[] = {
+    {"advance", (PyCFunction)(void (*)(void))ArmStep_advance, METH_FASTCALL,
+     "advance(y, r_newest) -> bool: the fused product; False when x^(t+k|t) is not finite."},
+    {"finish", (PyCFunction)(void (*)(void))ArmStep_finish, METH_FASTCALL,
+     "finish(H, n, g) -> tau: the structured solve, the applied u0 and the commit."},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject ArmStepType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "npgmv_robotics._armstep.ArmStep",
+    .tp_basicsize = sizeof(ArmStep),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The compiled structured NPGMV step (npgmv_robotics/law/compiled.py).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)ArmStep_init,
+    .tp_dealloc = (destructor)ArmStep_dealloc,
+    .tp_methods = ArmStep_methods,
+};
+
+/* --------------------------------------------------------------------------------- module */
+
+static void *capsule_function(const char *module, const char *name)
+{
+    PyObject *mod = PyImport_ImportModule(module);
+    if (mod == NULL)
+        return NULL;
+    PyObject *table = PyObject_GetAttrString(mod, "__pyx_capi__");
+    Py_DECREF(mod);
+    if (table == NULL)
+        return NULL;
+    PyObject *capsule = PyDict_GetItemString(table, name); /* borrowed */
+    void *f = NULL;
+    if (capsule == NULL)
+        PyErr_Format(PyExc_ImportError, "%s has no %s", module, name);
+    else
+        f = PyCapsule_GetPointer(capsule, PyCapsule_GetName(capsule));
+    Py_DECREF(table);
+    return f;
+}
+
+static struct PyModuleDef armstep_module = {
+    PyModuleDef_HEAD_INIT, "_armstep",
+    "The compiled structured NPGMV step (npgmv_robotics/law/compiled.py).", -1, NULL};
+
+PyMODINIT_FUNC PyInit__armstep(void)
+{
+    dsyev_ptr = (dsyev_t)capsule_function("scipy.linalg.cython_lapack", "dsyev");
+    dposv_ptr = (dposv_t)capsule_function("scipy.linalg.cython_lapack", "dposv");
+    dgemm_ptr = (dgemm_t)capsule_function("scipy.linalg.cython_blas", "dgemm");
+    if (dsyev_ptr == NULL || dposv_ptr == NULL || dgemm_ptr == NULL)
+        return NULL;
+    PyObject *linalg = PyImport_ImportModule("numpy.linalg");
+    PyObject *numpy = PyImport_ImportModule("numpy");
+    if (linalg == NULL || numpy == NULL) {
+        Py_XDECREF(linalg);
+        Py_XDECREF(numpy);
+        return NULL;
+    }
+    LinAlgError = PyObject_GetAttrString(linalg, "LinAlgError");
+    as_float_vector = PyObject_GetAttrString(numpy, "ascontiguousarray");
+    Py_DECREF(linalg);
+    Py_DECREF(numpy);
+    if (LinAlgError == NULL || as_float_vector == NULL || PyType_Ready(&ArmStepType) < 0)
+        return NULL;
+    PyObject *module = PyModule_Create(&armstep_module);
+    if (module == NULL)
+        return NULL;
+    Py_INCREF(&ArmStepType);
+    if (PyModule_AddObject(module, "ArmStep", (PyObject *)&ArmStepType) < 0) {
+        Py_DECREF(&ArmStepType);
+        Py_DECREF(module);
+        return NULL;
+    }
+    return module;
+}

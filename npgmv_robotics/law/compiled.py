@@ -1,0 +1,87 @@
+"""The structured NPGMV step compiled: the fused linear product, the structured solve of
+condition (40), the u0 believed applied and the commit, in two calls into C per sample.
+
+`CompiledStructuredStep` wraps the kernel of npgmv_robotics/_armstep.c around the buffers of a
+`FusedLinearStep` (law/fused.py) and the offline data of a `StructuredSolve`
+(law/structured.py); it computes exactly what they compute, in the same order:
+
+    advance(y, r)     s -> M s: x^(t+k|t) and b = P_CN (R - C_N A_N x^(t+k|t)) (eqs. 17, 39);
+                      False when x^(t+k|t) is not finite
+    finish(H, n, g)   with H (its upper triangle) and n at x^(t+k|t): the mild damping model
+                      (H + B_v Ts/2, n + B_v q_dot), u_bar = g - H d (the estimated disturbance
+                      d, if modelled; u_bar = 0 without the offset), s = d_w (u_bar - n); the
+                      eigendecomposition D^1/2 H D^1/2 = Q diag(mu) Q^T, the m shifted triangular
+                      systems (Y_s + mu_i I) z_i = (Q^T D^-1/2 C)_i solved together by one
+                      back-substitution, u0 = D^1/2 Q z_0, u = H u0 + n; then u0 through the
+                      torque limit (a Cholesky solve of H u0 = sat(u) - n when a joint is
+                      clipped) into the fused state, which is committed. Returns u (a new array).
+
+What is left in Python per sample is the call of the kernel and the Pinocchio calls between
+`advance` and `finish` (they need x^(t+k|t)). The kernel is an optional part of the install
+(setup.py): `available()` says whether it was built, and without it the controller runs the
+same step in NumPy. tests/test_compiled.py holds the two to each other.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+import numpy as np
+
+from npgmv_robotics.law.fused import FusedLinearStep
+from npgmv_robotics.law.structured import StructuredSolve
+
+_armstep: ModuleType | None
+try:
+    from npgmv_robotics import _armstep  # type: ignore[no-redef]
+except ImportError:  # built without a C compiler: the NumPy step runs instead
+    _armstep = None
+
+
+def available() -> bool:
+    """True when the compiled kernel was built with the package."""
+    return _armstep is not None
+
+
+class CompiledStructuredStep:
+    """The kernel for one controller (module docstring). Writes only the buffers of `fused`,
+    its own `tau` and `u0` (the law's u0(t), before the torque limit), which stay in place.
+
+    offset: u_bar from g (True) or zero; damping: (B_v Ts / 2, B_v, q_dot view of x^(t+k|t))
+    or None; disturbance: the view of x^(t+k|t) holding the estimated input disturbance, or
+    None; tau_limit: the torque limit the controller knows (inf: none on that joint), or None.
+    """
+
+    def __init__(
+        self,
+        fused: FusedLinearStep,
+        solve: StructuredSolve,
+        offset: bool,
+        damping: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        disturbance: np.ndarray | None = None,
+        tau_limit: np.ndarray | None = None,
+    ) -> None:
+        if _armstep is None:
+            raise RuntimeError("the compiled kernel npgmv_robotics._armstep was not built")
+        m = solve.m
+        self.tau, self.u0 = np.zeros(m), np.zeros(m)
+        buffers = fused.buffers()
+        half_ts_b, b_v, v = (None, None, None) if damping is None else damping
+        self._kernel = _armstep.ArmStep(
+            **buffers,
+            Ys=solve.Ys,
+            d=solve.d,
+            sqrt_d=solve.sqrt_d,
+            inv_sqrt_d=solve.inv_sqrt_d,
+            half_ts_b=half_ts_b,
+            b_v=b_v,
+            v=v,
+            disturbance=disturbance,
+            tau_limit=tau_limit,
+            tau=self.tau,
+            u0=self.u0,
+            channels=fused.channels,
+            offset=offset,
+        )
+        self.advance = self._kernel.advance
+        self.finish = self._kernel.finish
