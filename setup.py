@@ -12,7 +12,7 @@ setup(
         Extension(
             "npgmv_robotics._armstep",
             sources=["npgmv_robotics/_armstep.c"],
-            extra_compile_args=["-O2", "-std=c11"],
+            extra_compile_args=["-O3", "-std=c11"],  # -O3: the back-substitution vectorises
             optional=True,
         )
     ]

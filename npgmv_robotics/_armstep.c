@@ -40,9 +40,9 @@ typedef struct {
     Py_buffer view[N_BUFFERS];
     int held[N_BUFFERS];
     double *p[N_BUFFERS];
-    int m, n_blocks, channels, rows, ns, offset, lwork;
+    int m, mp, n_blocks, channels, rows, ns, offset, lwork; /* mp: m padded to 4k */
     Py_ssize_t pc;
-    double *work; /* one allocation: Hw, A, mu, s, n_w, rhs (n_blocks x m), applied, lapack */
+    double *work; /* one allocation: Hw, A, mu, s, n_w, rhs and the inverse pivots ((n_blocks x mp) each), applied, lapack */
     double *Hw, *A, *mu, *sv, *nw, *rhs, *applied, *lwork_buf;
     PyObject *tau_copy; /* tau.copy, bound once */
 } ArmStep;
@@ -97,7 +97,7 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
             &o[14], &o[15], &o[16], &o[17], &o[18], &o[19], &o[20], &o[21], &o[22], &channels,
             &offset))
         return -1;
-    if (self->work != NULL) {
+    if (self->work != NULL || self->held[B_D]) { /* buffers held: __init__ runs once */
         PyErr_SetString(PyExc_RuntimeError, "ArmStep: already initialised");
         return -1;
     }
@@ -155,7 +155,8 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     double best = 0.0, dummy = 0.0;
     dsyev_ptr("V", "U", &mi, &dummy, &mi, &dummy, &best, &query, &info);
     self->lwork = info == 0 && best >= 3 * m - 1 ? (int)best : (int)(3 * m - 1 > 1 ? 3 * m - 1 : 1);
-    Py_ssize_t total = 2 * m * m + 5 * m + N1 * m + self->lwork;
+    self->mp = (int)((m + 3) / 4 * 4);
+    Py_ssize_t total = 3 * m * m + 3 * m + m + 2 * N1 * self->mp + self->lwork;
     self->work = PyMem_Calloc((size_t)total, sizeof(double));
     if (self->work == NULL) {
         PyErr_NoMemory();
@@ -167,8 +168,8 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     self->mu = w, w += m;
     self->sv = w, w += m;
     self->nw = w, w += m;
-    self->applied = w, w += 2 * m;
-    self->rhs = w, w += N1 * m;
+    self->applied = w, w += m * m + m; /* scratch: D^-1/2 Q, the clipped solve */
+    self->rhs = w, w += 2 * N1 * self->mp; /* and the inverse pivots */
     self->lwork_buf = w;
     self->tau_copy = PyObject_GetAttrString(o[B_TAU], "copy");
     return self->tau_copy == NULL ? -1 : 0;
@@ -248,6 +249,39 @@ static PyObject *ArmStep_advance(ArmStep *self, PyObject *const *args, Py_ssize_
     return PyBool_FromLong(isfinite(squares));
 }
 
+/* (Y_s + mu_i I) z_i = rhs_i in place for the m columns z_i of Z ((N+1) x mp, row-major, the
+ * channels padded to mp, a multiple of 4, with zeros), Y_s upper triangular (row-major), inv
+ * ((N+1) x mp) the inverse pivots 1 / (Y_s,jj + mu_i). Row by row from the last: row j of Z is
+ * rhs_j - sum_{l>j} Y_s,jl Z_l, times inv_j. The channels go four at a time, held in registers
+ * over the sum, which runs in two interleaved halves (even and odd l) so that consecutive
+ * updates do not wait for each other; no store in the inner loop. */
+static void back_substitute(double *restrict Z, const double *restrict Ys, int N1, int mp,
+                            const double *restrict inv)
+{
+    for (int j = N1 - 1; j >= 0; j--) {
+        const double *restrict yj = Ys + (size_t)j * N1;
+        double *restrict zj = Z + (size_t)j * mp;
+        for (int i = 0; i < mp; i += 4) {
+            double a0 = zj[i], a1 = zj[i + 1], a2 = zj[i + 2], a3 = zj[i + 3];
+            double b0 = 0.0, b1 = 0.0, b2 = 0.0, b3 = 0.0;
+            int l = j + 1;
+            for (; l + 1 < N1; l += 2) {
+                const double *z = Z + (size_t)l * mp + i, *w = z + mp;
+                const double c = yj[l], e = yj[l + 1];
+                a0 -= c * z[0], a1 -= c * z[1], a2 -= c * z[2], a3 -= c * z[3];
+                b0 -= e * w[0], b1 -= e * w[1], b2 -= e * w[2], b3 -= e * w[3];
+            }
+            if (l < N1) {
+                const double *z = Z + (size_t)l * mp + i, c = yj[l];
+                a0 -= c * z[0], a1 -= c * z[1], a2 -= c * z[2], a3 -= c * z[3];
+            }
+            const double *p = inv + (size_t)j * mp + i;
+            zj[i] = (a0 + b0) * p[0], zj[i + 1] = (a1 + b1) * p[1];
+            zj[i + 2] = (a2 + b2) * p[2], zj[i + 3] = (a3 + b3) * p[3];
+        }
+    }
+}
+
 static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 3) {
@@ -258,7 +292,8 @@ static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t
     double *Hw = self->Hw, *A = self->A, *mu = self->mu, *s = self->sv, *nw = self->nw;
     double *rhs = self->rhs, *u0 = self->p[B_U0], *tau = self->p[B_TAU];
     const double *d = self->p[B_D], *sqrt_d = self->p[B_SQRT_D];
-    const double *inv_sqrt_d = self->p[B_INV_SQRT_D], *Ys = self->p[B_YS], *b = self->p[B_B];
+    const double *inv_sqrt_d = self->p[B_INV_SQRT_D], *Ys = self->p[B_YS];
+    const double *b = self->p[B_B];
     if (read_upper(args[0], m, Hw) < 0 || read_vector(args[1], m, nw, "n") < 0)
         return NULL;
     if (self->p[B_B_V] != NULL) /* mild damping: H + B_v Ts / 2, n + B_v q_dot */
@@ -291,36 +326,34 @@ static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t
         PyErr_SetString(LinAlgError, "eigendecomposition of the weighted inertia failed");
         return NULL;
     }
-    /* A now holds Q column-major: Q[l][i] = A[l + i m]. rhs[j][i] = ((Q^T D^-1/2 C)_i)_j with
-     * C^T = b + 1 s^T; then (Y_s + mu_i I) z_i = rhs_i by back-substitution on all i at once */
-    for (int j = 0; j < N1; j++) {
-        double *r = rhs + (size_t)j * m;
-        const double *bj = b + (size_t)j * m;
-        for (int i = 0; i < m; i++) {
-            double acc = 0.0;
+    /* A now holds Q column-major: Q[l][i] = A[l + i m]. Column i of rhs ((N+1) x mp) is
+     * (Q^T D^-1/2 C)_i with C^T = b + 1 s^T, then z_i of (Y_s + mu_i I) z_i = rhs_i; only
+     * row 0 of the solution is used */
+    const int mp = self->mp;
+    double *w = self->applied, *inv = rhs + (size_t)N1 * mp; /* w[i m + l]: D^-1/2 Q[l][i] */
+    for (int i = 0; i < m; i++) {
+        double ws = 0.0;
+        for (int l = 0; l < m; l++) {
+            w[i * m + l] = inv_sqrt_d[l] * A[l + i * m];
+            ws += s[l] * w[i * m + l];
+        }
+        for (int j = 0; j < N1; j++) {
+            const double *bj = b + (size_t)j * m, *wi = w + i * m;
+            double acc = ws;
             for (int l = 0; l < m; l++)
-                acc += (bj[l] + s[l]) * inv_sqrt_d[l] * A[l + i * m];
-            r[i] = acc;
+                acc += bj[l] * wi[l];
+            rhs[(size_t)j * mp + i] = acc;
         }
-    }
-    for (int j = N1 - 1; j >= 0; j--) {
-        double *zj = rhs + (size_t)j * m;
-        const double *yj = Ys + (size_t)j * N1;
-        for (int l = j + 1; l < N1; l++) {
-            const double y = yj[l], *zl = rhs + (size_t)l * m;
-            if (y != 0.0)
-                for (int i = 0; i < m; i++)
-                    zj[i] -= y * zl[i];
-        }
-        for (int i = 0; i < m; i++) {
-            double pivot = yj[j] + mu[i];
+        for (int j = 0; j < N1; j++) {
+            const double pivot = Ys[(size_t)j * N1 + j] + mu[i];
             if (pivot == 0.0 || !isfinite(pivot)) {
                 PyErr_SetString(LinAlgError, "singular triangular system in the structured solve");
                 return NULL;
             }
-            zj[i] /= pivot;
+            inv[(size_t)j * mp + i] = 1.0 / pivot;
         }
     }
+    back_substitute(rhs, Ys, N1, mp, inv); /* the padding columns stay zero */
     /* u0 = D^1/2 Q z_0 and u = H u0 + n */
     for (int l = 0; l < m; l++) {
         double acc = 0.0;
@@ -405,8 +438,11 @@ static void *capsule_function(const char *module, const char *name)
 }
 
 static struct PyModuleDef armstep_module = {
-    PyModuleDef_HEAD_INIT, "_armstep",
-    "The compiled structured NPGMV step (npgmv_robotics/law/compiled.py).", -1, NULL};
+    PyModuleDef_HEAD_INIT,
+    .m_name = "_armstep",
+    .m_doc = "The compiled structured NPGMV step (npgmv_robotics/law/compiled.py).",
+    .m_size = -1,
+};
 
 PyMODINIT_FUNC PyInit__armstep(void)
 {

@@ -59,7 +59,7 @@ DESIGNS = {
 }
 
 
-# the designs the compiled kernel runs: structured, mild or no damping, no continuous joints
+# the designs the compiled kernel runs: structured, mild or no damping modelled
 COMPILED_DESIGNS = {
     "two-link",
     "two-link, delay 2",
@@ -69,6 +69,7 @@ COMPILED_DESIGNS = {
     "two-link, filtered derivative",
     "panda",
     "panda, delay 1, disturbance",
+    "kinova (continuous joints)",
 }
 
 

@@ -341,21 +341,27 @@ class ArmNPGMVController:
 
     def _compiled_arm_step(self) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None:
         """`step` after the start in two calls into the compiled kernel around the three
-        Pinocchio calls, for the designs `_structured_arm_solve` takes; None where it does not
-        apply or the kernel was not built. Returns None for a non-finite x^(t+k|t)."""
-        if self._arm_solve is None or not compiled_kernel_available():
-            return None
+        Pinocchio calls, for structured designs with mild or no damping modelled (continuous
+        joints too: their configuration is formed from x^(t+k|t) for Pinocchio); None where it
+        does not apply or the kernel was not built. Returns None for a non-finite x^(t+k|t)."""
         law, fused = self.law, self.fused
-        plant_input = cast(ManipulatorInput, law.plant_input)
-        structured = law.structured_solve
-        assert fused is not None and structured is not None  # _arm_solve applies
+        plant_input, structured = law.plant_input, law.structured_solve
+        if (
+            not compiled_kernel_available()
+            or fused is None
+            or structured is None
+            or not isinstance(plant_input, ManipulatorInput)
+            or plant_input.exact_damping
+        ):
+            return None
         x_pred = fused.x_pred
         q, v = x_pred[plant_input.q_slice], x_pred[plant_input.v_slice]
         b_v = plant_input.damping
+        offset = law.control_offset is not None
         kernel = CompiledStructuredStep(
             fused,
             structured,
-            offset=law.control_offset is not None,
+            offset=offset,
             damping=None if b_v is None else (0.5 * plant_input.ts * b_v, b_v, v),
             disturbance=None if self._d_slice is None else x_pred[self._d_slice],
             tau_limit=self.tau_limit,
@@ -364,20 +370,17 @@ class ArmNPGMVController:
         advance, finish = kernel.advance, kernel.finish
         model, data = plant_input._model, plant_input._data
         crba, nle, gravity = pin.crba, pin.nonLinearEffects, pin.computeGeneralizedGravity
+        configuration = None if self.robot.is_euclidean else self.robot.configuration
 
-        if law.control_offset is None:
-
-            def step(y: np.ndarray, r: np.ndarray) -> np.ndarray | None:
-                if not advance(y, r):
-                    return None
-                return finish(crba(model, data, q), nle(model, data, q, v), None)
-
-        else:
-
-            def step(y: np.ndarray, r: np.ndarray) -> np.ndarray | None:
-                if not advance(y, r):
-                    return None
-                return finish(crba(model, data, q), nle(model, data, q, v), gravity(model, data, q))
+        def step(y: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+            if not advance(y, r):
+                return None
+            qc = q if configuration is None else configuration(q)
+            return finish(
+                crba(model, data, qc),
+                nle(model, data, qc, v),
+                gravity(model, data, qc) if offset else None,
+            )
 
         return step
 
