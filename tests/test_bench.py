@@ -250,3 +250,87 @@ def test_markdown_tables_have_a_line_per_row(tiny):
     assert header.count("|") == next(
         line for line in lines if line.startswith("| two_link | NPGMV N=2 |")
     ).count("|")
+
+
+def test_targets_prefer_the_side_by_side_times():
+    """With side-by-side times the panda targets are their ratios (the rows, here made to fail
+    every target, are not used), each target saying where it comes from."""
+    report = {
+        "rows": [
+            _fake_row("panda", "npgmv", 10, step_us=40.0),
+            _fake_row("panda", "npgmv", 100, step_us=400.0),
+            _fake_row("panda", "nmpc", 10, 1, step_us=41.0),
+        ],
+        "side_by_side": {
+            "robot": "panda",
+            "samples": 7,
+            "median_us": {"aba": 2.0, "NPGMV N=10": 10.0, "NPGMV N=100": 25.0},
+        },
+    }
+    targets = {t["target"]: t for t in bench._targets(report)}
+    assert set(targets) == {"panda NPGMV N=10 step, in aba calls", "panda NPGMV step N=100 / N=10"}
+    assert targets["panda NPGMV N=10 step, in aba calls"]["value"] == 5.0
+    assert targets["panda NPGMV step N=100 / N=10"]["value"] == 2.5
+    assert all(t["met"] and t["basis"] == "side by side, 7 samples" for t in targets.values())
+    report["side_by_side"]["median_us"]["NMPC N=10 1 it"] = 200.0
+    ratio = {t["target"]: t["value"] for t in bench._targets(report)}
+    assert ratio["panda NPGMV N=10 step / NMPC N=10 1-iteration step"] == 0.05
+    report["side_by_side"] = None  # without them, the rows
+    assert {t["basis"] for t in bench._targets(report)} == {"the rows"}
+
+
+def test_interleaved_times_time_every_entrant_at_every_sample_in_turn():
+    """A counting clock (no wall-clock time): entrant a takes 1 tick, b 3 ticks, c 5; each is
+    called once per sample, in sample order, the order of the three rotated by one per sample."""
+    from npgmv_robotics.app.side_by_side import interleaved_times
+
+    ticks, calls = [0.0], []
+
+    def entrant(name, cost):
+        def call(i):
+            calls.append((i, name))
+            ticks[0] += cost
+
+        return call
+
+    times = interleaved_times(
+        {"a": entrant("a", 1), "b": entrant("b", 3), "c": entrant("c", 5)},
+        4,
+        clock=lambda: ticks[0],
+    )
+    assert {k: v.tolist() for k, v in times.items()} == {
+        "a": [1.0] * 4,
+        "b": [3.0] * 4,
+        "c": [5.0] * 4,
+    }
+    assert [name for _, name in calls] == list("abc" + "bca" + "cab" + "abc")
+    assert [i for i, _ in calls] == [0] * 3 + [1] * 3 + [2] * 3 + [3] * 3
+
+
+def test_side_by_side_on_a_recorded_loop():
+    """The recorded loop replayed: the recorder keeps every sample's measurement, a fresh
+    controller fed them (with the simulator's previews) gives the recorded torques again, and
+    the bench reports the side-by-side medians (aba per call)."""
+    from npgmv_robotics.app.side_by_side import RecordingController, controller_entrant
+
+    setup, _ = bench._setup("two_link", 0, 50)
+    config, robot = setup.config, setup.robot
+    recorder = RecordingController(bench.build_controller(config, robot, "npgmv", 5))
+    assert recorder.preview_samples == recorder.inner.preview_samples  # read through
+    result = bench.simulate(setup.plant, recorder, setup.reference, setup.loop)
+    measured = recorder.measurements
+    assert len(measured) == 50
+    replay = controller_entrant(
+        bench.build_controller(config, robot, "npgmv", 5), measured, setup.reference
+    )
+    taus = np.array([replay(i) for i in range(50)])
+    np.testing.assert_allclose(taus, result.tau_cmd[:50], rtol=1e-12, atol=1e-12)
+    # a controller with a longer preview than the recorded one's is fed its own previews
+    makers = {
+        "NPGMV N=10": lambda: bench.build_controller(config, robot, "npgmv", 10),
+        "NPGMV N=100": lambda: bench.build_controller(config, robot, "npgmv", 100),
+    }
+    side = bench._side_by_side("two_link", setup, makers, lambda _m: None)
+    assert side["samples"] == 50
+    assert set(side["median_us"]) == {"aba", "NPGMV N=10", "NPGMV N=100"}
+    assert all(0 < us < 1e4 for us in side["median_us"].values())

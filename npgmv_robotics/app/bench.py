@@ -37,6 +37,13 @@ import pinocchio as pin
 
 from npgmv_robotics.app.config import load_config
 from npgmv_robotics.app.scenario import Setup, build_controller
+from npgmv_robotics.app.side_by_side import (
+    ABA_CALLS_PER_SAMPLE,
+    RecordingController,
+    aba_entrant,
+    controller_entrant,
+    interleaved_times,
+)
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.interfaces import Controller
 from npgmv_robotics.loop.reference import Reference
@@ -69,6 +76,9 @@ ROBOT_HORIZONS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
 }
 UNTUNED = ("chain24",)  # no tuned rows: TUNED_OVERRIDES were tuned on the two-link arm
 NMPC_ONE_ITERATION_ONLY = ("chain24",)  # 24 joints, 50 knots: FDDP to convergence takes minutes
+# the targets' step times are measured side by side on this arm, on one recorded closed loop
+SIDE_BY_SIDE_ROBOT = "panda"
+SIDE_BY_SIDE_LABELS = ("NPGMV N=10", "NPGMV N=100", "NMPC N=10 1 it")
 MIN_STEPS = 2000  # steps of a full run, at least (the reference's hold is extended)
 QUICK_STEPS = 400  # steps of a quick run (the reference is cut there)
 NMPC_CONVERGED_ITERATIONS = 50
@@ -370,7 +380,10 @@ def run_bench(
     step_us_p99, step_median_aba, step_p99_aba, plant_us_median (the loop's own RK4 samples),
     rms_error_rad, rms_error_max_rad, sim_wall_s, real_time_factor, build_ms, held_mib (NPGMV:
     the bytes the built controller holds), solve_path (NPGMV: `ArmNPGMVController.step_path`), error, and for
-    NMPC mean_iterations), targets (the speed targets met or not, from this run's rows), plants
+    NMPC mean_iterations), side_by_side (SIDE_BY_SIDE_ROBOT: robot, samples, median_us per
+    entrant, aba included: the targets' step times measured in turn on one recorded loop; None
+    without its N=10 row), targets (the speed targets met or not, from this run: target, value,
+    limit, unit, met, basis: the side-by-side times or the rows), plants
     (one per arm and plant engine:
     robot, engine, integrator, substeps, samples, sample_us_median, sample_us_p99,
     sample_median_aba, real_time_factor, error), wall_s.
@@ -403,6 +416,7 @@ def run_bench(
             "converged_max_iterations": int(nmpc_converged_iterations),
         },
         "rows": [],
+        "side_by_side": None,
         "plants": [],
         "wall_s": None,
     }
@@ -518,10 +532,45 @@ def run_bench(
                 f"({row['step_median_aba']:.1f} aba), RMS max {row['rms_error_max_rad']:.2e} rad, "
                 f"RTF {row['real_time_factor']:.1f}"
             )
+        if name == SIDE_BY_SIDE_ROBOT:
+            makers = {label: make for label, _, _, _, make in runs}
+            report["side_by_side"] = _side_by_side(name, setup, makers, say)
     report["targets"] = _targets(report)
     report["wall_s"] = time.perf_counter() - wall0
     report["machine"]["load_average_end"] = _machine()["load_average"]
     return report
+
+
+def _side_by_side(
+    name: str, setup: Setup, makers: dict[str, Callable[[], Controller]], say
+) -> dict | None:
+    """The targets' step times measured side by side (app/side_by_side.py): the closed loop of
+    NPGMV N=10 recorded, then aba and the SIDE_BY_SIDE_LABELS controllers built afresh and
+    timed in turn at every one of its samples. None when the N=10 row's controller is not
+    benched or its run fails."""
+    if "NPGMV N=10" not in makers:
+        return None
+    say(f"{name}: side by side: {', '.join(x for x in SIDE_BY_SIDE_LABELS if x in makers)}, aba")
+    try:
+        recorder = RecordingController(makers["NPGMV N=10"]())
+        simulate(setup.plant, recorder, setup.reference, setup.loop)
+        measured = recorder.measurements
+        entrants = {"aba": aba_entrant(setup.robot, measured)}
+        for label in SIDE_BY_SIDE_LABELS:
+            if label in makers:
+                entrants[label] = controller_entrant(makers[label](), measured, setup.reference)
+        times = interleaved_times(entrants, len(measured))
+    except Exception as exc:  # as a failed row: reported, not the end of the bench
+        say(f"{name}: side by side failed: {_one_line(exc)}")
+        return None
+    return {
+        "robot": name,
+        "samples": len(measured),
+        "median_us": {
+            label: float(np.median(t)) * 1e6 / (ABA_CALLS_PER_SAMPLE if label == "aba" else 1)
+            for label, t in times.items()
+        },
+    }
 
 
 def _built(make: Callable[[], Controller], memory: bool) -> tuple[Controller, dict]:
@@ -560,11 +609,33 @@ def _targets(report: dict) -> list[dict]:
 
     def add(what: str, value: float, limit: float, unit: str) -> None:
         targets.append(
-            {"target": what, "value": value, "limit": limit, "unit": unit, "met": value <= limit}
+            {
+                "target": what,
+                "value": value,
+                "limit": limit,
+                "unit": unit,
+                "met": value <= limit,
+                "basis": "the rows",
+            }
         )
 
-    p10 = _row_of(report, "panda", "npgmv", 10)
-    if p10 is not None:
+    side = report.get("side_by_side")
+    if side is not None:  # measured side by side: the same moments for every entrant
+        med = side["median_us"]
+        basis = f"side by side, {side['samples']} samples"
+        add("panda NPGMV N=10 step, in aba calls", med["NPGMV N=10"] / med["aba"], 8.0, "aba")
+        if "NMPC N=10 1 it" in med:
+            add(
+                "panda NPGMV N=10 step / NMPC N=10 1-iteration step",
+                med["NPGMV N=10"] / med["NMPC N=10 1 it"],
+                0.1,
+                "",
+            )
+        if "NPGMV N=100" in med:
+            add("panda NPGMV step N=100 / N=10", med["NPGMV N=100"] / med["NPGMV N=10"], 3.0, "")
+        for t in targets:
+            t["basis"] = basis
+    elif (p10 := _row_of(report, "panda", "npgmv", 10)) is not None:
         add("panda NPGMV N=10 step, in aba calls", p10["step_median_aba"], 8.0, "aba")
         nmpc = _row_of(report, "panda", "nmpc", 10, 1)
         if nmpc is not None:
@@ -592,6 +663,24 @@ def _targets(report: dict) -> list[dict]:
 
 def _fmt(value, spec: str, missing: str = "-") -> str:
     return missing if value is None else format(value, spec)
+
+
+def _side_by_side_text(report: dict) -> str | None:
+    """The side-by-side step times in one sentence, or None."""
+    side = report.get("side_by_side")
+    if not side:
+        return None
+    med = side["median_us"]
+    parts = [
+        f"{label} {us:.1f} us ({us / med['aba']:.1f} aba)"
+        for label, us in med.items()
+        if label != "aba"
+    ]
+    return (
+        f"side by side on {side['robot']} ({side['samples']} samples of the NPGMV N=10 loop, "
+        f"each entrant timed in turn at every sample; the panda targets use these): aba "
+        f"{med['aba']:.2f} us, " + ", ".join(parts)
+    )
 
 
 def format_table(report: dict) -> str:
@@ -673,13 +762,16 @@ def format_table(report: dict) -> str:
             "NMPC '<=K it': FDDP up to K iterations per step (to convergence); the mean "
             "iterations taken in parentheses"
         )
+    side = _side_by_side_text(report)
+    if side:
+        lines += ["", side]
     if report.get("targets"):
         lines += ["", "targets (ratios and figures from this run):"]
         for t in report["targets"]:
             unit = f" {t['unit']}" if t["unit"] else ""
             lines.append(
-                f"  {t['target']}: {t['value']:.3g}{unit} (target <= {t['limit']:g}{unit}): "
-                + ("met" if t["met"] else "NOT met")
+                f"  {t['target']}: {t['value']:.3g}{unit} (target <= {t['limit']:g}{unit}, "
+                f"{t.get('basis', 'the rows')}): " + ("met" if t["met"] else "NOT met")
             )
     lines.append(f"bench wall time {report['wall_s']:.1f} s")
     return "\n".join(lines)
@@ -734,12 +826,15 @@ def format_markdown(report: dict) -> str:
                 f"| {row['sample_us_median']:.1f} | {row['sample_us_p99']:.1f} "
                 f"| {row['sample_median_aba']:.1f} | {row['real_time_factor']:.0f} |"
             )
+    side = _side_by_side_text(report)
+    if side:
+        lines += ["", side[0].upper() + side[1:].replace(" us", " µs") + "."]
     if report.get("targets"):
-        lines += ["", "| target | measured | met |", "|---|---|---|"]
+        lines += ["", "| target | measured | from | met |", "|---|---|---|---|"]
         for t in report["targets"]:
             unit = f" {t['unit']}" if t["unit"] else ""
             lines.append(
                 f"| {t['target']} ≤ {t['limit']:g}{unit} | {t['value']:.3g}{unit} "
-                f"| {'yes' if t['met'] else '**no**'} |"
+                f"| {t.get('basis', 'the rows')} | {'yes' if t['met'] else '**no**'} |"
             )
     return "\n".join(lines)
