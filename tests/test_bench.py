@@ -332,5 +332,8 @@ def test_side_by_side_on_a_recorded_loop():
     }
     side = bench._side_by_side("two_link", setup, makers, lambda _m: None)
     assert side["samples"] == 50
-    assert set(side["median_us"]) == {"aba", "NPGMV N=10", "NPGMV N=100"}
+    expected = {"aba", "NPGMV N=10", "NPGMV N=100"}
+    if compiled.available():  # and the same design's NumPy step beside the compiled one
+        expected.add(bench.NUMPY_STEP_LABEL)
+    assert set(side["median_us"]) == expected
     assert all(0 < us < 1e4 for us in side["median_us"].values())

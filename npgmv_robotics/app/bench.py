@@ -44,6 +44,7 @@ from npgmv_robotics.app.side_by_side import (
     controller_entrant,
     interleaved_times,
 )
+from npgmv_robotics.arm.controller import ArmNPGMVController
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.interfaces import Controller
 from npgmv_robotics.loop.reference import Reference
@@ -79,6 +80,7 @@ NMPC_ONE_ITERATION_ONLY = ("chain24",)  # 24 joints, 50 knots: FDDP to convergen
 # the targets' step times are measured side by side on this arm, on one recorded closed loop
 SIDE_BY_SIDE_ROBOT = "panda"
 SIDE_BY_SIDE_LABELS = ("NPGMV N=10", "NPGMV N=100", "NMPC N=10 1 it")
+NUMPY_STEP_LABEL = "NPGMV N=10 NumPy step"  # the same design without the compiled kernel
 MIN_STEPS = 2000  # steps of a full run, at least (the reference's hold is extended)
 QUICK_STEPS = 400  # steps of a quick run (the reference is cut there)
 NMPC_CONVERGED_ITERATIONS = 50
@@ -545,9 +547,9 @@ def _side_by_side(
     name: str, setup: Setup, makers: dict[str, Callable[[], Controller]], say
 ) -> dict | None:
     """The targets' step times measured side by side (app/side_by_side.py): the closed loop of
-    NPGMV N=10 recorded, then aba and the SIDE_BY_SIDE_LABELS controllers built afresh and
-    timed in turn at every one of its samples. None when the N=10 row's controller is not
-    benched or its run fails."""
+    NPGMV N=10 recorded, then aba, the SIDE_BY_SIDE_LABELS controllers and N=10 in NumPy
+    (NUMPY_STEP_LABEL, where the compiled kernel runs) built afresh and timed in turn at every
+    one of its samples. None when the N=10 row's controller is not benched or its run fails."""
     if "NPGMV N=10" not in makers:
         return None
     say(f"{name}: side by side: {', '.join(x for x in SIDE_BY_SIDE_LABELS if x in makers)}, aba")
@@ -559,6 +561,10 @@ def _side_by_side(
         for label in SIDE_BY_SIDE_LABELS:
             if label in makers:
                 entrants[label] = controller_entrant(makers[label](), measured, setup.reference)
+        numpy_step = makers["NPGMV N=10"]()
+        if isinstance(numpy_step, ArmNPGMVController) and numpy_step.compiled is not None:
+            numpy_step.compiled = None  # what runs where the kernel was not built
+            entrants[NUMPY_STEP_LABEL] = controller_entrant(numpy_step, measured, setup.reference)
         times = interleaved_times(entrants, len(measured))
     except Exception as exc:  # as a failed row: reported, not the end of the bench
         say(f"{name}: side by side failed: {_one_line(exc)}")
