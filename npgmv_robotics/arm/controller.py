@@ -82,11 +82,11 @@ class ArmNPGMVController:
         (law/fused.py); False runs it operation by operation (the Kalman filter, the predictor,
         the weighting of the reference and the law's own prediction), the reference the fused
         step is tested against. Both are the same law.
-    compiled: True (default) runs the structured step in the compiled kernel
-        (law/compiled.py) where the design takes the direct arm path (`_structured_arm_solve`)
-        and the kernel was built with the package: `compiled` is then the compiled step, None
-        otherwise (set it to None to run the NumPy step). The same law either way
-        (tests/test_compiled.py).
+    compiled: True (default) runs the step in the compiled kernel (law/compiled.py) for
+        structured designs with mild or no damping modelled, where the kernel was built with
+        the package: `compiled` is then the compiled step, None otherwise (set it to None to
+        run the NumPy step). The same law either way (tests/test_compiled.py); `step_path` says
+        which runs.
     """
 
     name = "npgmv"
