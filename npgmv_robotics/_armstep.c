@@ -9,6 +9,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -44,6 +45,8 @@ typedef struct {
     Py_ssize_t pc;
     double *work; /* one allocation: Hw, A, mu, s, n_w, rhs and the inverse pivots ((n_blocks x mp) each), applied, lapack */
     double *Hw, *A, *mu, *sv, *nw, *rhs, *applied, *lwork_buf;
+    double *V, *B, *T; /* the last step's eigenvectors (the warm start), Jacobi's scratch */
+    long warm_steps, cold_steps; /* eigendecompositions by warm Jacobi, by dsyev */
     PyObject *tau_copy; /* tau.copy, bound once */
 } ArmStep;
 
@@ -156,7 +159,7 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     dsyev_ptr("V", "U", &mi, &dummy, &mi, &dummy, &best, &query, &info);
     self->lwork = info == 0 && best >= 3 * m - 1 ? (int)best : (int)(3 * m - 1 > 1 ? 3 * m - 1 : 1);
     self->mp = (int)((m + 3) / 4 * 4);
-    Py_ssize_t total = 3 * m * m + 3 * m + m + 2 * N1 * self->mp + self->lwork;
+    Py_ssize_t total = 6 * m * m + 3 * m + m + 2 * N1 * self->mp + self->lwork;
     self->work = PyMem_Calloc((size_t)total, sizeof(double));
     if (self->work == NULL) {
         PyErr_NoMemory();
@@ -170,6 +173,11 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     self->nw = w, w += m;
     self->applied = w, w += m * m + m; /* scratch: D^-1/2 Q, the clipped solve */
     self->rhs = w, w += 2 * N1 * self->mp; /* and the inverse pivots */
+    self->V = w, w += m * m;
+    self->B = w, w += m * m;
+    self->T = w, w += m * m;
+    for (Py_ssize_t i = 0; i < m; i++) /* the first warm start: the identity */
+        self->V[i * m + i] = 1.0;
     self->lwork_buf = w;
     self->tau_copy = PyObject_GetAttrString(o[B_TAU], "copy");
     return self->tau_copy == NULL ? -1 : 0;
@@ -249,6 +257,92 @@ static PyObject *ArmStep_advance(ArmStep *self, PyObject *const *args, Py_ssize_
     return PyBool_FromLong(isfinite(squares));
 }
 
+/* The eigendecomposition A = V diag(mu) V^T of a symmetric m x m matrix A (full, so row- and
+ * column-major agree) by cyclic Jacobi rotations started from V, the last step's eigenvectors
+ * (column-major), which are re-orthonormalised first (modified Gram-Schmidt, so that rounding
+ * does not accumulate from step to step). A changes little from one sample to the next
+ * (H(q) at consecutive predicted states), so V^T A V starts nearly diagonal and two or three
+ * sweeps bring every off-diagonal entry below 2 eps sqrt(b_pp b_qq), where LAPACK's dsyev would
+ * start from scratch. B, T: m x m scratch. Returns 0, or -1 if it did not converge in
+ * JACOBI_SWEEPS sweeps (the caller then takes dsyev). */
+#define JACOBI_SWEEPS 12
+static int warm_jacobi(int m, const double *restrict A, double *restrict V, double *restrict mu,
+                       double *restrict B, double *restrict T)
+{
+    for (int j = 0; j < m; j++) {
+        double *vj = V + (size_t)j * m;
+        for (int k = 0; k < j; k++) {
+            const double *vk = V + (size_t)k * m;
+            double dot = 0.0;
+            for (int i = 0; i < m; i++)
+                dot += vk[i] * vj[i];
+            for (int i = 0; i < m; i++)
+                vj[i] -= dot * vk[i];
+        }
+        double norm = 0.0;
+        for (int i = 0; i < m; i++)
+            norm += vj[i] * vj[i];
+        if (!(norm > 0.25)) /* a direction lost (or NaN): start again from dsyev */
+            return -1;
+        norm = 1.0 / sqrt(norm);
+        for (int i = 0; i < m; i++)
+            vj[i] *= norm;
+    }
+    for (int j = 0; j < m; j++) /* T = A V, B = V^T T (column-major) */
+        for (int i = 0; i < m; i++) {
+            double acc = 0.0;
+            for (int k = 0; k < m; k++)
+                acc += A[i * m + k] * V[k + j * m];
+            T[i + j * m] = acc;
+        }
+    for (int q = 0; q < m; q++)
+        for (int p = 0; p <= q; p++) {
+            double acc = 0.0;
+            for (int i = 0; i < m; i++)
+                acc += V[i + p * m] * T[i + q * m];
+            B[p + q * m] = B[q + p * m] = acc;
+        }
+    for (int sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
+        int rotated = 0;
+        for (int p = 0; p < m - 1; p++)
+            for (int q = p + 1; q < m; q++) {
+                const double bpq = B[p + q * m], bpp = B[p + p * m], bqq = B[q + q * m];
+                if (!isfinite(bpq))
+                    return -1;
+                if (fabs(bpq) <= 2.0 * DBL_EPSILON * sqrt(fabs(bpp * bqq)))
+                    continue;
+                rotated = 1;
+                /* the rotation J (c, s; -s, c) in the (p, q) plane that zeroes b_pq of J^T B J
+                 * (Golub & Van Loan, Algorithm 8.5.1) */
+                const double theta = (bqq - bpp) / (2.0 * bpq);
+                const double t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                const double c = 1.0 / sqrt(t * t + 1.0), sn = t * c;
+                for (int k = 0; k < m; k++) { /* B J: columns p, q */
+                    const double x = B[k + p * m], y = B[k + q * m];
+                    B[k + p * m] = c * x - sn * y;
+                    B[k + q * m] = sn * x + c * y;
+                }
+                for (int k = 0; k < m; k++) { /* J^T (B J): rows p, q */
+                    const double x = B[p + k * m], y = B[q + k * m];
+                    B[p + k * m] = c * x - sn * y;
+                    B[q + k * m] = sn * x + c * y;
+                }
+                B[p + q * m] = B[q + p * m] = 0.0;
+                for (int k = 0; k < m; k++) { /* V J */
+                    const double x = V[k + p * m], y = V[k + q * m];
+                    V[k + p * m] = c * x - sn * y;
+                    V[k + q * m] = sn * x + c * y;
+                }
+            }
+        if (!rotated) {
+            for (int i = 0; i < m; i++)
+                mu[i] = B[i + i * m];
+            return 0;
+        }
+    }
+    return -1;
+}
+
 /* (Y_s + mu_i I) z_i = rhs_i in place for the m columns z_i of Z ((N+1) x mp, row-major, the
  * channels padded to mp, a multiple of 4, with zeros), Y_s upper triangular (row-major), inv
  * ((N+1) x mp) the inverse pivots 1 / (Y_s,jj + mu_i). Row by row from the last: row j of Z is
@@ -321,10 +415,17 @@ static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t
     for (int i = 0; i < m * m; i++)
         A[i] = Hw[i] * sqrt_d[i / m] * sqrt_d[i % m];
     int mi = m, info = 0;
-    dsyev_ptr("V", "U", &mi, A, &mi, mu, self->lwork_buf, &self->lwork, &info);
-    if (info != 0) {
-        PyErr_SetString(LinAlgError, "eigendecomposition of the weighted inertia failed");
-        return NULL;
+    if (warm_jacobi(m, A, self->V, mu, self->B, self->T) == 0) {
+        memcpy(A, self->V, (size_t)m * m * sizeof(double));
+        self->warm_steps++;
+    } else {
+        dsyev_ptr("V", "U", &mi, A, &mi, mu, self->lwork_buf, &self->lwork, &info);
+        if (info != 0) {
+            PyErr_SetString(LinAlgError, "eigendecomposition of the weighted inertia failed");
+            return NULL;
+        }
+        memcpy(self->V, A, (size_t)m * m * sizeof(double)); /* the next warm start */
+        self->cold_steps++;
     }
     /* A now holds Q column-major: Q[l][i] = A[l + i m]. Column i of rhs ((N+1) x mp) is
      * (Q^T D^-1/2 C)_i with C^T = b + 1 s^T, then z_i of (Y_s + mu_i I) z_i = rhs_i; only
@@ -398,7 +499,25 @@ static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t
     return PyObject_CallNoArgs(self->tau_copy);
 }
 
+static PyObject *ArmStep_eigensolves(ArmStep *self, PyObject *Py_UNUSED(ignored))
+{
+    return Py_BuildValue("(ll)", self->warm_steps, self->cold_steps);
+}
+
+static PyObject *ArmStep_reset(ArmStep *self, PyObject *Py_UNUSED(ignored))
+{
+    memset(self->V, 0, (size_t)self->m * self->m * sizeof(double));
+    for (int i = 0; i < self->m; i++)
+        self->V[i * self->m + i] = 1.0;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef ArmStep_methods[] = {
+    {"reset", (PyCFunction)ArmStep_reset, METH_NOARGS,
+     "reset(): forget the warm start (a run from the start is then the same to the last bit)."},
+    {"eigensolves", (PyCFunction)ArmStep_eigensolves, METH_NOARGS,
+     "eigensolves() -> (warm, cold): the steps whose eigendecomposition was a warm-started "
+     "Jacobi, and those that took dsyev."},
     {"advance", (PyCFunction)(void (*)(void))ArmStep_advance, METH_FASTCALL,
      "advance(y, r_newest) -> bool: the fused product; False when x^(t+k|t) is not finite."},
     {"finish", (PyCFunction)(void (*)(void))ArmStep_finish, METH_FASTCALL,

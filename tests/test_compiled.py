@@ -37,12 +37,12 @@ def _pair(scenario, overrides):
 
 def _run_both(setup, fast, slow, steps, noise_std=1e-3, seed=0, torque_clip=None):
     """Both controllers fed the measurements of one closed loop (driven by the NumPy one, with
-    noise); the worst relative torque difference, and the torques."""
+    noise); the worst relative torque difference, and the torques of each (NumPy, compiled)."""
     rng = np.random.default_rng(seed)
     ref, plant, ts, n = setup.reference, setup.plant, fast.ts, fast.n
     plant.reset(np.array(ref.q[0]), np.zeros(n))
     fast.reset(), slow.reset()
-    worst, taus = 0.0, []
+    worst, taus, fast_taus = 0.0, [], []
     for i in range(steps):
         _, v_d, a_d = ref.sample(min(i, ref.n_samples - 1))
         q = plant.measure() + noise_std * rng.standard_normal(n)
@@ -52,10 +52,11 @@ def _run_both(setup, fast, slow, steps, noise_std=1e-3, seed=0, torque_clip=None
         scale = max(1.0, float(np.abs(tau_slow).max()))
         worst = max(worst, float(np.abs(tau_fast - tau_slow).max()) / scale)
         taus.append(tau_slow)
+        fast_taus.append(tau_fast)
         applied = tau_slow if torque_clip is None else np.clip(tau_slow, -torque_clip, torque_clip)
         plant.apply(applied, ts)
     np.testing.assert_allclose(fast.prediction(), slow.prediction(), rtol=1e-9, atol=1e-9)
-    return worst, np.array(taus)
+    return worst, np.array(taus), np.array(fast_taus)
 
 
 def test_the_torque_limit_it_knows_clips_as_the_numpy_step_does():
@@ -64,7 +65,7 @@ def test_the_torque_limit_it_knows_clips_as_the_numpy_step_does():
     H u0 = sat(u) - n whenever a joint is clipped."""
     setup, fast, slow = _pair("paper-two-link", ["plant.tau_limit=30.0"])
     assert fast.tau_limit is not None and fast.law.is_structured
-    worst, taus = _run_both(setup, fast, slow, 200, torque_clip=30.0)
+    worst, taus, _ = _run_both(setup, fast, slow, 200, torque_clip=30.0)
     clipped = int((np.abs(taus) > 30.0).any(axis=1).sum())
     assert clipped >= 10, clipped  # the branch ran, many times
     assert worst < 1e-9, worst
@@ -73,7 +74,7 @@ def test_the_torque_limit_it_knows_clips_as_the_numpy_step_does():
 def test_no_gravity_offset_and_no_damping():
     setup, fast, slow = _pair("paper-two-link", ["controller.gravity_offset=false"])
     assert fast.law.control_offset is None
-    worst, _ = _run_both(setup, fast, slow, 150)
+    worst, *_ = _run_both(setup, fast, slow, 150)
     assert worst < 1e-9, worst
 
 
@@ -90,7 +91,7 @@ def test_the_largest_sizes(scenario, overrides):
     back-substitution of all m at once."""
     setup, fast, slow = _pair(scenario, overrides)
     assert "triangular systems" in slow.step_path
-    worst, _ = _run_both(setup, fast, slow, 40, noise_std=1e-4)
+    worst, *_ = _run_both(setup, fast, slow, 40, noise_std=1e-4)
     assert worst < 1e-9, worst
 
 
@@ -153,3 +154,29 @@ def test_the_kernel_refuses_buffers_that_do_not_agree(panda):
         CompiledStructuredStep(
             fast.fused, structured, offset=True, tau_limit=np.ones(7, dtype=np.float32)
         )
+
+
+def test_a_whole_run_agrees_and_takes_the_warm_eigendecomposition():
+    """Panda's whole default run (about 1400 samples): the compiled step's torques stay within
+    1e-9 of the NumPy step's to the end (the warm-started Jacobi does not drift from dsyev), and
+    every sample's eigendecomposition was the warm Jacobi (none fell back to dsyev)."""
+    setup, fast, slow = _pair("arm", ["robot.model=panda"])
+    steps = setup.reference.n_samples
+    worst, *_ = _run_both(setup, fast, slow, steps)
+    assert worst < 1e-9, worst
+    warm, cold = fast._compiled_kernel.eigensolves()
+    assert warm + cold == steps and warm == steps, (warm, cold)
+
+
+def test_a_repeated_run_is_the_same_to_the_bit(panda):
+    """reset() forgets the eigendecomposition's warm start as it forgets the filter."""
+    setup, fast, _, _, _ = panda
+    *_, first = _run_both(setup, fast, _numpy_twin(setup), 60)
+    *_, again = _run_both(setup, fast, _numpy_twin(setup), 60)  # it resets both first
+    np.testing.assert_array_equal(first, again)
+
+
+def _numpy_twin(setup):
+    twin = build_controller(setup.config, setup.robot)
+    twin.compiled = None
+    return twin

@@ -167,6 +167,7 @@ class ArmNPGMVController:
         self._arm_solve = self._structured_arm_solve()
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
         self._inv_tau_limit = None if self.tau_limit is None else 1.0 / self.tau_limit
+        self._compiled_kernel: CompiledStructuredStep | None = None
         self.compiled = self._compiled_arm_step() if compiled else None
         self.reset()
 
@@ -206,7 +207,10 @@ class ArmNPGMVController:
         return g - inverse[0] @ x_pred[self._d_slice]
 
     def reset(self) -> None:
-        """Forget the run: the next step starts the filter at the measured pose, at rest."""
+        """Forget the run: the next step starts the filter at the measured pose, at rest (and
+        the compiled step's warm start from scratch: a repeated run is the same to the bit)."""
+        if self._compiled_kernel is not None:
+            self._compiled_kernel.reset()
         N, n = self.horizon, self.n
         self._past_u0 = np.zeros((self.delay, n))
         self._zeros = np.zeros(n)
@@ -367,6 +371,7 @@ class ArmNPGMVController:
             tau_limit=self.tau_limit,
         )
         law.last_U0 = kernel.u0[None, :]  # the kernel writes u0(t) there at every step
+        self._compiled_kernel = kernel
         advance, finish = kernel.advance, kernel.finish
         model, data = plant_input._model, plant_input._data
         crba, nle, gravity = pin.crba, pin.nonLinearEffects, pin.computeGeneralizedGravity

@@ -10,7 +10,9 @@ condition (40), the u0 believed applied and the commit, in two calls into C per 
     finish(H, n, g)   with H (its upper triangle) and n at x^(t+k|t): the mild damping model
                       (H + B_v Ts/2, n + B_v q_dot), u_bar = g - H d (the estimated disturbance
                       d, if modelled; u_bar = 0 without the offset), s = d_w (u_bar - n); the
-                      eigendecomposition D^1/2 H D^1/2 = Q diag(mu) Q^T, the m shifted triangular
+                      eigendecomposition D^1/2 H D^1/2 = Q diag(mu) Q^T (cyclic Jacobi started
+                      from the last step's Q; LAPACK's dsyev if it does not converge), the m
+                      shifted triangular
                       systems (Y_s + mu_i I) z_i = (Q^T D^-1/2 C)_i solved together by one
                       back-substitution, u0 = D^1/2 Q z_0, u = H u0 + n; then u0 through the
                       torque limit (a Cholesky solve of H u0 = sat(u) - n when a joint is
@@ -85,3 +87,14 @@ class CompiledStructuredStep:
         )
         self.advance = self._kernel.advance
         self.finish = self._kernel.finish
+
+    def reset(self) -> None:
+        """Forget the warm start of the eigendecomposition (the next `finish` starts it from
+        the identity), so that a run repeated from the start is the same to the last bit."""
+        self._kernel.reset()
+
+    def eigensolves(self) -> tuple[int, int]:
+        """(warm, cold): the steps so far whose eigendecomposition was the warm-started Jacobi,
+        and those that took LAPACK's dsyev (the first, and any where Jacobi did not converge)."""
+        warm, cold = self._kernel.eigensolves()
+        return int(warm), int(cold)
