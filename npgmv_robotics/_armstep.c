@@ -346,32 +346,48 @@ static int warm_jacobi(int m, const double *restrict A, double *restrict V, doub
 /* (Y_s + mu_i I) z_i = rhs_i in place for the m columns z_i of Z ((N+1) x mp, row-major, the
  * channels padded to mp, a multiple of 4, with zeros), Y_s upper triangular (row-major), inv
  * ((N+1) x mp) the inverse pivots 1 / (Y_s,jj + mu_i). Row by row from the last: row j of Z is
- * rhs_j - sum_{l>j} Y_s,jl Z_l, times inv_j. The channels go four at a time, held in registers
- * over the sum, which runs in two interleaved halves (even and odd l) so that consecutive
- * updates do not wait for each other; no store in the inner loop. */
+ * rhs_j - sum_{l>j} Y_s,jl Z_l, times inv_j, in blocks of BACK_BLOCK rows from the bottom: the
+ * sum over the rows below a block, already final, is one BLAS dgemm for the whole block (the
+ * bulk of the m (N+1)^2 / 2 flops at long horizons), the rest row by row inside the block, the
+ * channels four at a time held in registers over the sum, which runs in two interleaved halves
+ * (even and odd l) so that consecutive updates do not wait for each other. */
+#define BACK_BLOCK 16
 static void back_substitute(double *restrict Z, const double *restrict Ys, int N1, int mp,
                             const double *restrict inv)
 {
-    for (int j = N1 - 1; j >= 0; j--) {
-        const double *restrict yj = Ys + (size_t)j * N1;
-        double *restrict zj = Z + (size_t)j * mp;
-        for (int i = 0; i < mp; i += 4) {
-            double a0 = zj[i], a1 = zj[i + 1], a2 = zj[i + 2], a3 = zj[i + 3];
-            double b0 = 0.0, b1 = 0.0, b2 = 0.0, b3 = 0.0;
-            int l = j + 1;
-            for (; l + 1 < N1; l += 2) {
-                const double *z = Z + (size_t)l * mp + i, *w = z + mp;
-                const double c = yj[l], e = yj[l + 1];
-                a0 -= c * z[0], a1 -= c * z[1], a2 -= c * z[2], a3 -= c * z[3];
-                b0 -= e * w[0], b1 -= e * w[1], b2 -= e * w[2], b3 -= e * w[3];
+    for (int end = N1; end > 0; end -= BACK_BLOCK) {
+        const int begin = end > BACK_BLOCK ? end - BACK_BLOCK : 0;
+        int below = N1 - end, rows = end - begin;
+        if (below > 0) {
+            /* Z[begin:end] -= Ys[begin:end, end:] Z[end:]; column-major: Z^T is mp x (N+1)
+             * (leading dimension mp), Ys^T[end:, begin:end] is below x rows (leading N+1) */
+            double minus_one = -1.0, one = 1.0;
+            int ld = N1, mpi = mp;
+            dgemm_ptr("N", "N", &mpi, &rows, &below, &minus_one, Z + (size_t)end * mp, &mpi,
+                      (double *)Ys + (size_t)begin * N1 + end, &ld, &one, Z + (size_t)begin * mp,
+                      &mpi);
+        }
+        for (int j = end - 1; j >= begin; j--) {
+            const double *restrict yj = Ys + (size_t)j * N1;
+            double *restrict zj = Z + (size_t)j * mp;
+            for (int i = 0; i < mp; i += 4) {
+                double a0 = zj[i], a1 = zj[i + 1], a2 = zj[i + 2], a3 = zj[i + 3];
+                double b0 = 0.0, b1 = 0.0, b2 = 0.0, b3 = 0.0;
+                int l = j + 1;
+                for (; l + 1 < end; l += 2) {
+                    const double *z = Z + (size_t)l * mp + i, *w = z + mp;
+                    const double c = yj[l], e = yj[l + 1];
+                    a0 -= c * z[0], a1 -= c * z[1], a2 -= c * z[2], a3 -= c * z[3];
+                    b0 -= e * w[0], b1 -= e * w[1], b2 -= e * w[2], b3 -= e * w[3];
+                }
+                if (l < end) {
+                    const double *z = Z + (size_t)l * mp + i, c = yj[l];
+                    a0 -= c * z[0], a1 -= c * z[1], a2 -= c * z[2], a3 -= c * z[3];
+                }
+                const double *p = inv + (size_t)j * mp + i;
+                zj[i] = (a0 + b0) * p[0], zj[i + 1] = (a1 + b1) * p[1];
+                zj[i + 2] = (a2 + b2) * p[2], zj[i + 3] = (a3 + b3) * p[3];
             }
-            if (l < N1) {
-                const double *z = Z + (size_t)l * mp + i, c = yj[l];
-                a0 -= c * z[0], a1 -= c * z[1], a2 -= c * z[2], a3 -= c * z[3];
-            }
-            const double *p = inv + (size_t)j * mp + i;
-            zj[i] = (a0 + b0) * p[0], zj[i + 1] = (a1 + b1) * p[1];
-            zj[i + 2] = (a2 + b2) * p[2], zj[i + 3] = (a3 + b3) * p[3];
         }
     }
 }
