@@ -264,8 +264,14 @@ static PyObject *ArmStep_advance(ArmStep *self, PyObject *const *args, Py_ssize_
  * (H(q) at consecutive predicted states), so V^T A V starts nearly diagonal and two or three
  * sweeps bring every off-diagonal entry below 2 eps sqrt(b_pp b_qq), where LAPACK's dsyev would
  * start from scratch. B, T: m x m scratch. Returns 0, or -1 if it did not converge in
- * JACOBI_SWEEPS sweeps (the caller then takes dsyev). */
+ * JACOBI_SWEEPS sweeps (the caller then takes dsyev, as it does above JACOBI_MAX_M). */
 #define JACOBI_SWEEPS 12
+/* the warm Jacobi for m up to this, dsyev above: by instruction count (callgrind, along a whole
+ * closed loop) the warm Jacobi takes 40 % fewer than dsyev on panda (m = 7) and 20 % more on the
+ * 24-joint chain, whose sweeps cost m^3 each where dsyev's blocked reduction is cheaper */
+#ifndef JACOBI_MAX_M
+#define JACOBI_MAX_M 16
+#endif
 static int warm_jacobi(int m, const double *restrict A, double *restrict V, double *restrict mu,
                        double *restrict B, double *restrict T)
 {
@@ -431,7 +437,7 @@ static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t
     for (int i = 0; i < m * m; i++)
         A[i] = Hw[i] * sqrt_d[i / m] * sqrt_d[i % m];
     int mi = m, info = 0;
-    if (warm_jacobi(m, A, self->V, mu, self->B, self->T) == 0) {
+    if (m <= JACOBI_MAX_M && warm_jacobi(m, A, self->V, mu, self->B, self->T) == 0) {
         memcpy(A, self->V, (size_t)m * m * sizeof(double));
         self->warm_steps++;
     } else {

@@ -168,6 +168,17 @@ def test_a_whole_run_agrees_and_takes_the_warm_eigendecomposition():
     assert warm + cold == steps and warm == steps, (warm, cold)
 
 
+def test_large_arms_take_dsyev():
+    """Above 16 joints the kernel's eigendecomposition is LAPACK's (its m^3 Jacobi sweeps would
+    cost more): the 24-joint chain, every step."""
+    setup, fast, slow = _pair(
+        "arm", ["robot.urdf=urdf/chain24.urdf", "controller.rho=0.1", "controller.horizon=10"]
+    )
+    worst, *_ = _run_both(setup, fast, slow, 20, noise_std=1e-4)
+    assert worst < 1e-9, worst
+    assert fast._compiled_kernel.eigensolves() == (0, 20)
+
+
 def test_a_repeated_run_is_the_same_to_the_bit(panda):
     """reset() forgets the eigendecomposition's warm start as it forgets the filter."""
     setup, fast, _, _, _ = panda

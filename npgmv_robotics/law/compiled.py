@@ -11,7 +11,8 @@ condition (40), the u0 believed applied and the commit, in two calls into C per 
                       (H + B_v Ts/2, n + B_v q_dot), u_bar = g - H d (the estimated disturbance
                       d, if modelled; u_bar = 0 without the offset), s = d_w (u_bar - n); the
                       eigendecomposition D^1/2 H D^1/2 = Q diag(mu) Q^T (cyclic Jacobi started
-                      from the last step's Q; LAPACK's dsyev if it does not converge), the m
+                      from the last step's Q up to 16 joints; LAPACK's dsyev above, or if it does
+                      not converge), the m
                       shifted triangular
                       systems (Y_s + mu_i I) z_i = (Q^T D^-1/2 C)_i solved together by one
                       back-substitution, u0 = D^1/2 Q z_0, u = H u0 + n; then u0 through the
@@ -95,6 +96,7 @@ class CompiledStructuredStep:
 
     def eigensolves(self) -> tuple[int, int]:
         """(warm, cold): the steps so far whose eigendecomposition was the warm-started Jacobi,
-        and those that took LAPACK's dsyev (the first, and any where Jacobi did not converge)."""
+        and those that took LAPACK's dsyev (every step above 16 joints, and any where Jacobi did
+        not converge)."""
         warm, cold = self._kernel.eigensolves()
         return int(warm), int(cold)
