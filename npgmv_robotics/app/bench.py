@@ -381,8 +381,8 @@ def run_bench(
     rows (one per run: robot, label, controller, horizon, iterations, n_steps, step_us_median,
     step_us_p99, step_median_aba, step_p99_aba, plant_us_median (the loop's own RK4 samples),
     rms_error_rad, rms_error_max_rad, sim_wall_s, real_time_factor, build_ms, held_mib (NPGMV:
-    the bytes the built controller holds), solve_path (NPGMV: `ArmNPGMVController.step_path`), error, and for
-    NMPC mean_iterations), side_by_side (SIDE_BY_SIDE_ROBOT: robot, samples, median_us per
+    the bytes the built controller holds), solve_path (NPGMV: `ArmNPGMVController.step_path`),
+    error, and for NMPC mean_iterations), side_by_side (SIDE_BY_SIDE_ROBOT: robot, samples, median_us per
     entrant, aba included: the targets' step times measured in turn on one recorded loop; None
     without its N=10 row), targets (the speed targets met or not, from this run: target, value,
     limit, unit, met, basis: the side-by-side times or the rows), plants
