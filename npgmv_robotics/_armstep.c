@@ -46,6 +46,7 @@ typedef struct {
     double *work; /* one allocation: Hw, A, mu, s, n_w, rhs and the inverse pivots ((n_blocks x mp) each), applied, lapack */
     double *Hw, *A, *mu, *sv, *nw, *rhs, *applied, *lwork_buf;
     double *V, *B, *T; /* the last step's eigenvectors (the warm start), Jacobi's scratch */
+    double *outer;     /* sqrt(d_i d_j), formed once: the weighting of H */
     long warm_steps, cold_steps; /* eigendecompositions by warm Jacobi, by dsyev */
     PyObject *tau_copy; /* tau.copy, bound once */
 } ArmStep;
@@ -159,7 +160,7 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     dsyev_ptr("V", "U", &mi, &dummy, &mi, &dummy, &best, &query, &info);
     self->lwork = info == 0 && best >= 3 * m - 1 ? (int)best : (int)(3 * m - 1 > 1 ? 3 * m - 1 : 1);
     self->mp = (int)((m + 3) / 4 * 4);
-    Py_ssize_t total = 6 * m * m + 3 * m + m + 2 * N1 * self->mp + self->lwork;
+    Py_ssize_t total = 7 * m * m + 3 * m + m + 2 * N1 * self->mp + self->lwork;
     self->work = PyMem_Calloc((size_t)total, sizeof(double));
     if (self->work == NULL) {
         PyErr_NoMemory();
@@ -176,6 +177,9 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     self->V = w, w += m * m;
     self->B = w, w += m * m;
     self->T = w, w += m * m;
+    self->outer = w, w += m * m;
+    for (Py_ssize_t i = 0; i < m * m; i++)
+        self->outer[i] = self->p[B_SQRT_D][i / m] * self->p[B_SQRT_D][i % m];
     for (Py_ssize_t i = 0; i < m; i++) /* the first warm start: the identity */
         self->V[i * m + i] = 1.0;
     self->lwork_buf = w;
@@ -435,7 +439,7 @@ static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t
         s[i] = d[i] * (s[i] - nw[i]);
     /* D^1/2 H D^1/2 = Q diag(mu) Q^T; symmetric, so row- and column-major agree */
     for (int i = 0; i < m * m; i++)
-        A[i] = Hw[i] * sqrt_d[i / m] * sqrt_d[i % m];
+        A[i] = Hw[i] * self->outer[i];
     int mi = m, info = 0;
     if (m <= JACOBI_MAX_M && warm_jacobi(m, A, self->V, mu, self->B, self->T) == 0) {
         memcpy(A, self->V, (size_t)m * m * sizeof(double));

@@ -609,11 +609,28 @@ def _row_of(report: dict, robot: str, controller: str, horizon: int | None, iter
     return None
 
 
+def _panda_row_times(report: dict) -> dict[str, float]:
+    """The panda targets' step times (us) from the rows, keyed as the side-by-side ones (aba from
+    the N=10 row's own ratio to it); empty without the N=10 row."""
+    p10 = _row_of(report, "panda", "npgmv", 10)
+    if p10 is None:
+        return {}
+    times = {"NPGMV N=10": p10["step_us_median"]}
+    times["aba"] = p10["step_us_median"] / p10["step_median_aba"]
+    for label, row in (
+        ("NPGMV N=100", _row_of(report, "panda", "npgmv", 100)),
+        ("NMPC N=10 1 it", _row_of(report, "panda", "nmpc", 10, 1)),
+    ):
+        if row is not None:
+            times[label] = row["step_us_median"]
+    return times
+
+
 def _targets(report: dict) -> list[dict]:
     """The speed targets of docs/benchmarks.md, as ratios from this run (those whose rows ran)."""
     targets = []
 
-    def add(what: str, value: float, limit: float, unit: str) -> None:
+    def add(what: str, value: float, limit: float, unit: str, basis: str = "the rows") -> None:
         targets.append(
             {
                 "target": what,
@@ -621,44 +638,28 @@ def _targets(report: dict) -> list[dict]:
                 "limit": limit,
                 "unit": unit,
                 "met": value <= limit,
-                "basis": "the rows",
+                "basis": basis,
             }
         )
 
     side = report.get("side_by_side")
     if side is not None:  # measured side by side: the same moments for every entrant
-        med = side["median_us"]
-        basis = f"side by side, {side['samples']} samples"
-        add("panda NPGMV N=10 step, in aba calls", med["NPGMV N=10"] / med["aba"], 8.0, "aba")
+        med, basis = side["median_us"], f"side by side, {side['samples']} samples"
+    else:
+        med, basis = _panda_row_times(report), "the rows"
+    if "NPGMV N=10" in med:
+        p10 = med["NPGMV N=10"]
+        add("panda NPGMV N=10 step, in aba calls", p10 / med["aba"], 8.0, "aba", basis)
         if "NMPC N=10 1 it" in med:
             add(
                 "panda NPGMV N=10 step / NMPC N=10 1-iteration step",
-                med["NPGMV N=10"] / med["NMPC N=10 1 it"],
+                p10 / med["NMPC N=10 1 it"],
                 0.1,
                 "",
+                basis,
             )
         if "NPGMV N=100" in med:
-            add("panda NPGMV step N=100 / N=10", med["NPGMV N=100"] / med["NPGMV N=10"], 3.0, "")
-        for t in targets:
-            t["basis"] = basis
-    elif (p10 := _row_of(report, "panda", "npgmv", 10)) is not None:
-        add("panda NPGMV N=10 step, in aba calls", p10["step_median_aba"], 8.0, "aba")
-        nmpc = _row_of(report, "panda", "nmpc", 10, 1)
-        if nmpc is not None:
-            add(
-                "panda NPGMV N=10 step / NMPC N=10 1-iteration step",
-                p10["step_us_median"] / nmpc["step_us_median"],
-                0.1,
-                "",
-            )
-        p100 = _row_of(report, "panda", "npgmv", 100)
-        if p100 is not None:
-            add(
-                "panda NPGMV step N=100 / N=10",
-                p100["step_us_median"] / p10["step_us_median"],
-                3.0,
-                "",
-            )
+            add("panda NPGMV step N=100 / N=10", med["NPGMV N=100"] / p10, 3.0, "", basis)
     c50 = _row_of(report, "chain24", "npgmv", 50)
     if c50 is not None:
         add("chain24 NPGMV N=50 step", c50["step_us_median"], 150.0, "us")
