@@ -21,9 +21,9 @@ __version__ = "0.2.0"
 # name -> module; imported on first use, so that `import npgmv_robotics.law.npgmv` (or the loop)
 # stays free of Pinocchio and of the application layer
 _EXPORTS = {
-    "load_config": "npgmv_robotics.app.config",
-    "metrics": "npgmv_robotics.app.report",
-    "Setup": "npgmv_robotics.app.scenario",
+    "load_config": "npgmv_robotics.scenario.schema",
+    "metrics": "npgmv_robotics.loop.metrics",
+    "Setup": "npgmv_robotics.scenario.setup",
     "ComputedTorqueController": "npgmv_robotics.arm.baselines",
     "PDController": "npgmv_robotics.arm.baselines",
     "ArmNPGMVController": "npgmv_robotics.arm.controller",

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.app.cli import main
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup
 from npgmv_robotics.arm.robot import Robot
 from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup
 
 ROBOT_ROOT = load_config("paper-two-link").resolve_path("robot.urdf").parent
 

@@ -167,7 +167,7 @@ def test_tuned_rows_track_better_than_the_default_design(tiny):
 
 
 def test_tuned_scenarios_ship_the_bench_settings():
-    from npgmv_robotics.app.config import load_config
+    from npgmv_robotics.scenario.schema import load_config
 
     for name in ("paper-two-link-tuned", "panda-tuned"):
         cfg = load_config(name)

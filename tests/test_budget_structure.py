@@ -4,10 +4,10 @@ anything is built is the path the built controller takes."""
 
 import pytest
 
-from npgmv_robotics.app.budget import check_design_sizes, max_horizon
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller, npgmv_is_structured
 from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.scenario.budget import check_design_sizes, max_horizon
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller, npgmv_is_structured
 
 CASES = [
     ("paper-two-link", []),

@@ -5,9 +5,9 @@ import tracemalloc
 
 import numpy as np
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.loop.simulate import simulate
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 OVERRIDES = ["robot.urdf=urdf/chain24.urdf", "controller.rho=0.1", "controller.horizon=50"]
 

@@ -4,9 +4,9 @@ predictor makes NPGMV insensitive to an actuation delay that destabilises PD."""
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup
 from npgmv_robotics.loop.simulate import SimulationError, simulate
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup
 
 
 def rms(result):

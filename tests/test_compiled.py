@@ -13,11 +13,11 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import RunStopped
 from npgmv_robotics.law import compiled
 from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 if not compiled.available():
     if os.environ.get("NPGMV_REQUIRE_KERNEL"):

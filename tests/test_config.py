@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config, parse_override, scenario_names
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.scenario.schema import load_config, parse_override, scenario_names
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 
 def test_shipped_scenario_has_the_papers_design():

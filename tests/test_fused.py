@@ -10,13 +10,13 @@ the same torques to round-off, for every solve path a design can take.
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.law import compiled
 from npgmv_robotics.law.channels import channel_block, single_channel
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
 from npgmv_robotics.law.structured import StructuredSolve, uses_one_triangular_system
 from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 DESIGNS = {
     "two-link": ("paper-two-link", []),

@@ -25,7 +25,7 @@ def test_the_wheel_runs_the_papers_example_from_another_folder(tmp_path):
     for shipped in (
         "npgmv_robotics/data/urdf/two_link_planar.urdf",
         "npgmv_robotics/data/trajectories/paper_two_link.toml",
-        "npgmv_robotics/app/scenarios/paper-two-link.toml",
+        "npgmv_robotics/scenario/scenarios/paper-two-link.toml",
     ):
         assert shipped in names
     compiler = bool(shutil.which("cc") or shutil.which("gcc"))

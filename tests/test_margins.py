@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from npgmv_robotics.analysis.closed_loop import analyze
 from npgmv_robotics.analysis.margins import PlantModel, closed_loop, poses_to_analyse
-from npgmv_robotics.app.analyze import analyze
 from npgmv_robotics.app.cli import main
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import RunStopped
 from npgmv_robotics.law import compiled
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ["trajectory.amplitude=0.1", "trajectory.dwell_s=0.2", "trajectory.settle_s=0.6"]

@@ -35,8 +35,6 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.law.linear import (
     LinearSubsystem,
     augment_weighting,
@@ -45,6 +43,8 @@ from npgmv_robotics.law.linear import (
 )
 from npgmv_robotics.law.npgmv import NPGMV
 from npgmv_robotics.loop.interfaces import Preview
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 
 # --------------------------------------------------------------------------- the second law

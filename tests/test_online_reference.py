@@ -9,8 +9,6 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.loop.online_reference import (
     OnlineReference,
@@ -21,6 +19,8 @@ from npgmv_robotics.loop.online_reference import (
 )
 from npgmv_robotics.loop.reference import TrajectorySpec, generate_reference
 from npgmv_robotics.loop.simulate import simulate
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 TS = 0.002
 VMAX, AMAX, JMAX = 3.0, 15.0, 150.0

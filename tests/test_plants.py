@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.arm.robot import Robot
 from npgmv_robotics.errors import ConfigError, Notice
 from npgmv_robotics.loop.simulate import LoopOptions, simulate
 from npgmv_robotics.plants.base import Plant
 from npgmv_robotics.plants.rk4 import RK4Plant
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 REPO = Path(__file__).resolve().parents[1]
 DAMPED_ARM = REPO / "urdf" / "damped_arm.urdf"

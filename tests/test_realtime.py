@@ -11,12 +11,12 @@ import warnings
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import ConfigError, Notice
 from npgmv_robotics.loop.realtime import TimingReport, run_realtime
 from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.loop.simulate import simulate
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 
 @pytest.fixture(scope="module")

@@ -88,9 +88,9 @@ def test_unbounded_sizes_are_refused_at_once_with_the_estimate_and_the_limit(arg
 def test_a_long_run_is_announced():
     import warnings
 
-    from npgmv_robotics.app.budget import warn_if_long
-    from npgmv_robotics.app.config import load_config
     from npgmv_robotics.errors import Notice
+    from npgmv_robotics.scenario.budget import warn_if_long
+    from npgmv_robotics.scenario.schema import load_config
 
     config = load_config("paper-two-link", ["controller.ts=1e-5"])
     with warnings.catch_warnings(record=True) as caught:
@@ -117,7 +117,7 @@ def test_extreme_values_are_refused_not_crashed_on(setting, key, capsys):
 
 
 def test_an_unwritable_plot_format_is_refused_before_the_run(capsys, monkeypatch):
-    from npgmv_robotics.app import scenario
+    from npgmv_robotics.scenario import setup as scenario
 
     monkeypatch.setattr(scenario.Setup, "run", lambda *a, **k: pytest.fail("the run started"))
     for bad, message in (
@@ -334,7 +334,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from npgmv_robotics.app.config import SCHEMA  # noqa: E402
+from npgmv_robotics.scenario.schema import SCHEMA  # noqa: E402
 
 KEYS = [
     f"{s}.{k}" if s else k
@@ -409,7 +409,7 @@ def test_any_value_for_any_key_gets_a_clean_outcome(key, literal, capsys):
     t0 = time.perf_counter()
     # a run of hours is a valid outcome (announced); here the budget's time limit is lowered so
     # that such a draw (trajectory.settle_s = 7113) ends at once, refused in one line
-    with mock.patch("npgmv_robotics.app.budget.TIME_LIMIT_S", 20.0):
+    with mock.patch("npgmv_robotics.scenario.budget.TIME_LIMIT_S", 20.0):
         code, out, err = run_cli(
             capsys,
             "run",

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.app import report
-from npgmv_robotics.app.report import METRIC_KEYS, metrics, plot_compare, plot_run
+from npgmv_robotics.app.report import plot_compare, plot_run
 from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.loop.metrics import METRIC_KEYS, metrics
 from npgmv_robotics.loop.simulate import SimulationResult
 
 T, TS = 500, 0.002

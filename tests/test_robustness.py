@@ -7,12 +7,12 @@ import warnings
 import numpy as np
 import pytest
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.interfaces import Preview
 from npgmv_robotics.loop.simulate import LoopOptions, simulate
 from npgmv_robotics.plants.rk4 import RK4Plant
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 HOLD = ["trajectory.amplitude=0.01", "trajectory.settle_s=1.5"]
 

@@ -15,9 +15,9 @@ pytest.importorskip("optuna")
 
 from npgmv_robotics.analysis import sweep  # noqa: E402
 from npgmv_robotics.app.cli import main  # noqa: E402
-from npgmv_robotics.app.config import load_config  # noqa: E402
-from npgmv_robotics.app.scenario import Setup  # noqa: E402
 from npgmv_robotics.errors import ConfigError  # noqa: E402
+from npgmv_robotics.scenario.schema import load_config  # noqa: E402
+from npgmv_robotics.scenario.setup import Setup  # noqa: E402
 
 SHORT = ["trajectory.settle_s=0.2"]
 

@@ -18,8 +18,6 @@ import pinocchio as pin
 import pytest
 
 from npgmv_robotics.app.cli import main
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup
 from npgmv_robotics.arm.robot import (
     DEFAULT_LOCKED_JOINTS,
     KNOWN_MODELS,
@@ -27,6 +25,8 @@ from npgmv_robotics.arm.robot import (
     default_locked_joints,
 )
 from npgmv_robotics.errors import ConfigError, Notice
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ["trajectory.dwell_s=0.1", "trajectory.settle_s=0.1", "trajectory.amplitude=0.1"]

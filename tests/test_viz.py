@@ -34,10 +34,10 @@ import pytest
 import umsgpack
 
 from npgmv_robotics.app import viz
-from npgmv_robotics.app.config import PROJECT_ROOT, load_config
-from npgmv_robotics.app.scenario import Setup
 from npgmv_robotics.arm.robot import Robot
 from npgmv_robotics.loop.simulate import SimulationResult
+from npgmv_robotics.scenario.schema import PROJECT_ROOT, load_config
+from npgmv_robotics.scenario.setup import Setup
 
 CHROMIUM = "/usr/bin/chromium"
 needs_chromium = pytest.mark.skipif(

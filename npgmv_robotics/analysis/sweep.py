@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import ConfigError, one_line
 
 __all__ = [
     "plan_grid",
@@ -64,7 +64,7 @@ ROW_KEYS = (
 
 # ------------------------------------------------------------------ the planner
 def _literal(key: str, text: str) -> Any:
-    from npgmv_robotics.app.config import parse_override
+    from npgmv_robotics.scenario.schema import parse_override
 
     return parse_override(f"{key}={text}")[1]
 
@@ -143,8 +143,8 @@ def make_tasks(spec: str, overrides: Sequence[str], points: list[dict]) -> list[
     """One task (plain data) per point, every one validated here, before anything runs: a bad key
     or value is refused naming the key, and the first point's Setup is built (robot, reference)
     so that such errors too come before the sweep."""
-    from npgmv_robotics.app.config import apply_override, load_flat, validate
-    from npgmv_robotics.app.scenario import Setup
+    from npgmv_robotics.scenario.schema import apply_override, load_flat, validate
+    from npgmv_robotics.scenario.setup import Setup
 
     flat, source = load_flat(spec, overrides)
     tasks: list[dict[str, Any]] = []
@@ -160,10 +160,6 @@ def make_tasks(spec: str, overrides: Sequence[str], points: list[dict]) -> list[
 
 
 # ------------------------------------------------------------------ the sampler
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
-
-
 def run_point(task: dict, margins: bool = True) -> dict:
     """One closed-loop run of a task (on the same code path as `run`), as a plain dict row: the
     swept values, RMS per joint, max error, saturation, the margins of `analyze` for the
@@ -174,10 +170,10 @@ def run_point(task: dict, margins: bool = True) -> dict:
 
     from threadpoolctl import threadpool_limits
 
-    from npgmv_robotics.app.config import validate
-    from npgmv_robotics.app.report import metrics
-    from npgmv_robotics.app.scenario import Setup
     from npgmv_robotics.errors import RunStopped
+    from npgmv_robotics.loop.metrics import metrics
+    from npgmv_robotics.scenario.schema import validate
+    from npgmv_robotics.scenario.setup import Setup
 
     row: dict[str, Any] = {"index": task["index"], **task["point"], "status": "ok", "error": None}
     t0 = time.perf_counter()
@@ -189,7 +185,7 @@ def run_point(task: dict, margins: bool = True) -> dict:
             kind = config.get("controller.type")
             horizon = config.get("controller.horizon") if kind == "npgmv" else None
             if margins:
-                from npgmv_robotics.app.analyze import analyze
+                from npgmv_robotics.analysis.closed_loop import analyze
 
                 m = analyze(setup, (kind,))["controllers"][0]
                 interval = m["inertia_margin"] or [None, None]
@@ -210,13 +206,13 @@ def run_point(task: dict, margins: bool = True) -> dict:
             if margins and row["pole_radius"] >= 1.0:
                 row["status"] = "unstable"
         except RunStopped as exc:
-            row.update(status="unstable", error=_one_line(exc))
+            row.update(status="unstable", error=one_line(exc))
         except Exception as exc:  # a failed point is a row, not a crashed sweep
             row.update(
                 status="error",
-                error=f"{type(exc).__name__}: {_one_line(exc)}"
+                error=f"{type(exc).__name__}: {one_line(exc)}"
                 if not isinstance(exc, ConfigError)
-                else _one_line(exc),
+                else one_line(exc),
             )
     row["wall_s"] = time.perf_counter() - t0
     return row
@@ -244,7 +240,7 @@ def open_dask(workers: int | None, scheduler: str | None):
         return Client(scheduler, timeout=10), None
     except (OSError, TimeoutError) as exc:
         raise ConfigError(
-            "--scheduler", f"cannot reach the Dask scheduler at {scheduler!r} ({_one_line(exc)})"
+            "--scheduler", f"cannot reach the Dask scheduler at {scheduler!r} ({one_line(exc)})"
         ) from None
 
 

@@ -114,11 +114,11 @@ def evaluate_trial(task: dict) -> dict:
 
     from threadpoolctl import threadpool_limits
 
-    from npgmv_robotics.app.analyze import analyze
-    from npgmv_robotics.app.config import apply_override, validate
-    from npgmv_robotics.app.report import metrics
-    from npgmv_robotics.app.scenario import Setup
+    from npgmv_robotics.analysis.closed_loop import analyze
     from npgmv_robotics.errors import RunStopped
+    from npgmv_robotics.loop.metrics import metrics
+    from npgmv_robotics.scenario.schema import apply_override, validate
+    from npgmv_robotics.scenario.setup import Setup
 
     t0 = time.perf_counter()
     out: dict[str, Any] = {
@@ -249,8 +249,8 @@ def tune(
     delay margin reached)."""
     import optuna
 
-    from npgmv_robotics.app.config import load_flat, validate
-    from npgmv_robotics.app.scenario import Setup
+    from npgmv_robotics.scenario.schema import load_flat, validate
+    from npgmv_robotics.scenario.setup import Setup
 
     if controller not in ("npgmv", "computed_torque"):
         raise ConfigError("--controller", f"must be npgmv or computed_torque, got {controller!r}")
@@ -415,7 +415,7 @@ def write_scenario(result: dict, path: str, final_path: str | None = None) -> No
     """The best design as a runnable scenario: the scenario's keys with the tuned values, file
     paths made absolute where they would not resolve from the new file's folder, and a comment
     saying what the design achieved."""
-    from npgmv_robotics.app.config import DATA_DIR, PROJECT_ROOT, apply_override
+    from npgmv_robotics.scenario.schema import DATA_DIR, PROJECT_ROOT, apply_override
 
     best = result["best"]
     flat = dict(result["flat"])

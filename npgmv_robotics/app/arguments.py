@@ -11,7 +11,7 @@ def scenario_arguments(
     "its dotted path, e.g. controller.horizon=10 (repeatable)",
 ) -> None:
     """CONFIG (a TOML file or a shipped scenario's name) and the repeatable --set KEY=VALUE."""
-    from npgmv_robotics.app.config import scenario_names
+    from npgmv_robotics.scenario.schema import scenario_names
 
     p.add_argument(
         "config",

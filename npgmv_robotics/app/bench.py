@@ -35,8 +35,6 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, build_controller
 from npgmv_robotics.app.side_by_side import (
     ABA_CALLS_PER_SAMPLE,
     RecordingController,
@@ -45,10 +43,12 @@ from npgmv_robotics.app.side_by_side import (
     interleaved_times,
 )
 from npgmv_robotics.arm.controller import ArmNPGMVController
-from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.errors import ConfigError, RunStopped, one_line
 from npgmv_robotics.loop.interfaces import Controller
 from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.loop.simulate import simulate
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, build_controller
 
 if TYPE_CHECKING:
     from npgmv_robotics.arm.nmpc import CrocoddylNMPC
@@ -113,10 +113,6 @@ TUNED_OVERRIDES: tuple[str, ...] = (
 )
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
-
-
 def time_aba(robot, calls: int = ABA_CALLS, seed: int = 0) -> float:
     """Median wall time (s) of one pinocchio.aba call (Python call included) on `robot.model` at
     a random state, over `calls` individually timed calls."""
@@ -171,7 +167,7 @@ def _tuned_config(name: str, config):
 
 
 def _rebuild(config, robot) -> Setup:
-    from npgmv_robotics.app.scenario import load_reference, loop_options
+    from npgmv_robotics.scenario.setup import load_reference, loop_options
 
     return Setup(config, robot, load_reference(config, robot), loop_options(config, robot))
 
@@ -312,8 +308,8 @@ def time_plant(plant, robot, ts: float, samples: int, seed: int = 0) -> np.ndarr
 def _plant_rows(name: str, setup, samples: int, aba_s: float, say) -> list[dict]:
     """One row per plant engine on this arm: the cost of one simulated sample (median and 99th
     percentile, µs and in aba calls) and its real-time factor Ts / median, side by side."""
-    from npgmv_robotics.app.config import load_config as load
-    from npgmv_robotics.app.scenario import build_plant
+    from npgmv_robotics.scenario.schema import load_config as load
+    from npgmv_robotics.scenario.setup import build_plant
 
     rows = []
     ts = setup.reference.ts
@@ -338,7 +334,7 @@ def _plant_rows(name: str, setup, samples: int, aba_s: float, say) -> list[dict]
             plant = build_plant(config, setup.plant_robot)
             times = time_plant(plant, setup.plant_robot, ts, samples)
         except (ConfigError, RunStopped) as exc:
-            row["error"] = _one_line(exc)
+            row["error"] = one_line(exc)
             say(f"{name}: {engine} plant skipped: {row['error']}")
             rows.append(row)
             continue
@@ -516,7 +512,7 @@ def run_bench(
                 controller, build = _built(make, memory=kind.startswith("npgmv"))
                 result = simulate(plant, controller, ref, loop)
             except Exception as exc:  # one failed run is a row of the report, not the end
-                message = _one_line(exc)
+                message = one_line(exc)
                 if not isinstance(exc, (ConfigError, RunStopped)):
                     message = f"{type(exc).__name__}: {message}"
                 report["rows"].append(_failed_row(name, label, kind, horizon, max_iters, message))
@@ -567,7 +563,7 @@ def _side_by_side(
             entrants[NUMPY_STEP_LABEL] = controller_entrant(numpy_step, measured, setup.reference)
         times = interleaved_times(entrants, len(measured))
     except Exception as exc:  # as a failed row: reported, not the end of the bench
-        say(f"{name}: side by side failed: {_one_line(exc)}")
+        say(f"{name}: side by side failed: {one_line(exc)}")
         return None
     return {
         "robot": name,

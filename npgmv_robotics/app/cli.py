@@ -13,10 +13,10 @@ import warnings
 from collections.abc import Iterator, Sequence
 
 from npgmv_robotics.app.arguments import scenario_arguments
-from npgmv_robotics.app.config import load_config
-from npgmv_robotics.app.scenario import Setup, npgmv_is_structured
 from npgmv_robotics.errors import ConfigError, RunStopped
 from npgmv_robotics.loop.simulate import stderr_progress
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -97,7 +97,7 @@ def _parser() -> argparse.ArgumentParser:
     analyze.add_argument(
         "--plot", metavar="FILE.png", help="save the poles and the margins along the reference"
     )
-    from npgmv_robotics.app.sweeps import add_sweep_parser, add_tune_parser
+    from npgmv_robotics.app.sweep_commands import add_sweep_parser, add_tune_parser
 
     add_sweep_parser(sub)
     add_tune_parser(sub)
@@ -171,7 +171,8 @@ def _check_outputs(args) -> None:
 
 
 def _analyze(args) -> int:
-    from npgmv_robotics.app.analyze import analyze, format_table, plot_margins
+    from npgmv_robotics.analysis.closed_loop import analyze
+    from npgmv_robotics.app.margins_table import format_table, plot_margins
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
 
     _check_outputs(args)
@@ -265,10 +266,11 @@ def _stopped_record(kind: str, horizon, exc: BaseException) -> dict:
 
 
 def _run(args) -> int:
-    from npgmv_robotics.app.analyze import check_closed_loop
-    from npgmv_robotics.app.budget import warn_if_long
+    from npgmv_robotics.analysis.closed_loop import check_closed_loop
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
-    from npgmv_robotics.app.report import metrics, plot_run
+    from npgmv_robotics.app.report import plot_run
+    from npgmv_robotics.loop.metrics import metrics
+    from npgmv_robotics.scenario.budget import warn_if_long
 
     _check_outputs(args)
     config = load_config(args.config, args.overrides)
@@ -289,8 +291,8 @@ def _run(args) -> int:
     timing = None
     try:
         if args.realtime:  # no progress bar: printing inside the loop is jitter
-            from npgmv_robotics.app.scenario import build_controller
             from npgmv_robotics.loop.realtime import run_realtime
+            from npgmv_robotics.scenario.setup import build_controller
 
             result, timing = run_realtime(
                 setup.plant, build_controller(config, setup.robot), setup.reference, setup.loop
@@ -393,10 +395,11 @@ def _html_run(args) -> str:
 
 
 def _compare(args) -> int:
-    from npgmv_robotics.app.analyze import check_closed_loop
-    from npgmv_robotics.app.budget import check_design_sizes, warn_if_long
+    from npgmv_robotics.analysis.closed_loop import check_closed_loop
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
-    from npgmv_robotics.app.report import metrics, plot_compare
+    from npgmv_robotics.app.report import plot_compare
+    from npgmv_robotics.loop.metrics import metrics
+    from npgmv_robotics.scenario.budget import check_design_sizes, warn_if_long
 
     if any(n < 0 for n in args.horizons):
         raise ConfigError("--horizons", f"must be >= 0, got {args.horizons}")
@@ -545,7 +548,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     code, message = 0, None
     with _c_stderr() as c_lines:
         try:
-            from npgmv_robotics.app.sweeps import sweep_command, tune_command
+            from npgmv_robotics.app.sweep_commands import sweep_command, tune_command
 
             code = {
                 "run": _run,

@@ -1,6 +1,5 @@
-"""Results of a closed-loop run: metrics as a JSON-ready dict, and PNG plots.
+"""Pictures of closed-loop runs: PNG plots (the numbers are npgmv_robotics.loop.metrics).
 
-`metrics` summarises one `SimulationResult` (tracking error, torques, saturation, timing).
 `plot_run` draws one run (angles, error, torques). `plot_compare` draws several runs on the same
 axes, one column per joint: rows 1 and 2 are the paper's Fig. 6 (joint angles for the PD loop and
 NPGMV with increasing prediction horizon N) and Fig. 7 (the corresponding torques); row 3 adds the
@@ -26,31 +25,8 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
 from npgmv_robotics.errors import ConfigError  # noqa: E402
+from npgmv_robotics.loop.metrics import tracking_error  # noqa: E402
 from npgmv_robotics.loop.simulate import SimulationResult  # noqa: E402
-
-METRIC_KEYS = (
-    "controller",
-    "horizon",
-    "rms_error_rad",
-    "max_error_rad",
-    "peak_torque_Nm",
-    "saturated_fraction",
-    "step_time_us_median",
-    "step_time_us_p99",
-    "sim_wall_s",
-    "duration_s",
-    "real_time_factor",
-    "status",
-    "cause",
-)
-
-# A command counts as saturated when |tau_cmd| >= tau_limit * (1 - SAT_RTOL).
-SAT_RTOL = 1e-9
-# The verdict of a run (`verdict`): "diverged" beyond this tracking error (rad or m) or outside
-# the position limits; "saturated" when the torque is at its limit more than this often.
-DIVERGED_ERROR = 0.1
-SATURATED_FRACTION = 0.2
-STATUSES = ("ok", "saturated", "diverged", "stopped")
 
 PD_COLOUR = "0.45"  # grey; the reference is dashed black
 #: How PD runs are drawn in plot_compare: grey, long dashes, on top of the NPGMV runs (N = 0 often
@@ -62,122 +38,6 @@ LEGEND_FONT_SIZES = (9.0, 8.5, 8.0, 7.5, 7.0, 6.5, 6.0)  # tried in turn to fit 
 DPI = 120
 
 
-def _tracking_error(result: SimulationResult) -> np.ndarray:
-    """(T, nq) error q_ref - q; raises ConfigError unless q and q_ref have the same shape."""
-    q, q_ref = np.asarray(result.q, float), np.asarray(result.q_ref, float)
-    if q.shape != q_ref.shape or q.ndim != 2:
-        raise ConfigError("result.q_ref", f"shape {q_ref.shape} does not match q {q.shape}")
-    return q_ref - q
-
-
-def _plain(value):
-    """numpy scalars/arrays (possibly nested in lists, tuples, dicts) to plain Python objects."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
-
-
-def verdict(
-    record: dict,
-    result: SimulationResult,
-    position_limits: tuple[np.ndarray, np.ndarray] | None = None,
-) -> tuple[str, str | None]:
-    """(status, cause) of a finished run: "diverged" when the tracking error exceeds
-    DIVERGED_ERROR or a joint left its position limits, "saturated" when the torque was at its
-    limit in more than SATURATED_FRACTION of the samples, else "ok" (cause None)."""
-    q = np.asarray(result.q, float)
-    if position_limits is not None:
-        lo, hi = (np.asarray(x, float) for x in position_limits)
-        span = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
-        outside = (q < lo - 0.01 * span - 1e-6) | (q > hi + 0.01 * span + 1e-6)
-        if outside.any():
-            i, j = np.argwhere(outside)[0]
-            return "diverged", (
-                f"joint {j + 1} left its position limits [{lo[j]:.3g}, "
-                f"{hi[j]:.3g}] at t = {result.t[i]:.3f} s ({q[i, j]:.3g})"
-            )
-    if record["max_error_rad"] > DIVERGED_ERROR:
-        return "diverged", (
-            f"tracking error up to {record['max_error_rad']:.3g} rad, beyond {DIVERGED_ERROR:g}"
-        )
-    if record["saturated_fraction"] > SATURATED_FRACTION:
-        return "saturated", (
-            f"the torque is at its limit in {record['saturated_fraction']:.0%} of the samples"
-        )
-    return "ok", None
-
-
-def metrics(
-    result: SimulationResult,
-    tau_limit: np.ndarray | float,
-    horizon: int | None = None,
-    extra: dict | None = None,
-    position_limits: tuple[np.ndarray, np.ndarray] | None = None,
-) -> dict:
-    """Summary numbers of one run, as a JSON-serialisable dict of plain Python values.
-
-    Keys (see METRIC_KEYS), plus those of `extra` (numpy values in it are converted):
-      controller, horizon (the NPGMV prediction horizon N of the paper's Figs. 6-7, None for
-      baselines); rms_error_rad (per joint, RMS of q_ref - q over all samples); max_error_rad
-      (max |q_ref - q| over joints and samples); peak_torque_Nm (per joint, max |tau| applied);
-      saturated_fraction (fraction of samples where any joint's |tau_cmd| >= tau_limit (1 - 1e-9));
-      step_time_us_median, step_time_us_p99 (controller step wall time, µs); sim_wall_s;
-      duration_s (t[-1]); real_time_factor (duration_s / sim_wall_s; None if sim_wall_s <= 0);
-      status and cause (`verdict`, with the joints' position_limits when given).
-
-    tau_limit: scalar or (nv,) symmetric torque limit (N·m or N), as in LoopOptions.
-    """
-    err = _tracking_error(result)
-    tau = np.asarray(result.tau, float)
-    tau_cmd = np.asarray(result.tau_cmd, float)
-    steps = np.asarray(result.step_time_s, float)
-    T = err.shape[0]
-    if T == 0:
-        raise ConfigError("result", "empty run (no samples)")
-    if tau.shape != tau_cmd.shape or tau.shape[0] != T or steps.shape != (T,):
-        raise ConfigError(
-            "result",
-            f"inconsistent shapes: q {err.shape}, tau {tau.shape}, "
-            f"tau_cmd {tau_cmd.shape}, step_time_s {steps.shape}",
-        )
-    nv = tau.shape[1]
-    limit = np.asarray(tau_limit, float)
-    if limit.shape not in ((), (nv,)) or np.any(~(limit > 0)):
-        raise ConfigError(
-            "tau_limit",
-            f"must be a positive scalar or ({nv},) array, got {np.asarray(tau_limit)!r}",
-        )
-    saturated = np.any(np.abs(tau_cmd) >= limit * (1.0 - SAT_RTOL), axis=1)
-    duration = float(result.t[-1])
-    wall = float(result.wall_s)
-    out = {
-        "controller": str(result.controller),
-        "horizon": None if horizon is None else int(horizon),
-        "rms_error_rad": np.sqrt(np.mean(err**2, axis=0)).tolist(),
-        "max_error_rad": float(np.max(np.abs(err))),
-        "peak_torque_Nm": np.max(np.abs(tau), axis=0).tolist(),
-        "saturated_fraction": float(np.count_nonzero(saturated)) / T,
-        "step_time_us_median": float(np.median(steps)) * 1e6,
-        "step_time_us_p99": float(np.percentile(steps, 99)) * 1e6,
-        "sim_wall_s": wall,
-        "duration_s": duration,
-        "real_time_factor": duration / wall if wall > 0 and math.isfinite(wall) else None,
-    }
-    out["status"], out["cause"] = verdict(out, result, position_limits)
-    if extra:
-        clash = sorted(set(extra) & set(METRIC_KEYS))
-        if clash:
-            raise ConfigError("extra", f"keys {clash} would overwrite computed metrics")
-        out.update(_plain(dict(extra)))
-    return out
-
-
 def _joint_colours(n: int) -> list:
     return [plt.get_cmap("tab10")(j % 10) for j in range(n)]
 
@@ -187,7 +47,7 @@ def plot_run(result: SimulationResult, path: str | Path, title: str = "") -> Pat
     error q_ref - q, and the applied torques tau, stacked on a shared time axis (compare the
     paper's Figs. 6 and 7, which show these signals for several runs). Returns the path written."""
     path = Path(path)
-    err = _tracking_error(result)
+    err = tracking_error(result)
     t = np.asarray(result.t, float)
     nq, nv = err.shape[1], np.asarray(result.tau).shape[1]
     colours = _joint_colours(max(nq, nv))
@@ -285,7 +145,7 @@ def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = ""
         3, nq, sharex=True, squeeze=False, figsize=(5.2 * nq + 1.0, 9.5), layout="constrained"
     )
     t0 = np.asarray(first.t, float)
-    errors = [_tracking_error(res) for _, res in results]
+    errors = [tracking_error(res) for _, res in results]
     for j in range(nq):
         ax_q, ax_tau, ax_e = axes[:, j]
         for (label, res), err, colour in zip(results, errors, colours):

@@ -38,7 +38,7 @@ from npgmv_robotics.arm.urdf_checks import (
     mimics,
     read_urdf,
 )
-from npgmv_robotics.errors import ConfigError, notify
+from npgmv_robotics.errors import ConfigError, notify, one_line
 
 __all__ = [
     "Robot",
@@ -139,11 +139,6 @@ def inside_limits(model: pin.Model, q: np.ndarray) -> np.ndarray:
 def _owned(x: np.ndarray) -> np.ndarray:
     """`x` if it owns its memory (Pinocchio 4 returns copies), else a copy (a view into `data`)."""
     return x if x.flags.owndata else x.copy()
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return text or type(exc).__name__
 
 
 class Robot:
@@ -289,7 +284,7 @@ class Robot:
         try:
             model = pin.buildModelFromUrdf(path)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with multi-line text
-            raise ConfigError("robot.urdf", f"cannot parse {path!r}: {_one_line(exc)}") from None
+            raise ConfigError("robot.urdf", f"cannot parse {path!r}: {one_line(exc)}") from None
         return cls._assemble(
             model,
             path,
@@ -411,7 +406,7 @@ class Robot:
                 reduced = pin.buildReducedModel(renamed, ids, q_full)
             except Exception as exc:
                 raise ConfigError(
-                    "robot.locked_joints", f"cannot lock {list(locked_joints)}: {_one_line(exc)}"
+                    "robot.locked_joints", f"cannot lock {list(locked_joints)}: {one_line(exc)}"
                 ) from None
         else:
             reduced = model
@@ -492,7 +487,7 @@ class Robot:
             root = loader.model_path or getModelPath(sub)
         except OSError as exc:
             raise ConfigError(
-                "robot.model", f"example-robot-data files for {name!r} not found: {_one_line(exc)}"
+                "robot.model", f"example-robot-data files for {name!r} not found: {one_line(exc)}"
             ) from None
         urdf = os.path.normpath(os.path.join(root, sub))
         xml = read_urdf(urdf, "robot.model")

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import ConfigError, one_line
 
 __all__ = [
     "default_locked_joints",
@@ -34,20 +34,15 @@ TINY_PRISMATIC_RANGE_M = 0.1
 _TRIANGLE_RTOL = 1e-9
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return text or type(exc).__name__
-
-
 def read_urdf(path: str, key: str) -> ET.Element:
     """The URDF's XML root, checked here first: the message is clearer than urdfdom's (which
     would also print to stderr)."""
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
-        raise ConfigError(key, f"{path!r} is not valid XML ({_one_line(exc)})") from None
+        raise ConfigError(key, f"{path!r} is not valid XML ({one_line(exc)})") from None
     except OSError as exc:
-        raise ConfigError(key, f"cannot read {path!r} ({_one_line(exc)})") from None
+        raise ConfigError(key, f"cannot read {path!r} ({one_line(exc)})") from None
     if root.tag != "robot":
         raise ConfigError(
             key, f"{path!r} is not a URDF (root element <{root.tag}>, expected <robot>)"

@@ -58,7 +58,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import ruckig
 
-from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.errors import ConfigError, RunStopped, one_line, show
 from npgmv_robotics.loop.reference import TrajectorySpec
 
 __all__ = [
@@ -76,15 +76,6 @@ _TARGET_KEYS = ("t_s", "q", "v")
 _SHOWN = 60
 
 
-def _one_line(text: Any) -> str:
-    return " ".join(str(text).split())
-
-
-def _show(value: Any) -> str:
-    text = _one_line(repr(value))
-    return text if len(text) <= _SHOWN else f"{text[: _SHOWN - 15]}... ({len(text)} chars)"
-
-
 def _steps(t: float, ts: float) -> int:
     """The first grid index i with i ts >= t (tolerating round-off)."""
     return max(math.ceil(t / ts - 1e-9), 0)
@@ -92,28 +83,28 @@ def _steps(t: float, ts: float) -> int:
 
 def _time(key: str, value: Any, what: str = "a time") -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(key, f"must be {what} in s (a number), got {_show(value)}")
+        raise ConfigError(key, f"must be {what} in s (a number), got {show(value)}")
     x = float(value)
     if not math.isfinite(x):
-        raise ConfigError(key, f"must be finite, got {_show(value)}")
+        raise ConfigError(key, f"must be finite, got {show(value)}")
     return x
 
 
 def _vector(key: str, value: Any, n: int | None, what: str) -> np.ndarray:
     """A 1-D float vector of n finite numbers (n None: any length >= 1), read-only copy."""
     if isinstance(value, (str, bytes, dict)) or value is None:
-        raise ConfigError(key, f"must be a list of {what}, got {_show(value)}")
+        raise ConfigError(key, f"must be a list of {what}, got {show(value)}")
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError):
-        raise ConfigError(key, f"must be a list of {what}, got {_show(value)}") from None
+        raise ConfigError(key, f"must be a list of {what}, got {show(value)}") from None
     if (
         raw.ndim != 1
         or raw.dtype == bool
         or raw.dtype.kind not in "iuf"
         or (isinstance(value, (list, tuple)) and any(isinstance(x, bool) for x in value))
     ):
-        raise ConfigError(key, f"must be a list of {what}, got {_show(value)}")
+        raise ConfigError(key, f"must be a list of {what}, got {show(value)}")
     if raw.size == 0 or (n is not None and raw.size != n):
         expected = f"{n} values (one per joint)" if n is not None else "at least one value"
         raise ConfigError(key, f"has {raw.size} values, expected {expected}")
@@ -132,7 +123,7 @@ def _limit_vector(key: str, value: Any, n: int) -> np.ndarray:
     except (TypeError, ValueError):
         arr = None
     if arr is None or arr.ndim > 1:
-        raise ConfigError(key, f"must be a scalar or {n} numbers, got {_show(value)}")
+        raise ConfigError(key, f"must be a scalar or {n} numbers, got {show(value)}")
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
@@ -153,7 +144,7 @@ def _position_limits(value: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     except (TypeError, ValueError):
         raise ConfigError(
             "position_limits",
-            f"expected (lower, upper), each a scalar or {n} numbers, got {_show(value)}",
+            f"expected (lower, upper), each a scalar or {n} numbers, got {show(value)}",
         ) from None
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
         raise ConfigError(
@@ -219,7 +210,7 @@ def parse_targets(
         raise ConfigError(
             key,
             "must be a list of targets, each {t_s = ..., q = [...]} or [t_s, [q...]]; "
-            f"got {_show(value)}",
+            f"got {show(value)}",
         )
     if not value:
         raise ConfigError(key, "is empty: give at least one target {t_s = ..., q = [...]}")
@@ -254,12 +245,12 @@ def parse_targets(
             raise ConfigError(
                 field,
                 f"must be a table {{t_s = ..., q = [...]}} or a list [t_s, [q...]], "
-                f"got {_show(item)}",
+                f"got {show(item)}",
             )
         t_key, q_key, v_key = f"{field}.t_s", f"{field}.q", f"{field}.v"  # in either spelling
         t = _time(t_key, t_raw)
         if t < 0:
-            raise ConfigError(t_key, f"must be >= 0 s, got {_show(t_raw)}")
+            raise ConfigError(t_key, f"must be >= 0 s, got {show(t_raw)}")
         if out and t <= out[-1].t_s:
             raise ConfigError(
                 t_key,
@@ -687,7 +678,7 @@ class OnlineReference:
             result = self._planner.calculate(inp, traj)
         except ruckig.RuckigError as exc:
             raise ConfigError(
-                field, f"ruckig refused {what} at t = {self.t:.4f} s: {_one_line(exc)}"
+                field, f"ruckig refused {what} at t = {self.t:.4f} s: {one_line(exc)}"
             ) from None
         if result != ruckig.Result.Working or not math.isfinite(traj.duration):
             raise ConfigError(

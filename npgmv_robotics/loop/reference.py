@@ -29,7 +29,7 @@ from typing import Any, Mapping, Sequence, cast
 import numpy as np
 import ruckig
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import ConfigError, one_line
 from npgmv_robotics.loop.interfaces import ReferenceLike
 
 __all__ = [
@@ -47,11 +47,6 @@ _REQUIRED_TOML_KEYS = ("waypoints", *_LIMIT_FIELDS)
 _MAX_SAMPLES = 50_000_000  # refuse references that would not fit in memory comfortably
 
 
-def _one_line(text: object) -> str:
-    """Collapse a (possibly multi-line) message into one line."""
-    return " ".join(str(text).split())
-
-
 def _float_array(value: Any, field: str) -> np.ndarray:
     """Convert ``value`` to a float ndarray, or raise ConfigError naming ``field``."""
     if isinstance(value, (str, bytes)):
@@ -60,7 +55,7 @@ def _float_array(value: Any, field: str) -> np.ndarray:
         raw = np.asarray(value)
     except (TypeError, ValueError) as exc:  # ragged nested lists
         raise ConfigError(
-            field, f"expected a rectangular array of numbers ({_one_line(exc)})"
+            field, f"expected a rectangular array of numbers ({one_line(exc)})"
         ) from None
     if raw.dtype == bool or raw.dtype.kind not in "iuf":
         raise ConfigError(field, f"expected numbers, got {value!r}")
@@ -200,11 +195,11 @@ def load_trajectory(path: str | Path) -> TrajectorySpec:
     except FileNotFoundError:
         raise ConfigError(f"{_PREFIX}.file", f"no such file: {p}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{_PREFIX}.file", f"cannot read {p}: {_one_line(exc)}") from None
+        raise ConfigError(f"{_PREFIX}.file", f"cannot read {p}: {one_line(exc)}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{_PREFIX}.file", f"{p}: invalid TOML: {_one_line(exc)}") from None
+        raise ConfigError(f"{_PREFIX}.file", f"{p}: invalid TOML: {one_line(exc)}") from None
     return TrajectorySpec.from_dict(data, name=p.stem)
 
 
@@ -319,7 +314,7 @@ def _ruckig_segment(
         result = ruckig.Ruckig(n).calculate(inp, traj)
     except ruckig.RuckigError as exc:
         raise ConfigError(
-            _PREFIX, f"ruckig refused segment {k} -> {k + 1}: {_one_line(exc)}"
+            _PREFIX, f"ruckig refused segment {k} -> {k + 1}: {one_line(exc)}"
         ) from None
     if result != ruckig.Result.Working:
         raise ConfigError(_PREFIX, f"ruckig failed on segment {k} -> {k + 1}: {result.name}")

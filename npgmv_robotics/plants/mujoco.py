@@ -76,7 +76,7 @@ from typing import cast
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import ConfigError, notify
+from npgmv_robotics.errors import ConfigError, notify, one_line
 from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
 
 __all__ = ["MuJoCoPlant", "INTEGRATORS"]
@@ -87,10 +87,6 @@ _RK4_SAFETY = 2.5  # h·λ_max ≤ 2.785 / 2.5 ≈ 1.1
 _CHECK_STATES = 3  # random states in the start-up check, besides the reference pose
 _PAYLOAD = "npgmv_payload"
 _JOINT_CHILDREN_TO_DROP = ("axis", "limit", "dynamics", "mimic", "safety_controller", "calibration")
-
-
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
 
 
 def _vector(text: str | None, default: tuple[float, float, float]) -> np.ndarray:
@@ -199,7 +195,7 @@ def mujoco_urdf(
     try:
         root = ET.parse(path).getroot()
     except (ET.ParseError, OSError) as exc:
-        raise ConfigError("robot.urdf", f"cannot read {path!r}: {_one_line(exc)}") from None
+        raise ConfigError("robot.urdf", f"cannot read {path!r}: {one_line(exc)}") from None
     for parent in root.iter():
         for child in list(parent):
             if child.tag in ("visual", "collision"):
@@ -337,7 +333,7 @@ class MuJoCoPlant:
         if heard:
             notify(
                 f"mujoco plant: MuJoCo warned while compiling {robot.name}: "
-                + "; ".join(_one_line(h) for h in dict.fromkeys(heard))
+                + "; ".join(one_line(h) for h in dict.fromkeys(heard))
             )
         self._map_joints(m, robot)
         dof = self.dof_address
@@ -406,7 +402,7 @@ class MuJoCoPlant:
         try:
             return mujoco.MjModel.from_xml_string(xml)
         except ValueError as exc:
-            message = _one_line(exc)
+            message = one_line(exc)
             if "balanceinertia" not in message and "A + B" not in message:
                 raise ConfigError(
                     "plant.engine",
@@ -418,7 +414,7 @@ class MuJoCoPlant:
         except ValueError as exc:
             raise ConfigError(
                 "plant.engine",
-                f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {_one_line(exc)}",
+                f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {one_line(exc)}",
             ) from None
         changed = []
         for body in range(1, m.nbody):
@@ -609,7 +605,7 @@ class MuJoCoPlant:
             w = int(w)
             if self._warnings[w] > 1:
                 info = int(d.warning[w].lastinfo)
-                what = _one_line(mujoco.mju_warningText(w, info))
+                what = one_line(mujoco.mju_warningText(w, info))
                 what = what.replace(" The simulation is unstable.", "").rstrip(".")
                 name = (
                     self._dof_name(info)

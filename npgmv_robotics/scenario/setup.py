@@ -6,8 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npgmv_robotics.app.budget import check_design_sizes, max_reference_samples
-from npgmv_robotics.app.config import Config
 from npgmv_robotics.arm.baselines import ComputedTorqueController, PDController
 from npgmv_robotics.arm.controller import ArmNPGMVController
 from npgmv_robotics.arm.default_reference import default_trajectory
@@ -29,6 +27,8 @@ from npgmv_robotics.loop.reference import (
 from npgmv_robotics.loop.simulate import LoopOptions, SimulationResult, simulate
 from npgmv_robotics.plants.base import Plant
 from npgmv_robotics.plants.rk4 import RK4Plant
+from npgmv_robotics.scenario.budget import check_design_sizes, max_reference_samples
+from npgmv_robotics.scenario.schema import Config
 
 
 def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:

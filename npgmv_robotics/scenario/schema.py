@@ -1,6 +1,6 @@
 """TOML scenario files -> validated settings, one clear error per bad field.
 
-A scenario is a TOML file (or the name of one shipped in npgmv_robotics/app/scenarios/). Every key
+A scenario is a TOML file (or the name of one shipped in npgmv_robotics/scenario/scenarios/). Every key
 is checked: unknown keys, wrong types, non-finite numbers and out-of-range values raise
 `ConfigError` naming the dotted key. `--set KEY=VALUE` overrides apply before validation.
 Relative paths resolve against the scenario's folder, then the project's root folder.
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import SHOWN_CHARS, ConfigError, show
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
@@ -31,13 +31,7 @@ MUJOCO_INTEGRATORS = ("rk4", "euler", "implicitfast")
 
 
 # --------------------------------------------------------------------------- value checkers
-MAX_SHOWN = 60  # characters of a value echoed back in a message
-
-
-def show(value: Any) -> str:
-    """repr(value), cut to MAX_SHOWN characters (a 10 MB value is not echoed whole)."""
-    text = repr(value)
-    return text if len(text) <= MAX_SHOWN else f"{text[: MAX_SHOWN - 15]}... ({len(text)} chars)"
+MAX_SHOWN = SHOWN_CHARS
 
 
 def _number(key: str, value: Any) -> float:
