@@ -48,7 +48,7 @@ def test_reference_is_the_papers_move_and_torques_stay_in_limits(paper_runs):
 
 def test_actuation_delay_breaks_pd_but_not_npgmv_with_the_matching_model(paper, paper_runs):
     delayed = Setup.from_config(load_config("paper-two-link", ["plant.delay=5"]))
-    assert delayed.config.get("controller.delay") == 5
+    assert delayed.config.controller.delay == 5
     pd = rms(delayed.run("pd"))
     npgmv = rms(delayed.run("npgmv", 10))
     assert np.all(pd > 10 * rms(paper_runs["pd"]))

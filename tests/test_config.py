@@ -1,10 +1,13 @@
 """Scenario files: defaults, overrides, and one error naming the key for each bad field."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from npgmv_robotics.errors import ConfigError
-from npgmv_robotics.scenario.schema import load_config, parse_override, scenario_names
+from npgmv_robotics.scenario.schema import SCHEMA, load_config, parse_override, scenario_names
+from npgmv_robotics.scenario.settings import DERIVED_FIELDS, SECTION_SETTINGS
 from npgmv_robotics.scenario.setup import Setup, build_controller
 
 
@@ -26,9 +29,32 @@ def test_overrides_take_toml_literals_and_bare_words():
 
 
 def test_controller_delay_follows_the_plant_unless_given():
-    assert load_config("paper-two-link", ["plant.delay=3"]).get("controller.delay") == 3
+    follows = load_config("paper-two-link", ["plant.delay=3"])
+    assert follows.controller.delay == 3 and not follows.controller.delay_given
+    assert follows.get("controller.delay") is None  # the schema's value: as the user gave it
     cfg = load_config("paper-two-link", ["plant.delay=3", "controller.delay=1"])
-    assert cfg.get("controller.delay") == 1
+    assert cfg.controller.delay == 1 and cfg.controller.delay_given
+
+
+def test_validate_adds_no_key_outside_the_schema():
+    cfg = load_config("paper-two-link", ["plant.delay=2"])
+    for section, keys in SCHEMA.items():
+        assert set(cfg.sections[section]) == set(keys)
+
+
+def test_each_role_has_typed_settings_with_the_schema_keys():
+    cfg = load_config("paper-two-link", ["controller.horizon=7", "plant.substeps=3"])
+    for section, kind in SECTION_SETTINGS.items():
+        names = {f.name for f in dataclasses.fields(kind)}
+        assert names - set(DERIVED_FIELDS.get(section, ())) == set(SCHEMA[section])
+        settings = getattr(cfg, section)
+        assert isinstance(settings, kind)
+        for key in SCHEMA[section]:
+            if key != "delay":  # derived: controller.delay follows plant.delay
+                assert getattr(settings, key) == cfg.sections[section][key]
+    assert cfg.controller.horizon == 7 and cfg.plant.substeps == 3
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.controller.horizon = 3  # type: ignore[misc]
 
 
 @pytest.mark.parametrize(

@@ -4,7 +4,6 @@ check of a run. `npgmv-robotics analyze` prints and plots the report (app/margin
 
 from __future__ import annotations
 
-import copy
 import warnings
 from typing import Any, cast
 
@@ -20,9 +19,7 @@ KINDS = ("npgmv", "pd", "computed_torque")
 
 def _unchecked(config: Config) -> Config:
     """The config with controller.stability_check = "off": the analysis analyses any design."""
-    sections = copy.deepcopy(config.sections)
-    sections["controller"]["stability_check"] = "off"
-    return Config(source=config.source, sections=sections)
+    return config.with_values(**{"controller.stability_check": "off"})
 
 
 def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, margins: bool) -> dict:
@@ -79,12 +76,12 @@ def analyze(
     """The margins of each controller kind against the scenario's plant, worst over the poses
     (default `poses_to_analyse`: along the reference, the reference pose, limit corners)."""
     poses = poses_to_analyse(setup.plant_robot, setup.reference) if poses is None else poses
-    horizon = setup.config.get("controller.horizon") if horizon is None else horizon
+    horizon = setup.config.controller.horizon if horizon is None else horizon
     return {
         "robot": setup.robot.name,
         "ts": setup.reference.ts,
         "plant_delay": setup.loop.actuation_delay,
-        "controller_delay": setup.config.get("controller.delay"),
+        "controller_delay": setup.config.controller.delay,
         "poses": [label for label, _ in poses],
         "controllers": [_controller_margins(setup, k, horizon, poses, margins) for k in kinds],
     }

@@ -306,7 +306,7 @@ def tune(
                     "objective": objective,
                     "robust": samples,
                     "min_delay_margin": min_delay_margin,
-                    "controller_delay": base_config.get("controller.delay"),
+                    "controller_delay": base_config.controller.delay,
                     "min_inertia_margin": min_inertia_margin,
                 }
                 for t in asked

@@ -19,8 +19,13 @@ estimated to take more than `WARN_RUN_S` is warned about.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from npgmv_robotics.errors import ConfigError, notify
 from npgmv_robotics.law.npgmv import MAX_STACKED_SIZE
+
+if TYPE_CHECKING:
+    from npgmv_robotics.scenario.schema import Config
 
 __all__ = [
     "MEMORY_LIMIT_BYTES",
@@ -56,7 +61,7 @@ def _design_memory(nv: int, N: int, structured: bool) -> float:
 
 
 def check_design_sizes(
-    config,
+    config: Config,
     nv: int,
     horizon: int | None = None,
     key: str = "controller.horizon",
@@ -65,8 +70,8 @@ def check_design_sizes(
     """Refuse a horizon or delays whose design would not fit the budget (before any
     allocation). structured: the design takes the structured solve
     (`scenario.npgmv_is_structured`), whose matrices are per joint."""
-    c, p = config.sections["controller"], config.sections["plant"]
-    N = c["horizon"] if horizon is None else horizon
+    c, p = config.controller, config.plant
+    N = c.horizon if horizon is None else horizon
     size = (N + 1) if structured else nv * (N + 1)
     memory = _design_memory(nv, N, structured)
     build_s = _build_s(nv, N, structured)
@@ -86,18 +91,16 @@ def check_design_sizes(
             f"N <= {max_horizon(nv, structured)}",
         )
     n_x = nv * 4
-    analysis = 2 * nv + p["delay"] * nv + n_x + c["delay"] * nv
+    analysis = 2 * nv + p.delay * nv + n_x + c.delay * nv
     if analysis > _MAX_ANALYSIS_SIZE:
         room = max(0, (_MAX_ANALYSIS_SIZE - 2 * nv - n_x) // nv)
-        if c.get("delay_given", True) or c["delay"] != p["delay"]:
+        if c.delay_given:
             name, d = (
-                ("plant.delay", p["delay"])
-                if p["delay"] >= c["delay"]
-                else ("controller.delay", c["delay"])
+                ("plant.delay", p.delay) if p.delay >= c.delay else ("controller.delay", c.delay)
             )
             advice = f"plant.delay + controller.delay at most {room} samples"
         else:  # controller.delay follows plant.delay
-            name, d = "plant.delay", p["delay"]
+            name, d = "plant.delay", p.delay
             advice = (
                 f"at most {room // 2} samples (controller.delay follows it), or set "
                 "controller.delay"
@@ -108,9 +111,9 @@ def check_design_sizes(
             f"{analysis} states to analyse; the limit is {_MAX_ANALYSIS_SIZE}: "
             f"choose {advice}",
         )
-    if p["substeps"] > 100_000:
+    if p.substeps > 100_000:
         raise ConfigError(
-            "plant.substeps", f"{p['substeps']} integration steps per sample; the limit is 100000"
+            "plant.substeps", f"{p.substeps} integration steps per sample; the limit is 100000"
         )
 
 
@@ -143,16 +146,15 @@ def max_horizon(nv: int, structured: bool = False) -> int:
     return min(lo, cap)
 
 
-def _sample_cost_s(config, nv: int, structured: bool = False) -> float:
-    c, p = config.sections["controller"], config.sections["plant"]
-    N1 = c["horizon"] + 1
+def _sample_cost_s(config: Config, nv: int, structured: bool = False) -> float:
+    N1 = config.controller.horizon + 1
     flops = 2 * nv * N1**2 if structured else 4 * (nv * N1) ** 2
     step = 40e-6 + flops / _FLOPS
-    plant = p["substeps"] * 4 * _ABA_S * max(1.0, nv / 7)
+    plant = config.plant.substeps * 4 * _ABA_S * max(1.0, nv / 7)
     return step + plant
 
 
-def max_reference_samples(config, nv: int, structured: bool = False) -> int:
+def max_reference_samples(config: Config, nv: int, structured: bool = False) -> int:
     """The most reference samples a run may have: its arrays within the memory limit and its
     estimated time within the time limit."""
     by_memory = MEMORY_LIMIT_BYTES / (10 * 8 * max(nv, 1))
@@ -160,18 +162,20 @@ def max_reference_samples(config, nv: int, structured: bool = False) -> int:
     return int(min(by_memory, by_time))
 
 
-def estimate_run_s(config, nv: int, n_samples: int, structured: bool = False) -> float:
+def estimate_run_s(config: Config, nv: int, n_samples: int, structured: bool = False) -> float:
     """Seconds for one run: the design and the samples."""
-    N = config.get("controller.horizon")
+    N = config.controller.horizon
     return _build_s(nv, N, structured) + n_samples * _sample_cost_s(config, nv, structured)
 
 
-def warn_if_long(config, nv: int, n_samples: int, runs: int = 1, structured: bool = False) -> float:
+def warn_if_long(
+    config: Config, nv: int, n_samples: int, runs: int = 1, structured: bool = False
+) -> float:
     """Notify when the runs are estimated to take more than WARN_RUN_S; returns the estimate."""
     estimate = runs * estimate_run_s(config, nv, n_samples, structured)
     if estimate > WARN_RUN_S:
         notify(
             f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "
-            f"{n_samples} samples, {config.get('plant.substeps')} substeps each)"
+            f"{n_samples} samples, {config.plant.substeps} substeps each)"
         )
     return estimate

@@ -8,16 +8,27 @@ Relative paths resolve against the scenario's folder, then the project's root fo
 
 from __future__ import annotations
 
+import copy
 import importlib.resources
 import json
 import math
 import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 from npgmv_robotics.errors import SHOWN_CHARS, ConfigError, show
+from npgmv_robotics.scenario.settings import (
+    ControllerSettings,
+    EstimatorSettings,
+    PlantSettings,
+    RobotSettings,
+    TrajectorySettings,
+    WeightingSettings,
+    build_settings,
+)
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
@@ -265,11 +276,51 @@ SCHEMA: dict[str, dict[str, tuple[Callable[[str, Any], Any], Any]]] = {
 
 @dataclass(frozen=True)
 class Config:
-    """A validated scenario: `sections[section][key]` holds every key with its default filled in.
-    `source` is the file it came from (for resolving relative paths)."""
+    """A validated scenario: `sections[section][key]` holds every key of SCHEMA with its default
+    filled in (plain data: what a sweep sends to its workers), and the typed settings of each
+    role (`config.controller.horizon`, settings.py) are built from them on first use. `source`
+    is the file it came from (for resolving relative paths)."""
 
     source: Path
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def _settings(self, section: str) -> Any:
+        return build_settings(section, self.sections[section], self.sections)
+
+    @cached_property
+    def robot(self) -> RobotSettings:
+        return self._settings("robot")
+
+    @cached_property
+    def trajectory(self) -> TrajectorySettings:
+        return self._settings("trajectory")
+
+    @cached_property
+    def controller(self) -> ControllerSettings:
+        return self._settings("controller")
+
+    @cached_property
+    def plant(self) -> PlantSettings:
+        return self._settings("plant")
+
+    @cached_property
+    def weighting(self) -> WeightingSettings:
+        return self._settings("weighting")
+
+    @cached_property
+    def estimator(self) -> EstimatorSettings:
+        return self._settings("estimator")
+
+    def with_values(self, **dotted: Any) -> Config:
+        """A copy with some keys replaced (already valid values), e.g.
+        config.with_values(**{"controller.stability_check": "off"})."""
+        sections = copy.deepcopy(self.sections)
+        for key, value in dotted.items():
+            section, _, name = key.rpartition(".")
+            if section not in sections or name not in sections[section]:
+                raise ConfigError(key, "unknown key")
+            sections[section][name] = value
+        return Config(source=self.source, sections=sections)
 
     def get(self, dotted: str) -> Any:
         """The value of a dotted key, e.g. config.get("controller.horizon")."""
@@ -388,9 +439,6 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
         )
     if c["damping"] is None:
         c["damping"] = 1.0
-    c["delay_given"] = c["delay"] is not None
-    if c["delay"] is None:
-        c["delay"] = sections["plant"]["delay"]
     return Config(source=source, sections=sections)
 
 

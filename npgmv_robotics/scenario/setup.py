@@ -1,8 +1,17 @@
-"""A validated Config -> the robot, reference, controller and plant it names, and one run of it."""
+"""A validated Config -> the robot, reference, controller and plant it names, and one run of it.
+
+The builders read the typed settings (`config.controller.horizon`, settings.py) and call the
+layers below, whose errors name their arguments (`BadArgument`); each builder re-raises those
+under the config key the argument came from (`_under_key`), so a user reads one line naming
+their key.
+"""
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -11,8 +20,9 @@ from npgmv_robotics.arm.controller import ArmNPGMVController
 from npgmv_robotics.arm.default_reference import default_trajectory
 from npgmv_robotics.arm.plant_input import ManipulatorInput, damping_is_coupled
 from npgmv_robotics.arm.robot import Robot, usable_limit
-from npgmv_robotics.errors import ConfigError, notify
+from npgmv_robotics.errors import BadArgument, ConfigError, notify
 from npgmv_robotics.law.linear import Weighting, filtered_pd_weighting
+from npgmv_robotics.loop.interfaces import Controller
 from npgmv_robotics.loop.online_reference import (
     OnlineReference,
     parse_targets,
@@ -29,11 +39,36 @@ from npgmv_robotics.plants.base import Plant
 from npgmv_robotics.plants.rk4 import RK4Plant
 from npgmv_robotics.scenario.budget import check_design_sizes, max_reference_samples
 from npgmv_robotics.scenario.schema import Config
+from npgmv_robotics.scenario.settings import TrajectorySettings
+
+
+@contextlib.contextmanager
+def _under_key(
+    default: str,
+    keys: dict[str, str] | None = None,
+    say_argument: bool = False,
+    prefix: str | None = None,
+) -> Iterator[None]:
+    """Re-raise a `BadArgument` from the layers below as a ConfigError naming the config key its
+    argument came from (`keys`: argument -> dotted key; else `prefix` + the argument when given,
+    else `default`)."""
+    try:
+        yield
+    except BadArgument as exc:
+        keys = dict(keys or {})
+        if prefix is not None and exc.argument not in keys and exc.argument.isidentifier():
+            keys[exc.argument] = prefix + exc.argument
+        raise ConfigError.from_argument(exc, keys, default, say_argument) from None
 
 
 def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:
     """A per-joint setting (scalar or list) as an (n,) array, length checked."""
-    value = np.asarray(config.get(key), dtype=float)
+    return per_joint(config.get(key), key, n)
+
+
+def per_joint(setting: Any, key: str, n: int) -> np.ndarray:
+    """A per-joint value (scalar or list) as an (n,) array, its length checked (`key` names it)."""
+    value = np.asarray(setting, dtype=float)
     if value.ndim == 0:
         return np.full(n, float(value))
     if value.shape != (n,):
@@ -44,21 +79,31 @@ def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:
 def load_robot(config: Config) -> Robot:
     """The arm, with its locked joints and, where robot.gravity is given, that gravity (m/s^2),
     which the controller's model and the simulated plant then share."""
-    section = config.sections["robot"]
+    r = config.robot
+    source = "robot.urdf" if r.urdf is not None else "robot.model"
+    keys = {
+        "package_dirs": "robot.package_dirs",
+        "locked_joints": "robot.locked_joints",
+        "check_inertia": "robot.check_inertia",
+        "gravity": "robot.gravity",
+        "name": "robot.model",
+        "model": "robot.model",
+    }
     # locked_joints None (not given): the gripper and mimic joints are locked by default
-    if section["urdf"] is not None:
-        robot = Robot.from_urdf(
-            config.resolve_path("robot.urdf"),
-            section["package_dirs"],
-            locked_joints=section["locked_joints"],
-            check_inertia=section["check_inertia"],
-        )
-    else:
-        robot = Robot.from_example_robot_data(
-            section["model"], section["locked_joints"], check_inertia=section["check_inertia"]
-        )
-    if section["gravity"] is not None:
-        robot.set_gravity(np.array(section["gravity"]))
+    with _under_key(source, keys, say_argument=True):
+        if r.urdf is not None:
+            robot = Robot.from_urdf(
+                config.resolve_path("robot.urdf"),
+                r.package_dirs,
+                locked_joints=r.locked_joints,
+                check_inertia=r.check_inertia,
+            )
+        else:
+            robot = Robot.from_example_robot_data(  # validate: model is given when urdf is not
+                str(r.model), r.locked_joints, check_inertia=r.check_inertia
+            )
+        if r.gravity is not None:
+            robot.set_gravity(np.array(r.gravity))
     return robot
 
 
@@ -67,9 +112,31 @@ def load_reference(
 ) -> Reference | OnlineReference:
     """The trajectory file's reference, or the default one; in joint coordinates (nv), checked
     against the position limits by sampling (ruckig does not enforce them)."""
-    tr = config.sections["trajectory"]
-    if tr["file"] is None:
-        spec = default_trajectory(robot, tr["amplitude"], tr["velocity_scale"], tr["dwell_s"])
+    tr, ts = config.trajectory, config.controller.ts
+    # the trajectory file's own keys ([trajectory] waypoints, max_velocity, ...) as the user wrote
+    # them; the reference's other arguments under the scenario's keys
+    under = _under_key(
+        "trajectory",
+        {"settle_s": "trajectory.settle_s", "ts": "controller.ts"},
+        prefix="trajectory.",
+    )
+    with under:
+        return _load_reference(config, robot, tr, ts, max_samples)
+
+
+def _load_reference(
+    config: Config, robot: Robot, tr: TrajectorySettings, ts: float, max_samples: int | None
+) -> Reference | OnlineReference:
+    if tr.file is None:
+        with _under_key(
+            "trajectory",
+            {
+                "amplitude": "trajectory.amplitude",
+                "velocity_scale": "trajectory.velocity_scale",
+                "dwell_s": "trajectory.dwell_s",
+            },
+        ):
+            spec = default_trajectory(robot, tr.amplitude, tr.velocity_scale, tr.dwell_s)
     else:
         spec = load_trajectory(config.resolve_path("trajectory.file"))
         if spec.n_joints != robot.nv:
@@ -82,35 +149,33 @@ def load_reference(
         max_samples = max_reference_samples(
             config, robot.nv, structured=npgmv_is_structured(config, robot)
         )
-    if tr["targets"] is not None:
+    if tr.targets is not None:
         limits, names = robot.coordinate_limits(), robot.joint_names_v
         targets = parse_targets(
-            tr["targets"],
+            tr.targets,
             robot.nv,
             "trajectory.targets",
             position_limits=limits,
             joint_names=names,
             max_velocity=spec.max_velocity,
         )
-        if tr["file"] is not None:
+        if tr.file is not None:
             notify(
                 f"trajectory.targets: the reference starts at the first waypoint of "
-                f"{tr['file']} and uses its limits; its other waypoints are not used"
+                f"{tr.file} and uses its limits; its other waypoints are not used"
             )
         online = timed_targets_reference(
             spec,
             targets,
-            config.get("controller.ts"),
+            ts,
             position_limits=limits,
             joint_names=names,
-            settle_s=tr["settle_s"],
+            settle_s=tr.settle_s,
             max_samples=max_samples,
         )
         check_position_limits(online, *limits, names)  # its forecast: every scheduled sample
         return online
-    reference = generate_reference(
-        spec, config.get("controller.ts"), settle_s=tr["settle_s"], max_samples=max_samples
-    )
+    reference = generate_reference(spec, ts, settle_s=tr.settle_s, max_samples=max_samples)
     check_position_limits(reference, *robot.coordinate_limits(), robot.joint_names_v)
     return reference
 
@@ -118,22 +183,22 @@ def load_reference(
 def torque_limit(config: Config, robot: Robot) -> np.ndarray:
     """plant.tau_limit, else the URDF's effortLimit; a joint whose URDF limit is zero or infinite
     (double_pendulum, bravo7's continuous joints) is left unsaturated (inf)."""
-    if config.get("plant.tau_limit") is None:
+    if config.plant.tau_limit is None:
         limit = robot.effort_limit
         return np.where(usable_limit(limit), limit, np.inf)
-    return per_joint_vector(config, "plant.tau_limit", robot.nv)
+    return per_joint(config.plant.tau_limit, "plant.tau_limit", robot.nv)
 
 
 def pd_gains(config: Config, n: int) -> tuple[np.ndarray, np.ndarray]:
     """K_P, K_D of the weighting P_c: from controller.bandwidth_rad_s (K_P = w^2, K_D = 2 zeta w,
     the same for every joint) when given, else controller.kp, controller.kd."""
-    c = config.sections["controller"]
-    if c["bandwidth_rad_s"] is not None:
-        w, zeta = c["bandwidth_rad_s"], c["damping"]
+    c = config.controller
+    if c.bandwidth_rad_s is not None:
+        w, zeta = c.bandwidth_rad_s, c.damping
         return w**2 * np.eye(n), 2 * zeta * w * np.eye(n)
     return (
-        np.diag(per_joint_vector(config, "controller.kp", n)),
-        np.diag(per_joint_vector(config, "controller.kd", n)),
+        np.diag(per_joint(c.kp, "controller.kp", n)),
+        np.diag(per_joint(c.kd, "controller.kd", n)),
     )
 
 
@@ -162,19 +227,21 @@ def torque_scale(config: Config, robot: Robot) -> np.ndarray:
     diag H(q_ref), or of its sampled-data form H_d with the modelled damping (plant_input.py);
     P_c's gains then act as accelerations, so one set of gains suits arms of any size, heavily
     damped light joints included)."""
-    if config.get("controller.fc_scaling") != "inertia":
+    c = config.controller
+    if c.fc_scaling != "inertia":
         return np.eye(robot.nv)
     n = robot.nv
-    damping = robot.damping if config.get("controller.model_friction") else None
+    damping = robot.damping if c.model_friction else None
     x_ref = np.zeros(2 * n)
     x_ref[:n] = robot.coordinates(robot.reference_pose())
-    W_inv, _ = ManipulatorInput(
-        robot, slice(0, n), slice(n, 2 * n), damping, config.get("controller.ts")
-    ).inverse_affine_at(x_ref)
+    with _under_key("controller.fc_scaling"):
+        W_inv, _ = ManipulatorInput(
+            robot, slice(0, n), slice(n, 2 * n), damping, c.ts
+        ).inverse_affine_at(x_ref)
     scale = np.diag(W_inv)
     bad = np.flatnonzero(~np.isfinite(scale) | (scale <= 0))
     if bad.size:
-        key = "robot.urdf" if config.get("robot.urdf") else "robot.model"
+        key = "robot.urdf" if config.robot.urdf else "robot.model"
         joint = robot.joint_names_v[int(bad[0])]
         raise ConfigError(
             key,
@@ -185,34 +252,76 @@ def torque_scale(config: Config, robot: Robot) -> np.ndarray:
     return np.diag(scale)
 
 
+#: the controller's arguments (and those of the law, the weighting and the linear model it builds)
+#: under the scenario's keys; anything else is a "controller" error
+CONTROLLER_KEYS = {
+    "ts": "controller.ts",
+    "Kp": "controller.kp",
+    "Kd": "controller.kd",
+    "horizon": "controller.horizon",
+    "N": "controller.horizon",
+    "rho": "controller.rho",
+    "Fc": "controller.rho",
+    "lam": "controller.lam",
+    "delay": "controller.delay",
+    "k": "controller.delay",
+    "meas_noise_std": "estimator.meas_noise_std",
+    "accel_noise_std": "estimator.accel_noise_std",
+    "disturbance_std": "estimator.disturbance_std",
+    "tau_limit": "plant.tau_limit",
+    "torque_scale": "controller.fc_scaling",
+    "stability_check": "controller.stability_check",
+    "antiwindup_gain": "controller.antiwindup_gain",
+    "saturation": "controller.antiwindup_gain",
+    "damping": "controller.model_friction",
+    "Pc": "weighting",
+    "Aw": "weighting.A",
+    "Bw": "weighting.B",
+    "Cw": "weighting.C",
+    "Dw": "weighting.D",
+    "derivative_filter_s": "controller.derivative_filter_s",
+    "time_constant": "controller.derivative_filter_s",
+}
+
+
 def build_controller(
     config: Config, robot: Robot, kind: str | None = None, horizon: int | None = None
-):
+) -> Controller:
     """The controller named by controller.type (or `kind`), horizon overridable for compare."""
-    c = config.sections["controller"]
-    n, ts = robot.nv, c["ts"]
+    with _under_key("controller", CONTROLLER_KEYS):
+        return _build_controller(config, robot, kind, horizon)
+
+
+def _build_controller(
+    config: Config, robot: Robot, kind: str | None, horizon: int | None
+) -> Controller:
+    c, est, w = config.controller, config.estimator, config.weighting
+    n, ts = robot.nv, c.ts
     Kp, Kd = pd_gains(config, n)
     S = torque_scale(config, robot)
-    kind = kind or c["type"]
+    kind = kind or c.type
     if kind == "pd":
         return PDController(S @ Kp, S @ Kd, ts)
-    damping = robot.damping if c["model_friction"] else None
+    damping = robot.damping if c.model_friction else None
     if kind == "computed_torque":
         return ComputedTorqueController(robot, Kp, Kd, ts, damping=damping)
-    est, w = config.sections["estimator"], config.sections["weighting"]
-    if w["D"] is not None:
-        rows, cols = len(w["D"]), len(w["D"][0])
+    if w.D is not None:
+        rows, cols = len(w.D), len(w.D[0])
         if (rows, cols) != (n, n):  # the arm's size first: then B and C are judged against it
             raise ConfigError(
                 "weighting.D",
                 f"must be {n} x {n} (one weighted error per joint "
                 f"of {robot.name}), got {rows} x {cols}",
             )
+        static = w.A is None  # y_p = D y: no state
         Pc = Weighting(
-            Aw=np.zeros((0, 0)) if w["A"] is None else w["A"], Bw=w["B"], Cw=w["C"], Dw=w["D"]
+            Aw=np.zeros((0, 0)) if static else np.asarray(w.A, float),
+            Bw=np.zeros((0, n)) if static else np.asarray(w.B, float),
+            Cw=np.zeros((n, 0)) if static else np.asarray(w.C, float),
+            Dw=np.asarray(w.D, float),
         )
-    elif c["derivative_filter_s"] > 0:
-        Pc = filtered_pd_weighting(Kp, Kd, ts, c["derivative_filter_s"])
+    elif c.derivative_filter_s > 0:
+        Pc = filtered_pd_weighting(Kp, Kd, ts, c.derivative_filter_s)
     else:
         Pc = None
     return ArmNPGMVController(
@@ -220,48 +329,56 @@ def build_controller(
         ts,
         Kp,
         Kd,
-        c["horizon"] if horizon is None else horizon,
-        rho=c["rho"],
+        c.horizon if horizon is None else horizon,
+        rho=c.rho,
         torque_scale=S,
-        gravity_offset=c["gravity_offset"],
-        lam=c["lam"],
-        delay=c["delay"],
-        meas_noise_std=est["meas_noise_std"],
-        accel_noise_std=est["accel_noise_std"],
-        tau_limit=torque_limit(config, robot) if c["knows_tau_limit"] else None,
+        gravity_offset=c.gravity_offset,
+        lam=c.lam,
+        delay=c.delay,
+        meas_noise_std=est.meas_noise_std,
+        accel_noise_std=est.accel_noise_std,
+        tau_limit=torque_limit(config, robot) if c.knows_tau_limit else None,
         Pc=Pc,
-        disturbance_std=est["disturbance_std"],
-        stability_check=c["stability_check"],
-        antiwindup_gain=c["antiwindup_gain"],
+        disturbance_std=est.disturbance_std,
+        stability_check=c.stability_check,
+        antiwindup_gain=c.antiwindup_gain,
         damping=damping,
     )
 
 
 def loop_options(config: Config, robot: Robot) -> LoopOptions:
     """What the loop puts between controller and plant: saturation, actuation delay, noise."""
-    p = config.sections["plant"]
-    return LoopOptions(
-        tau_limit=torque_limit(config, robot),
-        actuation_delay=p["delay"],
-        meas_noise_std=p["meas_noise_std"],
-        seed=p["seed"],
-    )
+    p = config.plant
+    keys = {
+        "tau_limit": "plant.tau_limit",
+        "actuation_delay": "plant.delay",
+        "meas_noise_std": "plant.meas_noise_std",
+        "seed": "plant.seed",
+    }
+    with _under_key("plant", keys):
+        return LoopOptions(
+            tau_limit=torque_limit(config, robot),
+            actuation_delay=p.delay,
+            meas_noise_std=p.meas_noise_std,
+            seed=p.seed,
+        )
 
 
-def _say_what_the_controller_does_not_model(config: Config, plant_arm: Robot, common: dict) -> None:
+def _say_what_the_controller_does_not_model(
+    config: Config, plant_arm: Robot, coulomb_friction: np.ndarray
+) -> None:
     """One notice for Coulomb friction in the plant (the controller models viscous damping
     only), and one for damping the controller models but the plant does not have."""
-    urdf = config.get("plant.urdf_friction")
-    coulomb = common["coulomb_friction"] + (plant_arm.coulomb_friction if urdf else 0.0)
+    urdf = config.plant.urdf_friction
+    coulomb = coulomb_friction + (plant_arm.coulomb_friction if urdf else 0.0)
     if np.any(coulomb > 0):
         i = int(np.argmax(coulomb))
-        print_notice = (
+        notify(
             f"{plant_arm.name}: the plant has Coulomb joint friction (up to "
             f"{coulomb[i]:g} N·m, at {plant_arm.joint_names_v[i]}) that the controller does "
             "not model: expect tracking offsets where the joints stick"
         )
-        notify(print_notice)
-    if config.get("controller.model_friction") and not urdf and np.any(plant_arm.damping > 0):
+    if config.controller.model_friction and not urdf and np.any(plant_arm.damping > 0):
         notify(
             f"{plant_arm.name}: controller.model_friction models the URDF damping but "
             "plant.urdf_friction = false leaves it out of the plant; the controller then "
@@ -272,25 +389,42 @@ def _say_what_the_controller_does_not_model(config: Config, plant_arm: Robot, co
 def plant_damping(config: Config, plant_arm: Robot) -> np.ndarray:
     """The viscous joint damping (N·m·s/rad) the plant applies: the URDF's (unless
     plant.urdf_friction = false) plus plant.viscous_friction."""
-    extra = per_joint_vector(config, "plant.viscous_friction", plant_arm.nv)
-    return extra + (plant_arm.damping if config.get("plant.urdf_friction") else 0.0)
+    extra = per_joint(config.plant.viscous_friction, "plant.viscous_friction", plant_arm.nv)
+    return extra + (plant_arm.damping if config.plant.urdf_friction else 0.0)
+
+
+#: the plants' arguments under the scenario's keys
+PLANT_KEYS = {
+    "substeps": "plant.substeps",
+    "urdf_friction": "plant.urdf_friction",
+    "viscous_friction": "plant.viscous_friction",
+    "coulomb_friction": "plant.coulomb_friction",
+    "integrator": "plant.mujoco_integrator",
+    "payload_kg": "plant.payload_kg",
+    "payload_offset": "plant.payload_offset_m",
+    "mass_scale": "plant.mass_scale",
+    "locked_joints": "robot.locked_joints",
+}
 
 
 def build_plant(config: Config, plant_arm: Robot) -> Plant:
     """The plant named by plant.engine, simulating `plant_arm` (the arm with the plant.* model
     errors) with the URDF's friction (plant.urdf_friction) plus plant.viscous_friction and
     plant.coulomb_friction."""
-    p = config.sections["plant"]
+    p = config.plant
     n = plant_arm.nv
-    common = dict(
-        substeps=p["substeps"],
-        urdf_friction=p["urdf_friction"],
-        viscous_friction=per_joint_vector(config, "plant.viscous_friction", n),
-        coulomb_friction=per_joint_vector(config, "plant.coulomb_friction", n),
+    viscous = per_joint(p.viscous_friction, "plant.viscous_friction", n)
+    coulomb = per_joint(p.coulomb_friction, "plant.coulomb_friction", n)
+    _say_what_the_controller_does_not_model(config, plant_arm, coulomb)
+    common: dict[str, Any] = dict(
+        substeps=p.substeps,
+        urdf_friction=p.urdf_friction,
+        viscous_friction=viscous,
+        coulomb_friction=coulomb,
     )
-    _say_what_the_controller_does_not_model(config, plant_arm, common)
-    if p["engine"] == "rk4":
-        return RK4Plant(plant_arm, **common)
+    if p.engine == "rk4":
+        with _under_key("plant.engine", PLANT_KEYS):
+            return RK4Plant(plant_arm, **common)
     try:
         from npgmv_robotics.plants.mujoco import MuJoCoPlant
     except ImportError as exc:
@@ -299,20 +433,22 @@ def build_plant(config: Config, plant_arm: Robot) -> Plant:
             f"mujoco is not importable ({exc}); install it with "
             "pip install 'npgmv-robotics[mujoco]'",
         ) from None
-    return MuJoCoPlant(plant_arm, integrator=p["mujoco_integrator"], **common)
+    with _under_key("plant.engine", PLANT_KEYS):
+        return MuJoCoPlant(plant_arm, integrator=p.mujoco_integrator, **common)
 
 
 def plant_robot(config: Config, robot: Robot) -> Robot:
     """The simulated arm: the controller's model, or a copy with the plant.* model errors (a
     payload on the last link, masses and inertias scaled); the controllers never see it."""
-    p = config.sections["plant"]
-    if not p["payload_kg"] and p["mass_scale"] == 1.0:
+    p = config.plant
+    if not p.payload_kg and p.mass_scale == 1.0:
         return robot
-    return robot.with_model_error(
-        payload_kg=p["payload_kg"],
-        payload_offset=np.array(p["payload_offset_m"]),
-        mass_scale=p["mass_scale"],
-    )
+    with _under_key("plant", PLANT_KEYS):
+        return robot.with_model_error(
+            payload_kg=p.payload_kg,
+            payload_offset=np.array(p.payload_offset_m),
+            mass_scale=p.mass_scale,
+        )
 
 
 @dataclass

@@ -1,0 +1,131 @@
+"""Typed settings of each role, built once from a validated scenario (schema.py).
+
+One frozen dataclass per section of SCHEMA, with the section's keys as fields (a test holds the
+two to each other), so a builder reads `config.controller.horizon` instead of a string lookup.
+Values are as validated: numbers are floats or ints, per-joint values a float or a list of floats
+(their length is checked against the robot when it is known, `per_joint`), matrices lists of rows.
+A field that is not a key of its section is derived, and says so (`ControllerSettings.delay`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+PerJoint = float | list[float]
+Matrix = list[list[float]]
+
+
+@dataclass(frozen=True)
+class RobotSettings:
+    """[robot]: where the arm comes from (exactly one of urdf, model) and how it is checked."""
+
+    urdf: str | None
+    model: str | None
+    package_dirs: list[str] | None
+    locked_joints: list[str] | None  # None: gripper and mimic joints locked by default
+    gravity: list[float] | None  # m/s^2; None: the model's
+    check_inertia: str  # "error" or "warn"
+
+
+@dataclass(frozen=True)
+class TrajectorySettings:
+    """[trajectory]: a trajectory file, or the default reference with amplitude, velocity_scale and
+    dwell_s; timed retargets (targets) make it an online reference."""
+
+    file: str | None
+    settle_s: float
+    amplitude: float  # rad (or m)
+    velocity_scale: float
+    dwell_s: float
+    targets: list[dict[str, Any]] | None
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """[controller]: the design. `delay` is derived: the samples of actuation delay the controller
+    models, controller.delay when given, else plant.delay (`delay_given` says which)."""
+
+    type: str
+    ts: float  # s
+    horizon: int
+    rho: float
+    lam: float
+    kp: PerJoint
+    kd: PerJoint
+    bandwidth_rad_s: float | None
+    derivative_filter_s: float
+    damping: float  # zeta of bandwidth_rad_s
+    fc_scaling: str
+    gravity_offset: bool
+    stability_check: str
+    antiwindup_gain: float
+    knows_tau_limit: bool
+    delay: int
+    model_friction: bool
+    delay_given: bool
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """[plant]: the simulated plant, and the model errors it has that the controller does not."""
+
+    engine: str
+    mujoco_integrator: str
+    urdf_friction: bool
+    tau_limit: PerJoint | None  # N·m (or N); None: the URDF's effort limits
+    delay: int  # samples of actuation delay
+    substeps: int
+    meas_noise_std: float  # rad
+    seed: int
+    payload_kg: float
+    payload_offset_m: list[float]
+    mass_scale: float
+    viscous_friction: PerJoint  # N·m·s/rad
+    coulomb_friction: PerJoint  # N·m
+
+
+@dataclass(frozen=True)
+class WeightingSettings:
+    """[weighting]: P_c in state-space form (all None: the PD weighting of controller.kp, kd)."""
+
+    A: Matrix | None
+    B: Matrix | None
+    C: Matrix | None
+    D: Matrix | None
+
+    @property
+    def given(self) -> bool:
+        return self.D is not None
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """[estimator]: the Kalman filter's noise model."""
+
+    meas_noise_std: float  # rad
+    accel_noise_std: float  # rad/s^2 per sample
+    disturbance_std: float
+
+
+SECTION_SETTINGS: dict[str, type] = {
+    "robot": RobotSettings,
+    "trajectory": TrajectorySettings,
+    "controller": ControllerSettings,
+    "plant": PlantSettings,
+    "weighting": WeightingSettings,
+    "estimator": EstimatorSettings,
+}
+DERIVED_FIELDS = {"controller": ("delay_given",)}
+
+
+def build_settings(section: str, values: dict[str, Any], sections: dict[str, dict[str, Any]]):
+    """The typed settings of `section` from its validated values (`sections`: all of them, for
+    the derived fields)."""
+    kind = SECTION_SETTINGS[section]
+    data = {f.name: values.get(f.name) for f in fields(kind)}
+    if section == "controller":
+        data["delay_given"] = values["delay"] is not None
+        if values["delay"] is None:
+            data["delay"] = sections["plant"]["delay"]
+    return kind(**data)
