@@ -1,6 +1,11 @@
 """The fixed-rate runner (npgmv_robotics.loop.realtime): the same samples as simulate, paced to
-wall-clock time, with deadline misses counted. The machine is shared: wall-clock figures are
-checked loosely (the period's median within 20 % of Ts), counts and shapes exactly."""
+wall-clock time, with deadline misses counted.
+
+The timing promises (the period kept, a miss counted, a slot skipped, a late sample caught up,
+the plant's clock followed) are checked on an injected clock (`FakeClock`: time moves only when
+something sleeps, and by a tick at each reading), so they hold exactly on any machine, however
+loaded. On the real clock only what holds at any speed is checked: the samples, the counts, and
+the order of events (no sample starts before its slot; a step lies within its sample)."""
 
 import os
 import signal
@@ -11,17 +16,21 @@ import warnings
 import numpy as np
 import pytest
 
-from npgmv_robotics.errors import ConfigError, Notice
+from npgmv_robotics.errors import Notice
+from npgmv_robotics.loop import realtime
 from npgmv_robotics.loop.realtime import TimingReport, run_realtime
 from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.loop.simulate import simulate
-from npgmv_robotics.scenario.schema import load_config
-from npgmv_robotics.scenario.setup import Setup, build_controller
+from npgmv_robotics.scenario.setup import build_controller
+
+TICK = 1e-9  # s the fake clock moves at each reading
+TOL = 1e-6  # s: a thousand readings' worth, a 2000th of the period
+NO_SPIN = 0.0  # on the fake clock the runner sleeps right up to each deadline (spin_s)
 
 
 @pytest.fixture(scope="module")
-def setup():
-    return Setup.from_config(load_config("paper-two-link", ["trajectory.settle_s=0"]))
+def setup(setup_of):
+    return setup_of("paper-two-link", "trajectory.settle_s=0")
 
 
 def head(reference: Reference, n: int) -> Reference:
@@ -29,26 +38,55 @@ def head(reference: Reference, n: int) -> Reference:
     return Reference(reference.ts, reference.q[:n], reference.v[:n], reference.a[:n])
 
 
-class Slow:
-    """A controller that sleeps `delay_s` in every step."""
+class FakeClock:
+    """A stand-in for the `time` module the runner reads: `perf_counter` moves the time on by
+    `tick` and returns it (so a wait on it ends), `sleep(d)` moves it by d.
+    Nothing else moves it: the controller's and the plant's work take no time unless they sleep
+    on this clock."""
 
-    def __init__(self, inner, delay_s):
-        self.inner, self.delay_s = inner, delay_s
+    def __init__(self, tick: float = TICK) -> None:
+        self.now, self.tick, self.sleeps = 100.0, tick, 0
+
+    def perf_counter(self) -> float:
+        self.now += self.tick
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        assert seconds >= 0
+        self.sleeps += 1
+        self.now += seconds
+
+
+@pytest.fixture
+def clock(monkeypatch):
+    """The runner's clock replaced by a FakeClock (the controller's own step timing in
+    ClosedLoop keeps the real one)."""
+    fake = FakeClock()
+    monkeypatch.setattr(realtime, "time", fake)
+    return fake
+
+
+class Slow:
+    """A controller whose every step takes `delay_s` on `clock`."""
+
+    def __init__(self, inner, delay_s, clock):
+        self.inner, self.delay_s, self.clock = inner, delay_s, clock
         self.name, self.preview_samples = inner.name, inner.preview_samples
 
     def reset(self):
         self.inner.reset()
 
     def step(self, q, preview):
-        time.sleep(self.delay_s)
+        self.clock.sleep(self.delay_s)
         return self.inner.step(q, preview)
 
 
 class Blocking:
-    """A driver-shaped plant whose apply blocks for the duration, as a bus driver does."""
+    """A driver-shaped plant whose apply blocks for the duration on `clock`, as a bus driver
+    does."""
 
-    def __init__(self, plant):
-        self.plant = plant
+    def __init__(self, plant, clock=time):
+        self.plant, self.clock = plant, clock
 
     def reset(self, q0, v0):
         self.plant.reset(q0, v0)
@@ -58,7 +96,7 @@ class Blocking:
 
     def apply(self, tau, duration):
         self.plant.apply(tau, duration)
-        time.sleep(duration)
+        self.clock.sleep(duration)
 
     def state(self):
         return self.plant.state()
@@ -67,72 +105,88 @@ class Blocking:
 class Bus(Blocking):
     """A driver-shaped plant with its own bus clock: apply returns at the bus's next cycle."""
 
+    sleeps = 0
+
     def reset(self, q0, v0):
         self.plant.reset(q0, v0)
-        self.t0 = time.perf_counter()
+        self.t0 = self.clock.perf_counter()
 
     def apply(self, tau, duration):
         self.plant.apply(tau, duration)
-        now = time.perf_counter()
+        now = self.clock.perf_counter()
         cycle = self.t0 + (np.floor((now - self.t0) / duration) + 1) * duration
-        time.sleep(max(cycle - time.perf_counter(), 0.0))
+        self.sleeps += 1
+        self.clock.sleep(max(cycle - self.clock.perf_counter(), 0.0))
 
 
-def test_same_trajectory_as_simulate_paced_to_wall_clock(setup):
+def test_same_trajectory_as_simulate_paced_to_the_clock(setup, clock):
     reference = head(setup.reference, 500)  # 1 s at Ts = 2 ms
+    ts = reference.ts
     controller = build_controller(setup.config, setup.robot)
     offline = simulate(setup.plant, controller, reference, setup.loop)
-    t = time.perf_counter()
-    result, report = run_realtime(setup.plant, controller, reference, setup.loop)
-    elapsed = time.perf_counter() - t
+    result, report = run_realtime(setup.plant, controller, reference, setup.loop, spin_s=NO_SPIN)
     np.testing.assert_allclose(result.q, offline.q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(result.tau, offline.tau, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(result.t, offline.t)
     np.testing.assert_array_equal(result.q_ref, offline.q_ref)
     assert result.step_time_s.shape == (500,)
-    # paced: it takes at least the reference's duration
-    assert result.wall_s >= reference.duration_s and elapsed >= reference.duration_s
     assert isinstance(report, TimingReport)
     assert report.samples == report.reference_samples == 500 and report.stopped is None
-    assert report.paced and report.blas_threads == 1
-    assert abs(report.period_us.median - 2000.0) <= 0.2 * 2000.0
-    for stats in (
-        report.period_us,
-        report.step_us,
-        report.command_us,
-        report.sample_us,
-        report.wakeup_us,
-    ):
-        assert 0 <= stats.min <= stats.median <= stats.p99 <= stats.max
-    assert report.step_us.median <= report.command_us.median <= report.sample_us.median
-    assert 0 <= report.misses <= 500 and report.worst_lateness_us >= 0
-    assert (report.misses == 0) == (report.worst_lateness_us == 0)
+    assert report.paced and report.blas_threads == 1 and report.overrun == "skip"
+    # the work takes a few ticks: every sample starts on its slot of the grid, none is late
+    np.testing.assert_allclose(report.starts_s, np.arange(500) * ts, rtol=0, atol=TOL)
+    assert report.period_us.min == pytest.approx(ts * 1e6, abs=TOL * 1e6)
+    assert report.period_us.max == pytest.approx(ts * 1e6, abs=TOL * 1e6)
+    assert 0 <= report.wakeup_us.min and report.wakeup_us.max <= TOL * 1e6
+    assert report.misses == 0 and report.worst_lateness_us == 0 and report.skipped_slots == 0
+    # paced: from the first slot to the end of the last sample, the reference's duration
+    assert result.wall_s == report.wall_s
+    assert result.wall_s == pytest.approx(reference.duration_s, abs=TOL)
     assert report.starts_s.shape == report.step_s.shape == report.sample_s.shape == (500,)
     np.testing.assert_allclose(report.step_s, result.step_time_s)
     d = report.as_dict()
     assert d["samples"] == 500 and d["period_us"]["median"] == report.period_us.median
-    assert "starts_s" not in d
+    assert d["misses"] == 0 and "starts_s" not in d
     text = report.format()
     assert "\n" not in text and "period median" in text and "deadline" in text
 
 
+def test_paced_on_the_real_clock_no_sample_starts_before_its_slot(setup):
+    reference = head(setup.reference, 50)
+    controller = build_controller(setup.config, setup.robot)
+    result, report = run_realtime(setup.plant, controller, reference, setup.loop)
+    offline = simulate(setup.plant, controller, reference, setup.loop)
+    np.testing.assert_allclose(result.q, offline.q, rtol=0, atol=1e-12)
+    assert report.samples == 50 and report.paced and report.blas_threads == 1
+    assert report.wakeup_us.min >= 0  # a sample starts at its scheduled time or after it
+    assert np.all(np.diff(report.starts_s) > 0)
+    # the step lies within the command, the command within the sample
+    assert np.all(report.step_s <= report.sample_s)
+    assert report.step_us.median <= report.command_us.median <= report.sample_us.median
+    assert (report.misses == 0) == (report.worst_lateness_us == 0)
+
+
 @pytest.mark.parametrize("overrun", ["skip", "catch_up"])
-def test_a_slow_controller_misses_its_deadlines(setup, overrun):
+def test_a_slow_controller_misses_its_deadlines(setup, clock, overrun):
     ts = setup.reference.ts
     reference = head(setup.reference, 12)
-    controller = Slow(build_controller(setup.config, setup.robot), 3 * ts)
-    result, report = run_realtime(setup.plant, controller, reference, setup.loop, overrun=overrun)
+    controller = Slow(build_controller(setup.config, setup.robot), 3 * ts, clock)
+    result, report = run_realtime(
+        setup.plant, controller, reference, setup.loop, overrun=overrun, spin_s=NO_SPIN
+    )
     assert result.q.shape == (12, 2) and report.samples == 12
-    assert report.misses == 12  # every sample takes more than 3 Ts
-    assert report.worst_lateness_us >= 2 * ts * 1e6
-    assert report.step_us.min >= 3 * ts * 1e6
-    assert report.period_us.median >= 3 * ts * 1e6
-    if overrun == "skip":  # each late sample loses the slots it overran: 3 of them at least
-        assert report.skipped_slots >= 3 * 11
-    else:  # the grid is never skipped: lateness grows by about 2 Ts a sample
-        assert report.skipped_slots == 0
-        assert report.worst_lateness_us >= 2 * 11 * ts * 1e6
+    assert report.misses == 12  # every sample takes 3 Ts
     assert "deadline miss" in report.format()
+    slots = report.starts_s / ts
+    if overrun == "skip":  # each sample ends 2 Ts after its deadline, in the 4th slot of its own
+        # and the next starts at the next free slot: 3 slots lost per sample, the grid kept
+        assert report.skipped_slots == 3 * 12
+        np.testing.assert_allclose(slots, 4 * np.arange(12), rtol=0, atol=1e-3)
+        assert report.worst_lateness_us == pytest.approx(2 * ts * 1e6, abs=TOL * 1e6)
+    else:  # the grid is never skipped: late samples run back to back, lateness grows 2 Ts a sample
+        assert report.skipped_slots == 0
+        np.testing.assert_allclose(slots, 3 * np.arange(12), rtol=0, atol=1e-3)
+        assert report.worst_lateness_us == pytest.approx(2 * 12 * ts * 1e6, abs=TOL * 1e6)
 
 
 def test_stop_ends_at_a_sample_boundary(setup):
@@ -175,18 +229,29 @@ def test_ctrl_c_ends_the_run_cleanly(setup):
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-def test_a_blocking_driver_keeps_the_clock(setup):
+def test_a_blocking_driver_keeps_the_clock(setup, clock):
+    ts = setup.reference.ts
     reference = head(setup.reference, 40)
     controller = build_controller(setup.config, setup.robot)
-    result, report = run_realtime(Bus(setup.plant), controller, reference, setup.loop, pace=False)
+    bus = Bus(setup.plant, clock)
+    result, report = run_realtime(bus, controller, reference, setup.loop, pace=False)
     assert not report.paced and report.wakeup_us is None and report.skipped_slots == 0
-    assert abs(report.period_us.median - 2000.0) <= 0.2 * 2000.0  # the bus's, not twice it
-    assert report.apply_us.median > report.command_us.median  # apply is where it waits
+    assert clock.sleeps == bus.sleeps == 40  # the runner never sleeps: only the bus waits
+    # the bus's period, not twice it
+    np.testing.assert_allclose(np.diff(report.starts_s), ts, rtol=0, atol=TOL)
+    assert report.misses == 0
+    assert report.apply_us.min > report.command_us.max  # apply is where it waits
     assert "apply (the plant's wait)" in report.format()
     offline = simulate(setup.plant, controller, reference, setup.loop)
     np.testing.assert_allclose(result.q, offline.q, rtol=0, atol=1e-12)
     with pytest.warns(Notice, match="pace=False"):  # a blocking apply paced by the runner
-        run_realtime(Blocking(setup.plant), controller, head(reference, 10), setup.loop)
+        run_realtime(
+            Blocking(setup.plant, clock),
+            controller,
+            head(reference, 10),
+            setup.loop,
+            spin_s=NO_SPIN,
+        )
 
 
 def test_rt_priority_is_granted_or_refused_with_a_notice_and_restored(setup):
@@ -206,11 +271,15 @@ def test_rt_priority_is_granted_or_refused_with_a_notice_and_restored(setup):
 
 
 def test_bad_arguments(setup):
+    """Refused before the loop starts, naming the argument (a ValueError: ConfigError or, below
+    the scenario layer, BadArgument)."""
     controller = build_controller(setup.config, setup.robot)
     reference = head(setup.reference, 5)
-    with pytest.raises(ConfigError, match="period_s"):
+    with pytest.raises(ValueError, match="^period_s: must be a finite number"):
         run_realtime(setup.plant, controller, reference, setup.loop, period_s=0.0)
-    with pytest.raises(ConfigError, match="overrun"):
+    with pytest.raises(ValueError, match="^overrun: must be one of skip, catch_up"):
         run_realtime(setup.plant, controller, reference, setup.loop, overrun="later")
-    with pytest.raises(ConfigError, match="rt_priority"):
+    with pytest.raises(ValueError, match=r"^rt_priority: must be an integer in 1\.\.99"):
         run_realtime(setup.plant, controller, reference, setup.loop, rt_priority=100)
+    with pytest.raises(ValueError, match="^spin_s: must be a number of seconds"):
+        run_realtime(setup.plant, controller, reference, setup.loop, spin_s=-1.0)
