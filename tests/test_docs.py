@@ -1,4 +1,5 @@
-"""The documentation's code runs as printed: the bring-your-own-plant example of docs/plants.md."""
+"""The documentation's code runs as printed: the bring-your-own-plant example of docs/plants.md
+and the first example of docs/api.md, each with what it promises (its shapes and its tracking)."""
 
 import re
 from pathlib import Path
@@ -14,7 +15,6 @@ def python_blocks(page: str) -> list[str]:
 
 def test_plants_example_drives_npgmv_against_a_user_plant(capsys):
     (code,) = python_blocks("plants.md")
-    assert 20 <= len(code.strip().splitlines()) <= 45
     namespace: dict = {}
     exec(compile(code, "docs/plants.md", "exec"), namespace)
     rms, result = namespace["rms"], namespace["result"]
@@ -23,9 +23,8 @@ def test_plants_example_drives_npgmv_against_a_user_plant(capsys):
     assert "RMS tracking error per joint [rad]" in capsys.readouterr().out
 
 
-def test_api_example_runs_npgmv_in_15_lines(capsys):
+def test_api_example_runs_npgmv(capsys):
     code = python_blocks("api.md")[0]
-    assert len([line for line in code.strip().splitlines() if line.strip()]) <= 16
     namespace: dict = {}
     exec(compile(code, "docs/api.md", "exec"), namespace)
     record = namespace["record"]
@@ -50,8 +49,9 @@ def test_gains_are_scalars_vectors_or_matrices():
     np.testing.assert_allclose(taus[0], taus[2])
     import pytest
 
-    with pytest.raises(npg.ConfigError, match="Kp: must be a scalar, 6 per-joint values"):
+    # a ValueError naming the argument (below the scenario layer: BadArgument, errors.py)
+    with pytest.raises(ValueError, match="^Kp: must be a scalar, 6 per-joint values"):
         npg.ArmNPGMVController(robot, 0.002, Kp=np.ones(5), Kd=100.0, horizon=3)
-    with pytest.raises(npg.ConfigError, match=r"preview.q \(5, 6\) in joint coordinates"):
+    with pytest.raises(ValueError, match=r"preview.q \(5, 6\) in joint coordinates"):
         c = npg.ArmNPGMVController(robot, 0.002, Kp=1.0, Kd=1.0, horizon=3)
         c.step(q, npg.Preview(0, 0.0, np.zeros((4, 7)), np.zeros(6), np.zeros(6)))

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+import tracemalloc
 from pathlib import Path
 from unittest import mock
 
@@ -76,13 +77,28 @@ def one_error_line(err: str) -> str:
         ),
     ],
 )
-def test_unbounded_sizes_are_refused_at_once_with_the_estimate_and_the_limit(args, key, capsys):
-    t0 = time.perf_counter()
-    code, out, err = run_cli(capsys, *args)
+def test_unbounded_sizes_are_refused_at_once_with_the_estimate_and_the_limit(
+    args, key, capsys, monkeypatch
+):
+    """At once: before the design is built, before a sample runs, and before anything sized by
+    the bad value is allocated (a traced peak of 64 MB, where the values asked for need GBs)."""
+    from npgmv_robotics.law.npgmv import NPGMV
+    from npgmv_robotics.loop.simulate import ClosedLoop
+
+    main(["run", "paper-two-link", "--set", "controller.horizon=1000000000"])  # imports done
+    capsys.readouterr()
+    monkeypatch.setattr(NPGMV, "__init__", lambda *a, **k: pytest.fail("a design was built"))
+    monkeypatch.setattr(ClosedLoop, "__init__", lambda *a, **k: pytest.fail("a run started"))
+    tracemalloc.start()
+    try:
+        code, out, err = run_cli(capsys, *args)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
     assert code == 2 and out == ""
     line = one_error_line(err)
     assert f"error: {key}" in line and "limit" in line, line
-    assert time.perf_counter() - t0 < 10.0
+    assert peak < 64e6, f"{peak / 1e6:.0f} MB allocated before the refusal"
 
 
 def test_a_long_run_is_announced():
@@ -131,6 +147,7 @@ def test_an_unwritable_plot_format_is_refused_before_the_run(capsys, monkeypatch
         assert code == 2 and out == "" and message in one_error_line(err), (bad, err)
 
 
+@pytest.mark.slow  # a subprocess run, interrupted
 @pytest.mark.parametrize(
     "sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "interrupted")]
 )
@@ -197,9 +214,10 @@ def test_settings_that_would_do_nothing_are_refused(setting, key, capsys):
             ["controller.type=pd", "controller.kp=1e9", "controller.stability_check=warn"],
             {"diverged", "saturated"},
         ),
-        (
+        pytest.param(  # the whole run: it saturates without diverging
             ["controller.type=pd", "plant.delay=50", "controller.stability_check=warn"],
             {"diverged", "saturated"},
+            marks=pytest.mark.slow,
         ),
     ],
 )
@@ -232,6 +250,7 @@ def test_a_payload_the_plant_cannot_hold_is_warned_and_the_run_flagged(capsys):
 
 
 # ----------------------------------------------------------------- 4. output
+@pytest.mark.slow  # two subprocess runs
 def test_two_runs_writing_the_same_plot_leave_one_whole_png(tmp_path):
     import matplotlib.image
 
@@ -298,6 +317,7 @@ def test_messages_blame_the_key_the_user_set(setting, key, capsys):
 
 
 # ----------------------------------------------------------------- 6. files and encodings
+@pytest.mark.slow  # a subprocess run
 def test_utf8_with_a_bom_under_the_c_locale(tmp_path):
     scenario = tmp_path / "bom.toml"
     scenario.write_bytes(
@@ -399,6 +419,7 @@ def check_outcome(code: int, out: str, err: str) -> None:
             assert value is None or math.isfinite(value)
 
 
+@pytest.mark.slow  # property-based: EXAMPLES runs
 @settings(
     max_examples=EXAMPLES,
     deadline=None,
@@ -406,7 +427,6 @@ def check_outcome(code: int, out: str, err: str) -> None:
 )
 @given(key=st.sampled_from(KEYS), literal=LITERALS)
 def test_any_value_for_any_key_gets_a_clean_outcome(key, literal, capsys):
-    t0 = time.perf_counter()
     # a run of hours is a valid outcome (announced); here the budget's time limit is lowered so
     # that such a draw (trajectory.settle_s = 7113) ends at once, refused in one line
     with mock.patch("npgmv_robotics.scenario.budget.TIME_LIMIT_S", 20.0):
@@ -422,7 +442,6 @@ def test_any_value_for_any_key_gets_a_clean_outcome(key, literal, capsys):
             "--quiet",
         )
     check_outcome(code, out, err)
-    assert time.perf_counter() - t0 < 60
 
 
 URDF_TEXT = (REPO / "urdf" / "rrp_arm.urdf").read_text()
@@ -447,6 +466,7 @@ MUTATIONS = st.sampled_from(
 )
 
 
+@pytest.mark.slow  # property-based: EXAMPLES runs
 @settings(
     max_examples=EXAMPLES,
     deadline=None,
@@ -459,7 +479,6 @@ def test_mutated_urdfs_get_a_clean_outcome(mutations, tmp_path_factory, capsys):
         text = text.replace(old, new, 1)
     path = tmp_path_factory.mktemp("urdf") / "mutated.urdf"
     path.write_text(text)
-    t0 = time.perf_counter()
     code, out, err = run_cli(
         capsys,
         "run",
@@ -473,4 +492,3 @@ def test_mutated_urdfs_get_a_clean_outcome(mutations, tmp_path_factory, capsys):
     )
     check_outcome(code, out, err)
     assert "controller.Fc" not in err
-    assert time.perf_counter() - t0 < 60

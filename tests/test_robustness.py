@@ -17,33 +17,29 @@ from npgmv_robotics.scenario.setup import Setup, build_controller
 HOLD = ["trajectory.amplitude=0.01", "trajectory.settle_s=1.5"]
 
 
-def test_payload_offset_vanishes_with_the_disturbance_model_only():
+def test_payload_offset_vanishes_with_the_disturbance_model_only(setup_of):
     """Panda with an unmodelled 2 kg payload on its last link, holding a pose."""
     common = ["robot.model=panda", "plant.payload_kg=2.0", *HOLD]
-    without = Setup.from_config(load_config("arm", common)).run()
-    with_model = Setup.from_config(
-        load_config("arm", common + ["estimator.disturbance_std=1.0"])
-    ).run()
+    without = setup_of("arm", *common).run()
+    with_model = setup_of("arm", *common, "estimator.disturbance_std=1.0").run()
     offset = lambda r: np.abs(r.q_ref[-1] - r.q[-1]).max()
     assert offset(without) > 1e-3  # the payload's weight needs an error to carry it
     assert offset(with_model) < 1e-8  # estimated as an input disturbance: offset-free
 
 
-def test_model_error_lives_in_the_plant_only():
-    setup = Setup.from_config(
-        load_config("arm", ["robot.model=panda", "plant.mass_scale=1.2", "plant.payload_kg=1.0"])
-    )
+def test_model_error_lives_in_the_plant_only(setup_of):
+    setup = setup_of("arm", "robot.model=panda", "plant.mass_scale=1.2", "plant.payload_kg=1.0")
     q = setup.robot.reference_pose()
     H_model, H_plant = setup.robot.mass_matrix(q), setup.plant_robot.mass_matrix(q)
     assert np.abs(H_plant - H_model).max() > 0.05 * np.abs(H_model).max()
     np.testing.assert_allclose(
-        np.diag(Setup.from_config(load_config("arm", ["robot.model=panda"])).robot.mass_matrix(q)),
+        np.diag(setup_of("arm", "robot.model=panda").robot.mass_matrix(q)),
         np.diag(H_model),
     )
 
 
-def test_friction_slows_a_free_joint():
-    setup = Setup.from_config(load_config("paper-two-link"))
+def test_friction_slows_a_free_joint(paper_setup):
+    setup = paper_setup
 
     class Push:
         name, preview_samples = "push", 0
@@ -69,18 +65,14 @@ def test_friction_slows_a_free_joint():
     assert 0 < travelled(rubbing) < 0.7 * travelled(free)
 
 
-def test_kalman_estimate_is_closer_than_the_noisy_measurement():
+def test_kalman_estimate_is_closer_than_the_noisy_measurement(setup_of):
     sigma = 1e-3
-    setup = Setup.from_config(
-        load_config(
-            "paper-two-link",
-            [
-                f"plant.meas_noise_std={sigma}",
-                "plant.seed=3",
-                f"estimator.meas_noise_std={sigma}",
-                "controller.horizon=5",
-            ],
-        )
+    setup = setup_of(
+        "paper-two-link",
+        f"plant.meas_noise_std={sigma}",
+        "plant.seed=3",
+        f"estimator.meas_noise_std={sigma}",
+        "controller.horizon=5",
     )
     controller = build_controller(setup.config, setup.robot)
     predicted = []
@@ -133,10 +125,8 @@ def test_antiwindup_weighting_settles_a_saturating_step_without_windup(step_file
     assert np.abs(plain.q[-1] - 0.5).max() > 1e-2
 
 
-def test_returned_controls_satisfy_condition_40_with_the_saturating_weighting():
-    setup = Setup.from_config(
-        load_config("paper-two-link", ["controller.antiwindup_gain=50.0", "plant.tau_limit=20.0"])
-    )
+def test_returned_controls_satisfy_condition_40_with_the_saturating_weighting(setup_of):
+    setup = setup_of("paper-two-link", "controller.antiwindup_gain=50.0", "plant.tau_limit=20.0")
     law = build_controller(setup.config, setup.robot).law
     rng = np.random.default_rng(0)
     x, R = rng.normal(size=law.linear.n_states), 2000 * rng.normal(size=(law.horizon + 1, 2))
@@ -153,11 +143,10 @@ NON_MINIMUM_PHASE = [  # P_c = K_P - K_D (1 - z^-1)/Ts: a zero outside the unit 
 ]
 
 
-def test_stability_condition_refuses_a_design_whose_inverse_is_unstable():
-    cfg = load_config("paper-two-link", NON_MINIMUM_PHASE)
-    setup = Setup.from_config(cfg)
+def test_stability_condition_refuses_a_design_whose_inverse_is_unstable(setup_of):
+    setup = setup_of("paper-two-link", *NON_MINIMUM_PHASE)
     with pytest.raises(ConfigError, match="Theorem 4.1"):
-        build_controller(cfg, setup.robot)
+        build_controller(setup.config, setup.robot)
     # and the check is right: run anyway and the loop diverges
     cfg = load_config("paper-two-link", NON_MINIMUM_PHASE + ["controller.stability_check=warn"])
     with warnings.catch_warnings(record=True) as caught:
@@ -168,19 +157,19 @@ def test_stability_condition_refuses_a_design_whose_inverse_is_unstable():
         simulate(setup.plant, controller, setup.reference, setup.loop)
 
 
-def test_the_shipped_designs_pass_the_stability_condition():
+def test_the_shipped_designs_pass_the_stability_condition(setup_of):
     for name, extra in [
         ("paper-two-link", []),
         ("paper-two-link-tuned", []),
         ("arm", ["robot.model=panda"]),
     ]:
-        cfg = load_config(name, extra)
-        radius = build_controller(cfg, Setup.from_config(cfg).robot).stability_radius
+        setup = setup_of(name, *extra)
+        radius = build_controller(setup.config, setup.robot).stability_radius
         assert 0 < radius < 1, name
 
 
-def test_a_non_finite_estimate_stops_the_controller_with_the_time():
-    setup = Setup.from_config(load_config("paper-two-link", ["controller.horizon=2"]))
+def test_a_non_finite_estimate_stops_the_controller_with_the_time(setup_of):
+    setup = setup_of("paper-two-link", "controller.horizon=2")
     controller = build_controller(setup.config, setup.robot)
     window = setup.reference.window(0, controller.preview_samples)
     controller.step(np.zeros(2), Preview(0, 0.0, window, np.zeros(2), np.zeros(2)))
@@ -190,8 +179,8 @@ def test_a_non_finite_estimate_stops_the_controller_with_the_time():
         )
 
 
-def test_a_diverging_plant_stops_the_run_at_the_first_non_finite_measurement():
-    setup = Setup.from_config(load_config("paper-two-link"))
+def test_a_diverging_plant_stops_the_run_at_the_first_non_finite_measurement(paper_setup):
+    setup = paper_setup
 
     class Huge:
         name, preview_samples = "huge", 0
