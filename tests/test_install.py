@@ -10,9 +10,12 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow  # builds a wheel and a virtual environment
 def test_the_wheel_runs_the_papers_example_from_another_folder(tmp_path):
     wheels = tmp_path / "wheels"
     subprocess.run(
