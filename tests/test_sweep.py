@@ -27,6 +27,7 @@ def two_link_tasks():
     return sweep.make_tasks("paper-two-link", SHORT, points)
 
 
+@pytest.mark.slow  # a Dask LocalCluster
 def test_dask_rows_equal_serial_rows_bit_for_bit():
     tasks = two_link_tasks()
     serial = sweep.run_serial(tasks)
@@ -49,6 +50,7 @@ def test_dask_rows_equal_serial_rows_bit_for_bit():
     np.testing.assert_array_equal(rms, serial[3]["rms_error_rad"])
 
 
+@pytest.mark.slow  # a Dask LocalCluster
 def test_a_broken_point_is_a_row_and_the_sweep_finishes():
     # the second arm does not exist: only the first point's Setup is built before the sweep
     points = sweep.plan_grid({"robot.model": ["ur5", "no_such_arm", "ur10"]})
@@ -60,6 +62,7 @@ def test_a_broken_point_is_a_row_and_the_sweep_finishes():
     assert rows[0]["rms_error_max_rad"] < 0.01 and rows[2]["rms_error_max_rad"] < 0.01
 
 
+@pytest.mark.slow  # a Dask LocalCluster
 def test_ctrl_c_keeps_the_finished_rows(monkeypatch):
     import dask.distributed
 
@@ -97,6 +100,7 @@ def test_bad_sweeps_are_refused_before_any_task_starts(args, message, capsys, mo
     assert len(err) == 1 and message in err[0], err
 
 
+@pytest.mark.slow  # a sweep on Dask
 def test_sweep_cli_writes_parquet_csv_and_a_heatmap(tmp_path, capsys):
     import pyarrow.parquet as pq
 
@@ -153,6 +157,7 @@ def test_planner():
         sweep.plan_monte_carlo({"plant.delay": (0, 1)}, 0)
 
 
+@pytest.mark.slow  # Optuna on Dask
 def test_tune_finds_a_design_that_survives_two_samples_of_delay(tmp_path, capsys):
     out = tmp_path / "tuned.toml"
     assert (
@@ -203,6 +208,7 @@ def test_tune_finds_a_design_that_survives_two_samples_of_delay(tmp_path, capsys
         assert max(record["rms_error_rad"]) < 10 * best["nominal_rms_max_rad"] + 1e-4
 
 
+@pytest.mark.slow  # Optuna on Dask, twice
 def test_tune_is_reproducible_whatever_the_workers():
     from npgmv_robotics.analysis.tune import tune
 
