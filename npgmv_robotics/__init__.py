@@ -42,7 +42,7 @@ _EXPORTS = {
     "LoopOptions": "npgmv_robotics.loop.simulate",
     "SimulationResult": "npgmv_robotics.loop.simulate",
     "simulate": "npgmv_robotics.loop.simulate",
-    "Plant": "npgmv_robotics.plants.base",
+    "Plant": "npgmv_robotics.loop.interfaces",
     "RK4Plant": "npgmv_robotics.plants.rk4",
     "MuJoCoPlant": "npgmv_robotics.plants.mujoco",
     "OnlineReference": "npgmv_robotics.loop.online_reference",

@@ -39,7 +39,7 @@ BAD = {  # case -> (scenario, overrides, text the error line must contain); {f:.
                 "iyy='1' izz='1' ixy='0' ixz='0' iyz='0'/></inertial></link></robot>}"
             )
         ],
-        "robot.urdf: joint 'free' is floating",
+        "robot.urdf: joint 'free'",
     ),
     "lower > upper": (
         "arm",

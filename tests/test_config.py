@@ -143,3 +143,24 @@ def test_bad_state_space_weighting_is_named(override, key):
     with pytest.raises(ConfigError, match=key):
         cfg = load_config("paper-two-link", [override])
         build_controller(cfg, Setup.from_config(cfg).robot)
+
+
+def test_a_bad_trajectory_file_is_named_by_its_key_through_the_scenario(tmp_path):
+    trajectory = tmp_path / "t.toml"
+    trajectory.write_text(
+        "waypoints = [[0.0, 0.0], [0.5, 0.5]]\nmax_velocity = [1.0, -1.0]\n"
+        "max_acceleration = 2.0\nmax_jerk = 3.0\n"
+    )
+    config = load_config("paper-two-link", [f"trajectory.file={str(trajectory)!r}"])
+    with pytest.raises(ConfigError) as info:
+        Setup.from_config(config)
+    assert info.value.field == "trajectory.max_velocity"
+    assert "finite and > 0" in info.value.message
+
+
+def test_a_bad_argument_below_is_re_raised_under_the_users_key():
+    config = load_config("paper-two-link", ["controller.stability_check=off"])
+    robot = Setup.from_config(config).robot
+    with pytest.raises(ConfigError) as info:
+        build_controller(config.with_values(**{"controller.ts": -1.0}), robot)
+    assert info.value.field == "controller.ts"

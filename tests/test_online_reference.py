@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import tomllib
 import tracemalloc
 
 import numpy as np
 import pytest
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.loop.online_reference import (
     OnlineReference,
     TimedTarget,
@@ -146,7 +145,7 @@ def test_a_moving_target_is_passed_at_its_velocity_then_the_reference_brakes_ins
     for i in range(60):
         ref.sample(i)
     before = ref.target
-    with pytest.raises(ConfigError, match=r"refused.*position limits of joint 1") as err:
+    with pytest.raises(BadArgument, match=r"refused.*position limits of joint 1") as err:
         ref.retarget([0.0, 1.9], [0.0, 3.0])
     assert "\n" not in str(err.value) and ref.target is before
 
@@ -154,7 +153,7 @@ def test_a_moving_target_is_passed_at_its_velocity_then_the_reference_brakes_ins
 def test_a_scheduled_target_whose_motion_leaves_the_limits_is_refused_when_built():
     # passing 1.0 at 3 rad/s, joint2 cannot brake before its limit at 1.1
     with pytest.raises(
-        ConfigError, match=r"trajectory\.targets\[1\]: refused.*joint joint2"
+        BadArgument, match=r"targets\[1\]: refused.*joint joint2"
     ) as err:
         timed_targets_reference(
             Q0,
@@ -214,7 +213,7 @@ def test_the_paper_arm_tracks_the_new_target(paper):
     assert np.abs(error[-1]).max() < 1e-3
     assert np.sqrt(np.mean(after**2)) < 0.05
     # Setup.run drives it too, and a second run (compare does that) is the same run
-    setup = dataclasses.replace(paper, reference=ref)
+    setup = paper.replace(reference=ref)
     again = setup.run()
     np.testing.assert_array_equal(again.q, result.q)
     np.testing.assert_array_equal(again.q_ref, result.q_ref)
@@ -247,37 +246,37 @@ def test_a_retarget_made_while_simulate_runs(paper):
 @pytest.mark.parametrize(
     "targets, field, words",
     [
-        ([(0.0, [0.1, 0.2, 0.3])], r"trajectory\.targets\[0\]", "has 3 values, expected 2"),
+        ([(0.0, [0.1, 0.2, 0.3])], r"targets\[0\]", "has 3 values, expected 2"),
         (
             [{"t_s": 0.0, "q": [0.1, float("nan")]}],
-            r"trajectory\.targets\[0\]\.q",
+            r"targets\[0\]\.q",
             "joint 1 is not finite",
         ),
         (
             [(0.0, [0.1, 0.2]), (0.5, [0.1, 2.5])],
-            r"trajectory\.targets\[1\]",
+            r"targets\[1\]",
             "joint2 is 2.5, outside",
         ),
         (
             [(0.0, [0.1, 0.2]), (9.0, [0.1, 0.2])],
-            r"trajectory\.targets\[1\]",
+            r"targets\[1\]",
             "after the end of the reference",
         ),
         (
             [(0.5, [0.1, 0.2]), (0.2, [0.1, 0.2])],
-            r"trajectory\.targets\[1\]",
+            r"targets\[1\]",
             "times must increase",
         ),
-        ([{"t_s": 0.1, "q": [0.1, 0.2], "w": 1}], r"trajectory\.targets\[0\]\.w", "unknown key"),
-        ([{"q": [0.1, 0.2]}], r"trajectory\.targets\[0\]\.t_s", "missing"),
-        ([(-0.1, [0.1, 0.2])], r"trajectory\.targets\[0\]", ">= 0 s"),
-        ([(0.1, [0.1, 0.2], [0.0, 4.0])], r"trajectory\.targets\[0\]", "beyond its velocity limit"),
-        ([(True, [0.1, 0.2])], r"trajectory\.targets\[0\]", "a number"),
-        ([(0.1, "up")], r"trajectory\.targets\[0\]\.q", "list of joint positions"),
-        ([(0.1, [True, 0.2])], r"trajectory\.targets\[0\]\.q", "list of joint positions"),
-        ([(0.1, [0.1, 0.2], [0.0, float("nan")])], r"trajectory\.targets\[0\]\.v", "not finite"),
-        ([], r"trajectory\.targets", "empty"),
-        ({"t_s": 0.1}, r"trajectory\.targets", "must be a list"),
+        ([{"t_s": 0.1, "q": [0.1, 0.2], "w": 1}], r"targets\[0\]\.w", "unknown key"),
+        ([{"q": [0.1, 0.2]}], r"targets\[0\]\.t_s", "missing"),
+        ([(-0.1, [0.1, 0.2])], r"targets\[0\]", ">= 0 s"),
+        ([(0.1, [0.1, 0.2], [0.0, 4.0])], r"targets\[0\]", "beyond its velocity limit"),
+        ([(True, [0.1, 0.2])], r"targets\[0\]", "a number"),
+        ([(0.1, "up")], r"targets\[0\]\.q", "list of joint positions"),
+        ([(0.1, [True, 0.2])], r"targets\[0\]\.q", "list of joint positions"),
+        ([(0.1, [0.1, 0.2], [0.0, float("nan")])], r"targets\[0\]\.v", "not finite"),
+        ([], r"targets", "empty"),
+        ({"t_s": 0.1}, r"targets", "must be a list"),
     ],
 )
 def test_bad_targets_are_refused_in_one_line(targets, field, words):
@@ -300,7 +299,7 @@ def test_bad_targets_are_refused_in_one_line(targets, field, words):
             duration_s=2.0,
         ),
     ):
-        with pytest.raises(ConfigError, match=field) as err:
+        with pytest.raises(BadArgument, match=field) as err:
             build()
         assert words in str(err.value) and "\n" not in str(err.value)
 
@@ -313,11 +312,11 @@ def test_bad_retargets_are_refused_and_change_nothing():
         (([1.6, 0.0],), "joint1 is 1.6, outside"),
         (([0.1, 0.1], [4.0, 0]), "velocity limit"),
     ):
-        with pytest.raises(ConfigError, match=words) as err:
+        with pytest.raises(BadArgument, match=words) as err:
             ref.retarget(*args)
         assert "\n" not in str(err.value)
     np.testing.assert_array_equal(ref.target[0], Q0)
-    with pytest.raises(ConfigError, match="q_start"):
+    with pytest.raises(BadArgument, match="q_start"):
         OnlineReference([2.0, 0.0], TS, 1.0, **LIMITS, position_limits=(LOWER, UPPER))
 
 
@@ -340,5 +339,5 @@ def test_the_scenario_setting_in_both_spellings():
     ]
     parsed = parse_targets(data["trajectory"]["targets"], 2)
     assert isinstance(parsed[1], TimedTarget) and parsed[1].v is None
-    with pytest.raises(ConfigError, match=r"trajectory\.targets\[1\]\.q: has 3 values, expected 2"):
+    with pytest.raises(BadArgument, match=r"trajectory\.targets\[1\]\.q: has 3 values, expected 2"):
         targets_setting("trajectory.targets", [[0.0, [1.0, 1.5]], [0.4, [1.0, 1.0, 1.0]]])

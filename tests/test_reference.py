@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import ruckig
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.loop.reference import (
     Reference,
     TrajectorySpec,
@@ -225,12 +225,12 @@ def test_sample_clamps(ref: Reference) -> None:
 def test_check_position_limits(ref: Reference) -> None:
     check_position_limits(ref, [-np.inf, -np.inf], [np.inf, np.inf], ["shoulder", "elbow"])
     check_position_limits(ref, [-0.1, -0.1], [1.1, 1.6], ["shoulder", "elbow"])
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         check_position_limits(ref, [-0.1, -0.1], [1.1, 1.5], ["shoulder", "elbow"])
-    assert info.value.field == "trajectory"
+    assert info.value.argument == "ref"
     assert "joint elbow" in str(info.value)
     assert "limits [-0.1, 1.5]" in str(info.value)
-    with pytest.raises(ConfigError, match="joint shoulder"):
+    with pytest.raises(BadArgument, match="joint shoulder"):
         check_position_limits(ref, [0.01, -np.inf], [np.inf, np.inf], ["shoulder", "elbow"])
 
 
@@ -251,28 +251,28 @@ def _good(**over):
 @pytest.mark.parametrize(
     "over, field",
     [
-        (dict(max_velocity=[1.0, -1.0]), "trajectory.max_velocity"),
-        (dict(max_acceleration=0.0), "trajectory.max_acceleration"),
-        (dict(max_jerk=float("inf")), "trajectory.max_jerk"),
-        (dict(max_velocity=[1.0, 1.0, 1.0]), "trajectory.max_velocity"),
-        (dict(waypoints=[[0.0, float("nan")], [1.0, 1.0]]), "trajectory.waypoints"),
-        (dict(waypoints=[[0.0, 0.0]]), "trajectory.waypoints"),
-        (dict(waypoints=[0.0, 1.0]), "trajectory.waypoints"),
-        (dict(waypoints=[[0.0, 0.0], [1.0]]), "trajectory.waypoints"),
-        (dict(waypoints="abc"), "trajectory.waypoints"),
-        (dict(dwell_s=[0.0, -1.0]), "trajectory.dwell_s"),
-        (dict(dwell_s=[0.0, 0.0, 0.0]), "trajectory.dwell_s"),
+        (dict(max_velocity=[1.0, -1.0]), "max_velocity"),
+        (dict(max_acceleration=0.0), "max_acceleration"),
+        (dict(max_jerk=float("inf")), "max_jerk"),
+        (dict(max_velocity=[1.0, 1.0, 1.0]), "max_velocity"),
+        (dict(waypoints=[[0.0, float("nan")], [1.0, 1.0]]), "waypoints"),
+        (dict(waypoints=[[0.0, 0.0]]), "waypoints"),
+        (dict(waypoints=[0.0, 1.0]), "waypoints"),
+        (dict(waypoints=[[0.0, 0.0], [1.0]]), "waypoints"),
+        (dict(waypoints="abc"), "waypoints"),
+        (dict(dwell_s=[0.0, -1.0]), "dwell_s"),
+        (dict(dwell_s=[0.0, 0.0, 0.0]), "dwell_s"),
     ],
 )
 def test_bad_spec_names_field(over, field) -> None:
     d = _good(**over)
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         TrajectorySpec(d.pop("waypoints"), **d)
-    assert info.value.field == field
+    assert info.value.argument == field
     assert "\n" not in str(info.value)
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         TrajectorySpec.from_dict(_good(**over))
-    assert info.value.field == field
+    assert info.value.argument == field
 
 
 def test_scalar_limits_broadcast() -> None:
@@ -282,40 +282,40 @@ def test_scalar_limits_broadcast() -> None:
 
 
 def test_from_dict_unknown_and_missing_keys() -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         TrajectorySpec.from_dict(_good(max_speed=1.0))
-    assert info.value.field == "trajectory.max_speed"
+    assert info.value.argument == "max_speed"
     d = _good()
     del d["max_jerk"]
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         TrajectorySpec.from_dict(d)
-    assert info.value.field == "trajectory.max_jerk"
+    assert info.value.argument == "max_jerk"
 
 
 def test_load_unknown_toml_key(tmp_path: Path) -> None:
     p = tmp_path / "t.toml"
     p.write_text(PAPER_FILE.read_text() + "\nmax_snap = 1000.0\n")
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         load_trajectory(p)
-    assert info.value.field == "trajectory.max_snap"
+    assert info.value.argument == "max_snap"
 
 
 def test_load_missing_file_and_syntax_error(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         load_trajectory(tmp_path / "nope.toml")
-    assert info.value.field == "trajectory.file"
+    assert info.value.argument == "file"
     p = tmp_path / "bad.toml"
     p.write_text("waypoints = [[0.0, 0.0],\nmax_velocity = \n")
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         load_trajectory(p)
-    assert info.value.field == "trajectory.file"
+    assert info.value.argument == "file"
     assert "\n" not in str(info.value)
 
 
 def test_bad_sample_time(spec: TrajectorySpec) -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         generate_reference(spec, 0.0)
-    assert info.value.field == "ts"
-    with pytest.raises(ConfigError) as info:
+    assert info.value.argument == "ts"
+    with pytest.raises(BadArgument) as info:
         generate_reference(spec, TS, settle_s=-1.0)
-    assert info.value.field == "settle_s"
+    assert info.value.argument == "settle_s"

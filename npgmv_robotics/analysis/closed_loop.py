@@ -24,7 +24,6 @@ def _unchecked(config: Config) -> Config:
 
 def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, margins: bool) -> dict:
     config = _unchecked(setup.config)
-    assert setup.plant_robot is not None  # set by Setup.__post_init__
     controller = build_controller(config, setup.robot, kind, horizon)
     results = analyse_poses(
         controller,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -83,3 +83,25 @@ class ReferenceLike(Protocol):
     def sample(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
     def window(self, i: int, length: int) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """A simulator or a robot driver, in joint coordinates (nv of them: joint angles in rad,
+    prismatic displacements in m, a continuous joint's angle accumulated over turns), taking joint
+    torques (N·m or N) held over each control interval. The loop owns saturation, actuation delay
+    and measurement noise, so a plant implements only these four methods."""
+
+    def reset(self, q0: np.ndarray, v0: np.ndarray) -> None:
+        """Start from joint coordinates q0 (nv,) and joint velocities v0 (nv,) (rad, rad/s)."""
+
+    def measure(self) -> np.ndarray:
+        """The joint coordinates now, shape (nv,), as the encoders read them (noise-free: the
+        loop adds measurement noise)."""
+
+    def apply(self, tau: np.ndarray, duration: float) -> None:
+        """Apply the joint torques tau (nv,) (N·m or N) for `duration` seconds (zero-order hold),
+        then return: the time of the plant has advanced by `duration`."""
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, v) now: joint coordinates and velocities, shape (nv,) each, for the metrics."""

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.loop.simulate import SimulationResult
 
 METRIC_KEYS = (
@@ -41,10 +41,10 @@ STATUSES = ("ok", "saturated", "diverged", "stopped")
 
 
 def tracking_error(result: SimulationResult) -> np.ndarray:
-    """(T, nq) error q_ref - q; raises ConfigError unless q and q_ref have the same shape."""
+    """(T, nq) error q_ref - q; raises BadArgument unless q and q_ref have the same shape."""
     q, q_ref = np.asarray(result.q, float), np.asarray(result.q_ref, float)
     if q.shape != q_ref.shape or q.ndim != 2:
-        raise ConfigError("result.q_ref", f"shape {q_ref.shape} does not match q {q.shape}")
+        raise BadArgument("result.q_ref", f"shape {q_ref.shape} does not match q {q.shape}")
     return q_ref - q
 
 
@@ -117,9 +117,9 @@ def metrics(
     steps = np.asarray(result.step_time_s, float)
     T = err.shape[0]
     if T == 0:
-        raise ConfigError("result", "empty run (no samples)")
+        raise BadArgument("result", "empty run (no samples)")
     if tau.shape != tau_cmd.shape or tau.shape[0] != T or steps.shape != (T,):
-        raise ConfigError(
+        raise BadArgument(
             "result",
             f"inconsistent shapes: q {err.shape}, tau {tau.shape}, "
             f"tau_cmd {tau_cmd.shape}, step_time_s {steps.shape}",
@@ -127,7 +127,7 @@ def metrics(
     nv = tau.shape[1]
     limit = np.asarray(tau_limit, float)
     if limit.shape not in ((), (nv,)) or np.any(~(limit > 0)):
-        raise ConfigError(
+        raise BadArgument(
             "tau_limit",
             f"must be a positive scalar or ({nv},) array, got {np.asarray(tau_limit)!r}",
         )
@@ -151,6 +151,6 @@ def metrics(
     if extra:
         clash = sorted(set(extra) & set(METRIC_KEYS))
         if clash:
-            raise ConfigError("extra", f"keys {clash} would overwrite computed metrics")
+            raise BadArgument("extra", f"keys {clash} would overwrite computed metrics")
         out.update(_plain(dict(extra)))
     return out

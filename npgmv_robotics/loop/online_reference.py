@@ -30,10 +30,10 @@ How it works, per cycle (a few microseconds; no memory that grows):
   arrival, so that every plan ends at rest.
 
 Position limits (ruckig's community edition does not enforce them, and its ``position_extrema`` can be
-wrong): a target outside ``position_limits`` is refused (ConfigError naming the joint), and every new plan
+wrong): a target outside ``position_limits`` is refused (BadArgument naming the joint), and every new plan
 (the motion to the target, and the brake after a moving target) is sampled on the control grid until it
 comes to rest *before* it is adopted; a plan that leaves the limits on the grid (an overshoot when the
-retarget catches the arm moving towards a limit) is refused with a ConfigError naming the joint and the
+retarget catches the arm moving towards a limit) is refused with a BadArgument naming the joint and the
 time, and the previous plan, itself checked, carries on. The start is checked too, so every sample the loop
 sees is inside the limits (to 1e-9, as ``check_position_limits``); between samples the motion is not checked.
 A retarget costs one ruckig calculation (a few microseconds) plus that check, about a microsecond per
@@ -58,7 +58,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import ruckig
 
-from npgmv_robotics.errors import ConfigError, RunStopped, one_line, show
+from npgmv_robotics.errors import BadArgument, RunStopped, one_line, show
 from npgmv_robotics.loop.reference import TrajectorySpec
 
 __all__ = [
@@ -83,35 +83,35 @@ def _steps(t: float, ts: float) -> int:
 
 def _time(key: str, value: Any, what: str = "a time") -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(key, f"must be {what} in s (a number), got {show(value)}")
+        raise BadArgument(key, f"must be {what} in s (a number), got {show(value)}")
     x = float(value)
     if not math.isfinite(x):
-        raise ConfigError(key, f"must be finite, got {show(value)}")
+        raise BadArgument(key, f"must be finite, got {show(value)}")
     return x
 
 
 def _vector(key: str, value: Any, n: int | None, what: str) -> np.ndarray:
     """A 1-D float vector of n finite numbers (n None: any length >= 1), read-only copy."""
     if isinstance(value, (str, bytes, dict)) or value is None:
-        raise ConfigError(key, f"must be a list of {what}, got {show(value)}")
+        raise BadArgument(key, f"must be a list of {what}, got {show(value)}")
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError):
-        raise ConfigError(key, f"must be a list of {what}, got {show(value)}") from None
+        raise BadArgument(key, f"must be a list of {what}, got {show(value)}") from None
     if (
         raw.ndim != 1
         or raw.dtype == bool
         or raw.dtype.kind not in "iuf"
         or (isinstance(value, (list, tuple)) and any(isinstance(x, bool) for x in value))
     ):
-        raise ConfigError(key, f"must be a list of {what}, got {show(value)}")
+        raise BadArgument(key, f"must be a list of {what}, got {show(value)}")
     if raw.size == 0 or (n is not None and raw.size != n):
         expected = f"{n} values (one per joint)" if n is not None else "at least one value"
-        raise ConfigError(key, f"has {raw.size} values, expected {expected}")
+        raise BadArgument(key, f"has {raw.size} values, expected {expected}")
     out = np.array(raw, dtype=float)
     bad = np.flatnonzero(~np.isfinite(out))
     if bad.size:
-        raise ConfigError(key, f"joint {bad[0]} is not finite ({out[bad[0]]})")
+        raise BadArgument(key, f"joint {bad[0]} is not finite ({out[bad[0]]})")
     out.setflags(write=False)
     return out
 
@@ -123,13 +123,13 @@ def _limit_vector(key: str, value: Any, n: int) -> np.ndarray:
     except (TypeError, ValueError):
         arr = None
     if arr is None or arr.ndim > 1:
-        raise ConfigError(key, f"must be a scalar or {n} numbers, got {show(value)}")
+        raise BadArgument(key, f"must be a scalar or {n} numbers, got {show(value)}")
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ConfigError(key, f"has {arr.size} values, expected {n} (one per joint)")
+        raise BadArgument(key, f"has {arr.size} values, expected {n} (one per joint)")
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ConfigError(key, f"limits must be finite and > 0, got {arr.tolist()}")
+        raise BadArgument(key, f"limits must be finite and > 0, got {arr.tolist()}")
     arr.setflags(write=False)
     return arr
 
@@ -142,12 +142,12 @@ def _position_limits(value: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
         lo = np.broadcast_to(np.asarray(lower, dtype=float), (n,)).copy()
         hi = np.broadcast_to(np.asarray(upper, dtype=float), (n,)).copy()
     except (TypeError, ValueError):
-        raise ConfigError(
+        raise BadArgument(
             "position_limits",
             f"expected (lower, upper), each a scalar or {n} numbers, got {show(value)}",
         ) from None
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-        raise ConfigError(
+        raise BadArgument(
             "position_limits",
             f"must be numbers with lower <= upper, got {lo.tolist()}, {hi.tolist()}",
         )
@@ -161,7 +161,7 @@ def _joint_names(value: Sequence[str] | None, n: int) -> tuple[str, ...]:
         return tuple(str(j) for j in range(n))
     names = tuple(str(s) for s in value)
     if len(names) != n:
-        raise ConfigError("joint_names", f"has {len(names)} names, expected {n}")
+        raise BadArgument("joint_names", f"has {len(names)} names, expected {n}")
     return names
 
 
@@ -171,7 +171,7 @@ def _check_inside(
     outside = np.flatnonzero((q < lo - _TOL) | (q > hi + _TOL))
     if outside.size:
         j = int(outside[0])
-        raise ConfigError(
+        raise BadArgument(
             key,
             f"{what} of joint {names[j]} is {q[j]:.6g}, outside its position limits "
             f"[{lo[j]:.6g}, {hi[j]:.6g}]",
@@ -190,7 +190,7 @@ class TimedTarget(NamedTuple):
 def parse_targets(
     value: Any,
     nv: int | None,
-    key: str = "trajectory.targets",
+    key: str = "targets",
     *,
     position_limits: tuple[Any, Any] | None = None,
     joint_names: Sequence[str] | None = None,
@@ -204,18 +204,18 @@ def parse_targets(
     in seconds from the start of the reference, >= 0 and strictly increasing (and <= ``duration_s`` when
     given); ``q`` has ``nv`` finite values (``nv`` None: any length, the same for every target) inside
     ``position_limits`` = (lower, upper) when given; ``|v|`` <= ``max_velocity`` when both are given.
-    Anything else raises ConfigError in one line naming ``key[index]`` (and the joint).
+    Anything else raises BadArgument in one line naming ``key[index]`` (and the joint).
     """
     if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple)):
-        raise ConfigError(
+        raise BadArgument(
             key,
             "must be a list of targets, each {t_s = ..., q = [...]} or [t_s, [q...]]; "
             f"got {show(value)}",
         )
     if not value:
-        raise ConfigError(key, "is empty: give at least one target {t_s = ..., q = [...]}")
+        raise BadArgument(key, "is empty: give at least one target {t_s = ..., q = [...]}")
     if len(value) > _MAX_TARGETS:
-        raise ConfigError(key, f"has {len(value)} targets; the limit is {_MAX_TARGETS}")
+        raise BadArgument(key, f"has {len(value)} targets; the limit is {_MAX_TARGETS}")
     n = nv
     lo = hi = vmax = None
     names: tuple[str, ...] = ()
@@ -231,18 +231,18 @@ def parse_targets(
         if isinstance(item, dict):
             unknown = [s for s in item if s not in _TARGET_KEYS]
             if unknown:
-                raise ConfigError(
+                raise BadArgument(
                     f"{field}.{unknown[0]}", f"unknown key (allowed: {', '.join(_TARGET_KEYS)})"
                 )
             for s in ("t_s", "q"):
                 if s not in item:
-                    raise ConfigError(f"{field}.{s}", "missing (required)")
+                    raise BadArgument(f"{field}.{s}", "missing (required)")
             t_raw, q_raw, v_raw = item["t_s"], item["q"], item.get("v")
         elif isinstance(item, (list, tuple)) and len(item) in (2, 3):  # [t_s, q] or [t_s, q, v]
             t_raw, q_raw = item[0], item[1]
             v_raw = item[2] if len(item) == 3 else None
         else:
-            raise ConfigError(
+            raise BadArgument(
                 field,
                 f"must be a table {{t_s = ..., q = [...]}} or a list [t_s, [q...]], "
                 f"got {show(item)}",
@@ -250,15 +250,15 @@ def parse_targets(
         t_key, q_key, v_key = f"{field}.t_s", f"{field}.q", f"{field}.v"  # in either spelling
         t = _time(t_key, t_raw)
         if t < 0:
-            raise ConfigError(t_key, f"must be >= 0 s, got {show(t_raw)}")
+            raise BadArgument(t_key, f"must be >= 0 s, got {show(t_raw)}")
         if out and t <= out[-1].t_s:
-            raise ConfigError(
+            raise BadArgument(
                 t_key,
                 f"t_s = {t:g} s is not after the previous target's "
                 f"({out[-1].t_s:g} s): times must increase",
             )
         if duration_s is not None and t > duration_s + 1e-12:
-            raise ConfigError(
+            raise BadArgument(
                 t_key, f"t_s = {t:g} s is after the end of the reference ({duration_s:g} s)"
             )
         q = _vector(q_key, q_raw, n, "joint positions (rad or m)")
@@ -273,7 +273,7 @@ def parse_targets(
                 over = np.flatnonzero(np.abs(v) > vmax)
                 if over.size:
                     j = int(over[0])
-                    raise ConfigError(
+                    raise BadArgument(
                         v_key,
                         f"the target velocity of joint {names[j]} is {v[j]:.6g}, "
                         f"beyond its velocity limit {vmax[j]:.6g}",
@@ -285,7 +285,7 @@ def parse_targets(
 
 
 def targets_setting(key: str, value: Any) -> list[dict[str, Any]]:
-    """The config checker of ``trajectory.targets``: what can be checked without the robot (the shape of
+    """The checker of a ``targets`` setting (the scenario's ``trajectory.targets``): what can be checked without the robot (the shape of
     the list, numbers, increasing times, one length for every target), returned as plain data, a list of
     ``{"t_s": float, "q": [...]}`` tables (with ``"v"`` where given). The joint count and the limits are
     checked when the reference is built (:func:`parse_targets` with the robot's nv)."""
@@ -336,7 +336,7 @@ class OnlineReference:
             each is applied at the first cycle at or after ``t_s``.
         key: the name the scheduled targets' errors carry (``key[index]``).
 
-    The reference holds ``q_start`` until its first target. Bad input raises ConfigError in one line.
+    The reference holds ``q_start`` until its first target. Bad input raises BadArgument in one line.
     """
 
     def __init__(
@@ -356,17 +356,17 @@ class OnlineReference:
     ) -> None:
         ts = _time("ts", ts, "the control period")
         if ts <= 0:
-            raise ConfigError("ts", f"must be > 0 s, got {ts!r}")
+            raise BadArgument("ts", f"must be > 0 s, got {ts!r}")
         duration_s = _time("duration_s", duration_s, "a duration")
         if duration_s < 0:
-            raise ConfigError("duration_s", f"must be >= 0 s, got {duration_s!r}")
+            raise BadArgument("duration_s", f"must be >= 0 s, got {duration_s!r}")
         steps = duration_s / ts
         if steps > min(max_samples, _MAX_SAMPLES):
-            raise ConfigError(
-                "trajectory",
+            raise BadArgument(
+                "duration_s",
                 f"the reference would have {steps:.3g} samples ({duration_s:.6g} s "
                 f"at Ts = {ts:g} s); the limit is {min(max_samples, _MAX_SAMPLES):.3g}: "
-                "shorten it or raise controller.ts",
+                "shorten it or raise ts",
             )
         start = _vector("q_start", q_start, None, "joint positions (rad or m)")
         n = start.size
@@ -519,7 +519,7 @@ class OnlineReference:
         ``v_target`` (n,; None or zeros: at rest). The next update follows the new plan, and so does the
         window from this step on. Returns the arrival time (s).
 
-        Refused with ConfigError, the current plan unchanged, when the target has the wrong length or a
+        Refused with BadArgument, the current plan unchanged, when the target has the wrong length or a
         non-finite value, lies outside the position limits, ``|v_target|`` exceeds the velocity limit, or
         the motion to it (or the brake after it) leaves the position limits on the control grid."""
         q = _vector("q_target", q_target, self._n, "joint positions (rad or m)")
@@ -530,7 +530,7 @@ class OnlineReference:
             over = np.flatnonzero(np.abs(v) > self.max_velocity)
             if over.size:
                 j = int(over[0])
-                raise ConfigError(
+                raise BadArgument(
                     "v_target",
                     f"the target velocity of joint {self.joint_names[j]} is "
                     f"{v[j]:.6g}, beyond its velocity limit {self.max_velocity[j]:.6g}",
@@ -677,11 +677,11 @@ class OnlineReference:
         try:
             result = self._planner.calculate(inp, traj)
         except ruckig.RuckigError as exc:
-            raise ConfigError(
+            raise BadArgument(
                 field, f"ruckig refused {what} at t = {self.t:.4f} s: {one_line(exc)}"
             ) from None
         if result != ruckig.Result.Working or not math.isfinite(traj.duration):
-            raise ConfigError(
+            raise BadArgument(
                 field, f"ruckig failed on {what} at t = {self.t:.4f} s: {result.name}"
             )
 
@@ -701,7 +701,7 @@ class OnlineReference:
         if not outside.any():
             return
         r, j = np.argwhere(outside)[0]
-        raise ConfigError(
+        raise BadArgument(
             field,
             f"refused: the motion from t = {plan.k0 * self._ts:.4f} s to this target "
             f"leaves the position limits of joint {self.joint_names[j]} at t = "
@@ -738,7 +738,7 @@ def timed_targets_reference(
     joint_names: Sequence[str] | None = None,
     duration_s: float | None = None,
     settle_s: float = 0.5,
-    key: str = "trajectory.targets",
+    key: str = "targets",
     max_samples: int = _MAX_SAMPLES,
 ) -> OnlineReference:
     """An :class:`OnlineReference` that retargets to each of ``targets`` at its time while the loop runs.
@@ -749,7 +749,7 @@ def timed_targets_reference(
     ``targets``: (t_s, q[, v]) items or tables, see :func:`parse_targets`. ``duration_s``: the length of
     the reference; None makes it last until the motion to the last target is at rest, plus ``settle_s``.
     Every target is checked at construction, by a dry run of the whole reference: a target outside the
-    limits, or a motion to it that leaves them, raises ConfigError naming ``key[index]``.
+    limits, or a motion to it that leaves them, raises BadArgument naming ``key[index]``.
     """
     if isinstance(start, TrajectorySpec):
         q_start = start.waypoints[0]
@@ -768,12 +768,12 @@ def timed_targets_reference(
             if x is None
         ]
         if missing:
-            raise ConfigError(
+            raise BadArgument(
                 missing[0], "required when the start is a position (or pass a TrajectorySpec)"
             )
     settle_s = _time("settle_s", settle_s, "a settle time")
     if settle_s < 0:
-        raise ConfigError("settle_s", f"must be >= 0 s, got {settle_s!r}")
+        raise BadArgument("settle_s", f"must be >= 0 s, got {settle_s!r}")
     common: dict[str, Any] = {
         "max_velocity": max_velocity,
         "max_acceleration": max_acceleration,
@@ -795,7 +795,7 @@ def timed_targets_reference(
     )
     last = len(parsed) - 1
     if duration_s is None and parsed[last].t_s / float(ts) > min(max_samples, _MAX_SAMPLES):
-        raise ConfigError(
+        raise BadArgument(
             f"{key}[{last}].t_s",
             f"t_s = {parsed[last].t_s:g} s makes the reference longer "
             f"than {min(max_samples, _MAX_SAMPLES):.3g} samples at Ts = {ts:g} s (memory and "

@@ -56,8 +56,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from npgmv_robotics.errors import ConfigError, notify
-from npgmv_robotics.loop.interfaces import Controller, ReferenceLike
+from npgmv_robotics.errors import BadArgument, notify
+from npgmv_robotics.loop.interfaces import Controller, Plant, ReferenceLike
 from npgmv_robotics.loop.simulate import ClosedLoop, LoopOptions, SimulationResult
 
 __all__ = ["TimingReport", "TimingStats", "run_realtime"]
@@ -317,7 +317,7 @@ def _wait_until(deadline: float, spin_s: float) -> None:
 
 
 def run_realtime(
-    plant,
+    plant: Plant,
     controller: Controller,
     reference: ReferenceLike,
     options: LoopOptions = _NO_OPTIONS,
@@ -358,12 +358,12 @@ def run_realtime(
         or not math.isfinite(period)
         or period <= 0
     ):
-        raise ConfigError("period_s", f"must be a finite number of seconds > 0, got {period_s!r}")
+        raise BadArgument("period_s", f"must be a finite number of seconds > 0, got {period_s!r}")
     period = float(period)
     if overrun not in _OVERRUN:
-        raise ConfigError("overrun", f"must be one of {', '.join(_OVERRUN)}, got {overrun!r}")
+        raise BadArgument("overrun", f"must be one of {', '.join(_OVERRUN)}, got {overrun!r}")
     if not (isinstance(spin_s, (int, float)) and 0 <= spin_s < math.inf):
-        raise ConfigError("spin_s", f"must be a number of seconds >= 0, got {spin_s!r}")
+        raise BadArgument("spin_s", f"must be a number of seconds >= 0, got {spin_s!r}")
     T, ts = reference.n_samples, reference.ts
     clock = time.perf_counter
     starts, hands, ends = np.empty(T), np.empty(T), np.empty(T)
@@ -375,7 +375,7 @@ def run_realtime(
         or not isinstance(rt_priority, (int, np.integer))
         or not 1 <= rt_priority <= 99
     ):
-        raise ConfigError("rt_priority", f"must be an integer in 1..99, got {rt_priority!r}")
+        raise BadArgument("rt_priority", f"must be an integer in 1..99, got {rt_priority!r}")
     with (
         _one_blas_thread() as blas_threads,
         _sigint_flag(handle_sigint) as interrupted,

@@ -29,7 +29,7 @@ from typing import Any, Mapping, Sequence, cast
 import numpy as np
 import ruckig
 
-from npgmv_robotics.errors import ConfigError, one_line
+from npgmv_robotics.errors import BadArgument, one_line
 from npgmv_robotics.loop.interfaces import ReferenceLike
 
 __all__ = [
@@ -40,7 +40,6 @@ __all__ = [
     "check_position_limits",
 ]
 
-_PREFIX = "trajectory"
 _LIMIT_FIELDS = ("max_velocity", "max_acceleration", "max_jerk")
 _TOML_KEYS = ("waypoints", "dwell_s", *_LIMIT_FIELDS)
 _REQUIRED_TOML_KEYS = ("waypoints", *_LIMIT_FIELDS)
@@ -48,17 +47,17 @@ _MAX_SAMPLES = 50_000_000  # refuse references that would not fit in memory comf
 
 
 def _float_array(value: Any, field: str) -> np.ndarray:
-    """Convert ``value`` to a float ndarray, or raise ConfigError naming ``field``."""
+    """Convert ``value`` to a float ndarray, or raise BadArgument naming ``field``."""
     if isinstance(value, (str, bytes)):
-        raise ConfigError(field, f"expected numbers, got the string {value!r}")
+        raise BadArgument(field, f"expected numbers, got the string {value!r}")
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError) as exc:  # ragged nested lists
-        raise ConfigError(
+        raise BadArgument(
             field, f"expected a rectangular array of numbers ({one_line(exc)})"
         ) from None
     if raw.dtype == bool or raw.dtype.kind not in "iuf":
-        raise ConfigError(field, f"expected numbers, got {value!r}")
+        raise BadArgument(field, f"expected numbers, got {value!r}")
     return np.array(raw, dtype=float)  # a private copy
 
 
@@ -77,7 +76,7 @@ class TrajectorySpec:
         name: a label (for example the file stem).
 
     All fields after ``waypoints`` are keyword-only. Arrays are stored as read-only float copies. Invalid
-    values raise :class:`~npgmv_robotics.errors.ConfigError` naming ``trajectory.<field>``.
+    values raise :class:`~npgmv_robotics.errors.BadArgument` naming ``trajectory.<field>``.
     """
 
     waypoints: np.ndarray
@@ -89,57 +88,55 @@ class TrajectorySpec:
     name: str = ""
 
     def __post_init__(self) -> None:
-        wp = _float_array(self.waypoints, f"{_PREFIX}.waypoints")
+        wp = _float_array(self.waypoints, "waypoints")
         if wp.ndim != 2:
-            raise ConfigError(
-                f"{_PREFIX}.waypoints",
+            raise BadArgument(
+                "waypoints",
                 f"expected a list of waypoints, each a list of joint positions (shape (W, n)); got shape {wp.shape}",
             )
         n_wp, n = wp.shape
         if n_wp < 2:
-            raise ConfigError(f"{_PREFIX}.waypoints", f"need at least 2 waypoints, got {n_wp}")
+            raise BadArgument("waypoints", f"need at least 2 waypoints, got {n_wp}")
         if n < 1:
-            raise ConfigError(f"{_PREFIX}.waypoints", "waypoints have no joints (shape (W, 0))")
+            raise BadArgument("waypoints", "waypoints have no joints (shape (W, 0))")
         bad = np.argwhere(~np.isfinite(wp))
         if bad.size:
             r, c = bad[0]
-            raise ConfigError(
-                f"{_PREFIX}.waypoints", f"waypoint {r}, joint {c} is not finite ({wp[r, c]})"
-            )
+            raise BadArgument("waypoints", f"waypoint {r}, joint {c} is not finite ({wp[r, c]})")
 
         if self.dwell_s is None:
             dwell = np.zeros(n_wp)
         else:
-            dwell = _float_array(self.dwell_s, f"{_PREFIX}.dwell_s")
+            dwell = _float_array(self.dwell_s, "dwell_s")
             if dwell.ndim == 0:
                 dwell = np.full(n_wp, float(dwell))
             if dwell.shape != (n_wp,):
-                raise ConfigError(
-                    f"{_PREFIX}.dwell_s",
+                raise BadArgument(
+                    "dwell_s",
                     f"expected a scalar or {n_wp} values (one per waypoint), got shape {dwell.shape}",
                 )
             if not np.all(np.isfinite(dwell)) or np.any(dwell < 0.0):
-                raise ConfigError(
-                    f"{_PREFIX}.dwell_s",
+                raise BadArgument(
+                    "dwell_s",
                     f"dwell times must be finite and >= 0 s, got {dwell.tolist()}",
                 )
 
         limits = {}
         for key in _LIMIT_FIELDS:
-            field = f"{_PREFIX}.{key}"
+            field = key
             lim = _float_array(getattr(self, key), field)
             if lim.ndim == 0:
                 lim = np.full(n, float(lim))
             if lim.shape != (n,):
-                raise ConfigError(
+                raise BadArgument(
                     field, f"expected a scalar or {n} values (one per joint), got shape {lim.shape}"
                 )
             if not np.all(np.isfinite(lim)) or np.any(lim <= 0.0):
-                raise ConfigError(field, f"limits must be finite and > 0, got {lim.tolist()}")
+                raise BadArgument(field, f"limits must be finite and > 0, got {lim.tolist()}")
             limits[key] = lim
 
         if not isinstance(self.name, str):
-            raise ConfigError(f"{_PREFIX}.name", f"expected a string, got {self.name!r}")
+            raise BadArgument("name", f"expected a string, got {self.name!r}")
 
         for key, arr in (("waypoints", wp), ("dwell_s", dwell), *limits.items()):
             arr.setflags(write=False)
@@ -161,18 +158,16 @@ class TrajectorySpec:
 
         Keys: ``waypoints`` (list of lists, rad), optional ``dwell_s`` (list or scalar, s), ``max_velocity``,
         ``max_acceleration``, ``max_jerk`` (scalar or list per joint). A missing required key or an unknown key
-        raises ConfigError naming ``trajectory.<key>``.
+        raises BadArgument naming ``trajectory.<key>``.
         """
         if not isinstance(d, Mapping):
-            raise ConfigError(_PREFIX, f"expected a table, got {type(d).__name__}")
+            raise BadArgument("spec", f"expected a table, got {type(d).__name__}")
         for key in d:
             if key not in _TOML_KEYS:
-                raise ConfigError(
-                    f"{_PREFIX}.{key}", f"unknown key (allowed: {', '.join(_TOML_KEYS)})"
-                )
+                raise BadArgument(key, f"unknown key (allowed: {', '.join(_TOML_KEYS)})")
         for key in _REQUIRED_TOML_KEYS:
             if key not in d:
-                raise ConfigError(f"{_PREFIX}.{key}", "missing (required)")
+                raise BadArgument(key, "missing (required)")
         return cls(
             d["waypoints"],
             dwell_s=d.get("dwell_s"),
@@ -187,19 +182,19 @@ def load_trajectory(path: str | Path) -> TrajectorySpec:
     """Read a trajectory TOML file whose top level is the trajectory table (see :meth:`TrajectorySpec.from_dict`).
 
     The spec's name is the file stem. A missing or unreadable file, or a TOML syntax error, raises
-    ConfigError("trajectory.file", one line).
+    BadArgument("file", one line).
     """
     p = Path(path)
     try:
         text = p.read_bytes().decode("utf-8-sig")
     except FileNotFoundError:
-        raise ConfigError(f"{_PREFIX}.file", f"no such file: {p}") from None
+        raise BadArgument("file", f"no such file: {p}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{_PREFIX}.file", f"cannot read {p}: {one_line(exc)}") from None
+        raise BadArgument("file", f"cannot read {p}: {one_line(exc)}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{_PREFIX}.file", f"{p}: invalid TOML: {one_line(exc)}") from None
+        raise BadArgument("file", f"{p}: invalid TOML: {one_line(exc)}") from None
     return TrajectorySpec.from_dict(data, name=p.stem)
 
 
@@ -223,17 +218,17 @@ class Reference:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.ts, (int, float)) and math.isfinite(self.ts) and self.ts > 0):
-            raise ConfigError("ts", f"sample time must be finite and > 0 s, got {self.ts!r}")
+            raise BadArgument("ts", f"sample time must be finite and > 0 s, got {self.ts!r}")
         arrays = {}
         for key in ("q", "v", "a"):
             arr = np.array(getattr(self, key), dtype=float)
             if arr.ndim != 2 or arr.shape[0] < 1:
-                raise ConfigError(
+                raise BadArgument(
                     f"reference.{key}", f"expected shape (T, n) with T >= 1, got {arr.shape}"
                 )
             arrays[key] = arr
         if not (arrays["q"].shape == arrays["v"].shape == arrays["a"].shape):
-            raise ConfigError(
+            raise BadArgument(
                 "reference",
                 f"q, v, a shapes differ: {arrays['q'].shape}, {arrays['v'].shape}, {arrays['a'].shape}",
             )
@@ -313,14 +308,14 @@ def _ruckig_segment(
     try:
         result = ruckig.Ruckig(n).calculate(inp, traj)
     except ruckig.RuckigError as exc:
-        raise ConfigError(
-            _PREFIX, f"ruckig refused segment {k} -> {k + 1}: {one_line(exc)}"
+        raise BadArgument(
+            "spec", f"ruckig refused segment {k} -> {k + 1}: {one_line(exc)}"
         ) from None
     if result != ruckig.Result.Working:
-        raise ConfigError(_PREFIX, f"ruckig failed on segment {k} -> {k + 1}: {result.name}")
+        raise BadArgument("spec", f"ruckig failed on segment {k} -> {k + 1}: {result.name}")
     if not math.isfinite(traj.duration):
-        raise ConfigError(
-            _PREFIX, f"ruckig returned a non-finite duration on segment {k} -> {k + 1}"
+        raise BadArgument(
+            "spec", f"ruckig returned a non-finite duration on segment {k} -> {k + 1}"
         )
     return traj
 
@@ -330,13 +325,13 @@ def generate_reference(
 ) -> Reference:
     """Sample the spec's trajectory at t = i * ts (s), holding the final waypoint for ``settle_s`` extra seconds.
 
-    See the module docstring for the timeline. Ruckig errors become ConfigError("trajectory", one line);
-    a bad ``ts`` or ``settle_s`` raises ConfigError naming that argument.
+    See the module docstring for the timeline. Ruckig errors become BadArgument("spec", one line);
+    a bad ``ts`` or ``settle_s`` raises BadArgument naming that argument.
     """
     if not (isinstance(ts, (int, float)) and math.isfinite(ts) and ts > 0):
-        raise ConfigError("ts", f"sample time must be finite and > 0 s, got {ts!r}")
+        raise BadArgument("ts", f"sample time must be finite and > 0 s, got {ts!r}")
     if not (isinstance(settle_s, (int, float)) and math.isfinite(settle_s) and settle_s >= 0):
-        raise ConfigError("settle_s", f"settle time must be finite and >= 0 s, got {settle_s!r}")
+        raise BadArgument("settle_s", f"settle time must be finite and >= 0 s, got {settle_s!r}")
     ts = float(ts)
     wp, dwell = spec.waypoints, cast(np.ndarray, spec.dwell_s)  # (W,) after __post_init__
     n_wp, n = wp.shape
@@ -359,12 +354,12 @@ def generate_reference(
 
     steps = total / ts
     if steps > min(max_samples, _MAX_SAMPLES):
-        raise ConfigError(
-            _PREFIX,
+        raise BadArgument(
+            "spec",
             f"the reference would have {steps:.3g} samples (duration "
             f"{total:.6g} s at Ts = {ts:g} s); the limit is "
             f"{min(max_samples, _MAX_SAMPLES):.3g} samples (memory and time of a "
-            "run): shorten it or raise controller.ts",
+            "run): shorten it or raise ts",
         )
     # First grid time at or after the end (tolerating round-off), so the last sample holds the final waypoint.
     n_samples = int(math.ceil(steps - 1e-9)) + 1
@@ -400,7 +395,7 @@ def check_position_limits(
     """Refuse a reference whose sampled positions leave [lower, upper] (rad or m; infinite limits allowed).
 
     Ruckig does not enforce position limits, so this checks every sample of ``ref.q`` (with an absolute
-    tolerance ``tol`` for round-off) and raises ConfigError("trajectory", ...) naming the first offending
+    tolerance ``tol`` for round-off) and raises BadArgument("ref", ...) naming the first offending
     joint and time.
     """
     n = ref.n_joints
@@ -416,12 +411,12 @@ def check_position_limits(
     )
     names = list(joint_names)
     if lo.shape != (n,) or hi.shape != (n,) or len(names) != n:
-        raise ConfigError(
+        raise BadArgument(
             "position_limits",
             f"expected {n} lower limits, upper limits and joint names, got {lo.size}, {hi.size}, {len(names)}",
         )
     if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-        raise ConfigError(
+        raise BadArgument(
             "position_limits",
             f"limits must be numbers with lower <= upper, got {lo.tolist()}, {hi.tolist()}",
         )
@@ -429,8 +424,8 @@ def check_position_limits(
     if not outside.any():
         return
     i, j = np.argwhere(outside)[0]  # earliest sample, then lowest joint index
-    raise ConfigError(
-        _PREFIX,
+    raise BadArgument(
+        "ref",
         f"reference leaves the position limits of joint {names[j]} at t={i * ref.ts:.4f} s "
         f"(q={ref.q[i, j]:.6g}, limits [{lo[j]:.6g}, {hi[j]:.6g}])",
     )

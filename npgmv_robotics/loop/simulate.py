@@ -3,12 +3,13 @@
 
 The loop knows neither which controller it runs (only `reset()`, `step()` and
 `preview_samples`, see interfaces.py) nor which plant it drives (only the four methods of
-`npgmv_robotics.plants.base.Plant`), and imports no Pinocchio. Saturation, actuation delay and
+`Plant`, beside `Controller` in interfaces.py), and imports no Pinocchio. Saturation, actuation delay and
 measurement noise are the loop's, so every plant, simulated or real, gets them the same way.
 """
 
 from __future__ import annotations
 
+import collections
 import sys
 import time
 from collections.abc import Callable
@@ -16,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npgmv_robotics.errors import ConfigError, RunStopped
-from npgmv_robotics.loop.interfaces import Controller, Preview, ReferenceLike
+from npgmv_robotics.errors import BadArgument, RunStopped
+from npgmv_robotics.loop.interfaces import Controller, Plant, Preview, ReferenceLike
 
 
 class SimulationError(RunStopped):
@@ -70,7 +71,7 @@ class ClosedLoop:
 
     def __init__(
         self,
-        plant,
+        plant: Plant,
         controller: Controller,
         reference: ReferenceLike,
         options: LoopOptions,
@@ -80,13 +81,14 @@ class ClosedLoop:
         nv = reference.q.shape[1]
         delay = options.actuation_delay
         if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-            raise ConfigError("plant.delay", f"must be an integer >= 0, got {delay!r}")
+            raise BadArgument("actuation_delay", f"must be an integer >= 0, got {delay!r}")
         self.plant, self.controller, self.reference = plant, controller, reference
         self.ts, self.nv = ts, nv
         self.rng = np.random.default_rng(options.seed)
         plant.reset(np.array(reference.q[0] if q0 is None else q0, dtype=float), np.zeros(nv))
         self.limit = np.broadcast_to(np.asarray(options.tau_limit, float), (nv,))
-        self.pending = [np.zeros(nv)] * delay  # commands still in the actuator
+        # the commands still in the actuator, oldest first (a fixed-length FIFO)
+        self.pending = collections.deque([np.zeros(nv)] * delay, maxlen=delay + 1)
         self.noise = options.meas_noise_std
         self.L = controller.preview_samples
         self.q, self.v = np.empty((T, nv)), np.empty((T, nv))
@@ -100,7 +102,7 @@ class ClosedLoop:
         ts, nv, noise = self.ts, self.nv, self.noise
         theta = plant.measure()
         if i == 0 and np.shape(theta) != (nv,):
-            raise ConfigError(
+            raise BadArgument(
                 "plant",
                 f"measure() returned shape {np.shape(theta)}, the "
                 f"reference has {nv} joint coordinates",
@@ -124,7 +126,7 @@ class ClosedLoop:
         tau = np.clip(tau_cmd, -self.limit, self.limit)
         if self.pending:
             self.pending.append(tau)
-            tau = self.pending.pop(0)
+            tau = self.pending.popleft()
         self.q[i], self.v[i] = plant.state()
         self.tau[i], self.cmd[i] = tau, tau_cmd
         return tau
@@ -161,7 +163,7 @@ class ClosedLoop:
 
 
 def simulate(
-    plant,
+    plant: Plant,
     controller: Controller,
     reference: ReferenceLike,
     options: LoopOptions = LoopOptions(),

@@ -19,7 +19,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from npgmv_robotics.errors import SHOWN_CHARS, ConfigError, show
+from npgmv_robotics.errors import SHOWN_CHARS, BadArgument, ConfigError, show
 from npgmv_robotics.scenario.settings import (
     ControllerSettings,
     EstimatorSettings,
@@ -189,7 +189,10 @@ def targets(key: str, value: Any) -> list[dict[str, Any]]:
     limits are checked when the reference is built (npgmv_robotics/loop/online_reference.py)."""
     from npgmv_robotics.loop.online_reference import targets_setting  # ruckig only when used
 
-    return targets_setting(key, value)
+    try:
+        return targets_setting(key, value)
+    except BadArgument as exc:  # its argument is named from `key`: already the user's key
+        raise ConfigError(exc.argument, exc.message) from None
 
 
 # section -> key -> (checker, default); a default of None means "absent unless given"

@@ -9,8 +9,8 @@ their key.
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -41,12 +41,13 @@ from npgmv_robotics.scenario.budget import check_design_sizes, max_reference_sam
 from npgmv_robotics.scenario.schema import Config
 from npgmv_robotics.scenario.settings import TrajectorySettings
 
+_NAMED = re.compile(r"[A-Za-z_]\w*(\[\d+\])*(\.\w+)*$")
+
 
 @contextlib.contextmanager
 def _under_key(
     default: str,
     keys: dict[str, str] | None = None,
-    say_argument: bool = False,
     prefix: str | None = None,
 ) -> Iterator[None]:
     """Re-raise a `BadArgument` from the layers below as a ConfigError naming the config key its
@@ -56,9 +57,9 @@ def _under_key(
         yield
     except BadArgument as exc:
         keys = dict(keys or {})
-        if prefix is not None and exc.argument not in keys and exc.argument.isidentifier():
-            keys[exc.argument] = prefix + exc.argument
-        raise ConfigError.from_argument(exc, keys, default, say_argument) from None
+        if prefix is not None and exc.argument not in keys and _NAMED.match(exc.argument):
+            keys[exc.argument] = prefix + exc.argument  # e.g. targets[2].q, waypoints
+        raise ConfigError.from_argument(exc, keys, default) from None
 
 
 def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:
@@ -90,7 +91,7 @@ def load_robot(config: Config) -> Robot:
         "model": "robot.model",
     }
     # locked_joints None (not given): the gripper and mimic joints are locked by default
-    with _under_key(source, keys, say_argument=True):
+    with _under_key(source, keys):
         if r.urdf is not None:
             robot = Robot.from_urdf(
                 config.resolve_path("robot.urdf"),
@@ -115,11 +116,15 @@ def load_reference(
     tr, ts = config.trajectory, config.controller.ts
     # the trajectory file's own keys ([trajectory] waypoints, max_velocity, ...) as the user wrote
     # them; the reference's other arguments under the scenario's keys
-    under = _under_key(
-        "trajectory",
-        {"settle_s": "trajectory.settle_s", "ts": "controller.ts"},
-        prefix="trajectory.",
-    )
+    keys = {
+        "settle_s": "trajectory.settle_s",
+        "ts": "controller.ts",
+        "spec": "trajectory",
+        "ref": "trajectory",
+        "position_limits": "trajectory",
+        "max_samples": "trajectory",
+    }
+    under = _under_key("trajectory", keys, prefix="trajectory.")
     with under:
         return _load_reference(config, robot, tr, ts, max_samples)
 
@@ -288,7 +293,10 @@ def build_controller(
     config: Config, robot: Robot, kind: str | None = None, horizon: int | None = None
 ) -> Controller:
     """The controller named by controller.type (or `kind`), horizon overridable for compare."""
-    with _under_key("controller", CONTROLLER_KEYS):
+    # the linear subsystem is the arm's model and the weighting: a user's weighting is what
+    # makes it unusable, when one is given
+    keys = {**CONTROLLER_KEYS, "linear": "weighting" if config.weighting.given else "controller"}
+    with _under_key("controller", keys):
         return _build_controller(config, robot, kind, horizon)
 
 
@@ -451,22 +459,44 @@ def plant_robot(config: Config, robot: Robot) -> Robot:
         )
 
 
-@dataclass
 class Setup:
-    """Everything a run needs, built once (a compare reuses it for every controller)."""
+    """Everything a run needs, built once (a compare reuses it for every controller).
 
-    config: Config
-    robot: Robot  # the model the controllers use
-    reference: Reference | OnlineReference
-    loop: LoopOptions
-    plant: Plant | None = None  # None: built from the config (plant.engine)
-    plant_robot: Robot | None = None  # the simulated arm (None: `robot`; differs under plant.*)
+    plant: None builds the one the config names (plant.engine); plant_robot: the simulated arm,
+    None for `robot` itself (it differs under the plant.* model errors)."""
 
-    def __post_init__(self) -> None:
-        if self.plant_robot is None:
-            self.plant_robot = self.robot
-        if self.plant is None:
-            self.plant = build_plant(self.config, self.plant_robot)
+    def __init__(
+        self,
+        config: Config,
+        robot: Robot,
+        reference: Reference | OnlineReference,
+        loop: LoopOptions,
+        plant: Plant | None = None,
+        plant_robot: Robot | None = None,
+    ) -> None:
+        self.config = config
+        self.robot = robot  # the model the controllers use
+        self.reference = reference
+        self.loop = loop
+        self.plant_robot: Robot = robot if plant_robot is None else plant_robot
+        self.plant: Plant = build_plant(config, self.plant_robot) if plant is None else plant
+
+    def replace(self, **changes: Any) -> Setup:
+        """A copy with some of its parts replaced (config, robot, reference, loop, plant,
+        plant_robot), the others shared, e.g. setup.replace(reference=another)."""
+        parts = dict(
+            config=self.config,
+            robot=self.robot,
+            reference=self.reference,
+            loop=self.loop,
+            plant=self.plant,
+            plant_robot=self.plant_robot,
+        )
+        unknown = sorted(set(changes) - set(parts))
+        if unknown:
+            raise TypeError(f"Setup.replace() got unknown parts: {', '.join(unknown)}")
+        parts.update(changes)
+        return Setup(**parts)
 
     @classmethod
     def from_config(cls, config: Config) -> Setup:
