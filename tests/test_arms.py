@@ -62,6 +62,7 @@ def test_npgmv_tracks_any_rigid_arm_with_defaults(arm):
     assert np.abs(npgmv.q_ref[-1] - npgmv.q[-1]).max() < 1e-6
 
 
+@pytest.mark.slow  # MuJoCo and the rk4 plant on every arm
 @pytest.mark.parametrize("arm", list(ARMS))
 def test_npgmv_tracks_on_mujoco_as_on_the_rk4_plant(arm):
     """The URDF's dynamics as shipped (damping and friction honoured by both plants, damping

@@ -65,6 +65,7 @@ def test_bad_input_gets_one_line_and_exit_code_2(args, key):
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow  # the figures and an HTML animation
 def test_compare_writes_the_papers_figures_and_an_animation(tmp_path, capsys):
     import matplotlib.image
 

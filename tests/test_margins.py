@@ -95,6 +95,7 @@ def simulated_bounded(setup: Setup) -> tuple[bool, str]:
     )
 
 
+@pytest.mark.slow  # 48 closed-loop runs
 def test_predicted_stability_matches_simulation_on_48_designs():
     rows, mismatches = [], []
     with warnings.catch_warnings():

@@ -332,6 +332,7 @@ def test_bad_results_are_refused(two_link, tmp_path):
 # ----------------------------------------------------------------------------- in the browser
 
 
+@pytest.mark.slow  # a headless browser
 @needs_chromium
 def test_two_link_animation_draws_the_arm_and_moves_it(two_link, tmp_path):
     robot, result = two_link
@@ -356,6 +357,7 @@ def test_two_link_animation_draws_the_arm_and_moves_it(two_link, tmp_path):
     assert differing(mid, mid_still) < 0.1 * differing(start, mid), differing(mid, mid_still)
 
 
+@pytest.mark.slow  # pages with the arms' meshes
 @pytest.mark.parametrize("name", ["two_link", "ur5", "panda"])
 def test_page_inlines_each_mesh_once_and_frames_the_arm_from_above(arm_pages, name):
     robot, result, page, alone = arm_pages(name)
@@ -401,6 +403,7 @@ def test_page_inlines_each_mesh_once_and_frames_the_arm_from_above(arm_pages, na
     assert np.all(np.abs(rel @ right) / depth < tan_v * WINDOW[0] / WINDOW[1])
 
 
+@pytest.mark.slow  # a headless browser
 @needs_chromium
 def test_ur5_ghost_colour_and_camera_in_the_browser(arm_pages, tmp_path):
     robot, result, page, _ = arm_pages("ur5")
