@@ -197,6 +197,7 @@ def damped_run(*overrides: str):
     return setup, result
 
 
+@pytest.mark.slow  # two runs of the damped arm
 def test_damped_arm_model_friction_tracks_5x_better():
     setup, modelled = damped_run()
     wrist = setup.robot.joint_names_v.index("wrist_roll")
@@ -207,6 +208,7 @@ def test_damped_arm_model_friction_tracks_5x_better():
     assert rms(unmodelled).max() > 5 * rms(modelled).max(), (rms(unmodelled), rms(modelled))
 
 
+@pytest.mark.slow  # MuJoCo and the rk4 plant
 def test_damped_arm_rk4_and_mujoco_agree_to_10_percent():
     pytest.importorskip("mujoco")
     _, rk4 = damped_run()
@@ -220,6 +222,7 @@ def test_damped_arm_rk4_and_mujoco_agree_to_10_percent():
     np.testing.assert_allclose(rms(implicit), rms(rk4), rtol=0.10)
 
 
+@pytest.mark.slow  # runs at several substep counts
 def test_stiff_wrist_rk4_plant_is_converged_at_two_substeps():
     _, two = damped_run()
     _, sixteen = damped_run("plant.substeps=16")
