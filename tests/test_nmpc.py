@@ -12,7 +12,7 @@ import pytest
 from npgmv_robotics.arm import nmpc
 from npgmv_robotics.arm.nmpc import CrocoddylNMPC, check_forward_dynamics
 from npgmv_robotics.arm.robot import Robot
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument, DependencyError
 from npgmv_robotics.loop.interfaces import Preview
 from npgmv_robotics.loop.reference import generate_reference, load_trajectory
 from npgmv_robotics.loop.simulate import LoopOptions, simulate
@@ -55,21 +55,20 @@ def test_check_refuses_forward_dynamics_that_lose_gravity(arm_in_gravity):
     # the failure of crocoddyl 3.2.1 beside pin 4.1.0: accelerations without gravity
     no_gravity = arm_in_gravity.model.copy()
     no_gravity.gravity.linear[:] = 0.0
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(DependencyError) as info:
         check_forward_dynamics(
             aba_of(no_gravity), arm_in_gravity, what="crocoddyl 9.9 with pinocchio 9.9"
         )
-    err = info.value
-    assert err.field == "nmpc"
-    assert err.message.startswith(
+    err = str(info.value)
+    assert err.startswith(
         "crocoddyl 9.9 with pinocchio 9.9 computes wrong forward dynamics (max error "
     )
-    assert "install the nmpc extra: pip install -e '.[nmpc]'" in err.message
+    assert "install the nmpc extra: pip install -e '.[nmpc]'" in err
 
 
 def test_check_refuses_small_errors_and_reports_their_size(two_link):
     aba = aba_of(two_link.model)
-    with pytest.raises(ConfigError, match=r"max error 0\.001 rad/s\^2"):
+    with pytest.raises(DependencyError, match=r"max error 0\.001 rad/s\^2"):
         check_forward_dynamics(lambda q, v, tau: aba(q, v, tau) + 1e-3, two_link)
 
 
@@ -77,21 +76,20 @@ def test_check_refuses_broken_candidates(two_link):
     def raises(q, v, tau):
         raise MemoryError("std::bad_alloc")
 
-    with pytest.raises(ConfigError, match="failed to compute forward dynamics"):
+    with pytest.raises(DependencyError, match="failed to compute forward dynamics"):
         check_forward_dynamics(raises, two_link)
-    with pytest.raises(ConfigError, match="shape"):
+    with pytest.raises(DependencyError, match="shape"):
         check_forward_dynamics(lambda q, v, tau: np.zeros(3), two_link)
-    with pytest.raises(ConfigError, match="wrong forward dynamics"):
+    with pytest.raises(DependencyError, match="wrong forward dynamics"):
         check_forward_dynamics(lambda q, v, tau: np.full(2, np.nan), two_link)
 
 
-def test_missing_crocoddyl_is_a_config_error(two_link, monkeypatch):
+def test_missing_crocoddyl_is_a_dependency_error(two_link, monkeypatch):
     monkeypatch.setitem(sys.modules, "crocoddyl", None)  # import crocoddyl -> ImportError
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(DependencyError) as info:
         CrocoddylNMPC(two_link, 0.002, 5)
-    assert info.value.field == "nmpc"
-    assert "crocoddyl is not importable" in info.value.message
-    assert "pip install -e '.[nmpc]'" in info.value.message
+    assert "crocoddyl is not importable" in str(info.value)
+    assert "pip install -e '.[nmpc]'" in str(info.value)
     assert nmpc.crocoddyl_version() is None
 
 
@@ -106,9 +104,9 @@ def test_constructor_refuses_wrong_crocoddyl_dynamics(two_link, monkeypatch):
         return aba_of(model), None
 
     monkeypatch.setattr(nmpc, "crocoddyl_forward_dynamics", wrong)
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(DependencyError) as info:
         CrocoddylNMPC(two_link, 0.002, 5)
-    assert info.value.message.startswith(
+    assert str(info.value).startswith(
         f"crocoddyl 3.2.1 with pinocchio {pin.__version__} computes wrong forward dynamics"
     )
 
@@ -116,16 +114,16 @@ def test_constructor_refuses_wrong_crocoddyl_dynamics(two_link, monkeypatch):
 @pytest.mark.parametrize(
     "kwargs, field",
     [
-        ({"horizon": 0}, "controller.horizon"),
-        ({"max_iterations": 0}, "nmpc.max_iterations"),
-        ({"integrator": "rk2"}, "nmpc.integrator"),
+        ({"horizon": 0}, "horizon"),
+        ({"max_iterations": 0}, "max_iterations"),
+        ({"integrator": "rk2"}, "integrator"),
     ],
 )
-def test_bad_settings_are_config_errors(two_link, kwargs, field):
+def test_bad_settings_name_the_argument(two_link, kwargs, field):
     args = {"horizon": 5, **kwargs}
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         CrocoddylNMPC(two_link, 0.002, args.pop("horizon"), **args)
-    assert info.value.field == field
+    assert info.value.argument == field
 
 
 # ------------------------------------------------------------------- with crocoddyl
@@ -136,8 +134,8 @@ def _working_crocoddyl_or_skip(robot):
         pytest.skip("crocoddyl is not installed (the nmpc extra: pip install -e '.[nmpc]')")
     try:
         nmpc.check_crocoddyl(robot)
-    except ConfigError as exc:
-        pytest.skip(f"the start-up check refuses this crocoddyl: {exc.message}")
+    except DependencyError as exc:
+        pytest.skip(f"the start-up check refuses this crocoddyl: {exc}")
 
 
 @pytest.fixture(scope="module")

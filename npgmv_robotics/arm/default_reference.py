@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from npgmv_robotics.arm.robot import usable_limit
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.loop.reference import TrajectorySpec
 
 DEFAULT_VELOCITY = 1.0  # rad/s (m/s): where the URDF gives no usable velocity limit
@@ -43,8 +43,8 @@ def default_trajectory(
     )
     if np.any(np.abs(step) < 1e-3):
         bad = [robot.joint_names_v[i] for i in np.flatnonzero(np.abs(step) < 1e-3)]
-        raise ConfigError(
-            "trajectory",
+        raise BadArgument(
+            "robot",
             f"joint range too small for a default reference: "
             f"{', '.join(bad)}; lock them with robot.locked_joints or give "
             "trajectory.file",

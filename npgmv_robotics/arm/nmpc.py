@@ -18,7 +18,7 @@ iteration scheme (one FDDP iteration per sample); a larger value solves to conve
 crocoddyl's Python wheels do not pin the pinocchio they were built against. crocoddyl 3.2.1
 beside pin 4.1.0 imports and runs but returns wrong accelerations (it loses gravity), so the
 constructor checks crocoddyl's forward dynamics and their derivatives against pinocchio.aba at
-random states and refuses, with a ConfigError, when they disagree
+random states and refuses, with a DependencyError, when they disagree
 (:func:`check_forward_dynamics`). The `nmpc` extra of pyproject.toml pins a working pair.
 """
 
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument, DependencyError
 from npgmv_robotics.loop.interfaces import Preview
 
 __all__ = [
@@ -62,8 +62,8 @@ def _import_crocoddyl():
     try:
         import crocoddyl
     except ImportError as exc:
-        raise ConfigError(
-            "nmpc", f"crocoddyl is not importable ({' '.join(str(exc).split())}); {EXTRA_HINT}"
+        raise DependencyError(
+            f"crocoddyl is not importable ({' '.join(str(exc).split())}); {EXTRA_HINT}"
         ) from None
     return crocoddyl
 
@@ -102,7 +102,7 @@ def check_forward_dynamics(
     """Compare `fd_candidate(q, v, tau) -> a` with pinocchio.aba on `robot.model`.
 
     The states are random (q in the limits, a state at rest with tau = 0 first). Returns the
-    largest absolute error; raises ConfigError("nmpc", "<what> computes wrong forward dynamics
+    largest absolute error; raises DependencyError("<what> computes wrong forward dynamics
     (max error ...); install the nmpc extra ...") when |a - aba| / (1 + |aba|) exceeds
     `tolerance` anywhere, or when the candidate fails or returns a wrong shape.
     """
@@ -114,15 +114,13 @@ def check_forward_dynamics(
         try:
             got = np.asarray(fd_candidate(q, v, tau), dtype=float).reshape(-1)
         except Exception as exc:  # the candidate itself is broken
-            raise ConfigError(
-                "nmpc",
+            raise DependencyError(
                 f"{what} failed to compute forward dynamics "
                 f"({' '.join(str(exc).split()) or type(exc).__name__}); "
                 f"{EXTRA_HINT}",
             ) from None
         if got.shape != expected.shape:
-            raise ConfigError(
-                "nmpc",
+            raise DependencyError(
                 f"{what} returned accelerations of shape {got.shape}, "
                 f"expected {expected.shape}; {EXTRA_HINT}",
             )
@@ -131,8 +129,7 @@ def check_forward_dynamics(
         worst_abs = max(worst_abs, float(err.max()))
         worst_rel = max(worst_rel, float((err / (1.0 + np.abs(expected))).max()))
     if not worst_rel <= tolerance:
-        raise ConfigError(
-            "nmpc",
+        raise DependencyError(
             f"{what} computes wrong forward dynamics (max error "
             f"{worst_abs:.3g} rad/s^2 against pinocchio.aba over {samples} random "
             f"states of {getattr(robot, 'name', 'the robot')}); {EXTRA_HINT}",
@@ -151,7 +148,7 @@ def _free_fwd_dynamics(crocoddyl, robot, costs=None):
 def crocoddyl_forward_dynamics(robot) -> tuple[Callable, Callable]:
     """(fd, fd_derivatives) through crocoddyl's DifferentialActionModelFreeFwdDynamics on
     `robot.model`: fd(q, v, tau) -> xout (the acceleration), fd_derivatives(q, v, tau) ->
-    (Fx, Fu). Raises ConfigError when crocoddyl is not importable."""
+    (Fx, Fu). Raises DependencyError when crocoddyl is not importable."""
     crocoddyl = _import_crocoddyl()
     _, dam = _free_fwd_dynamics(crocoddyl, robot)
     dad = dam.createData()
@@ -186,8 +183,7 @@ def _check_derivatives(fd_derivatives, robot, what: str, samples: int, seed: int
         try:
             Fx, Fu = fd_derivatives(q, v, tau)
         except Exception as exc:
-            raise ConfigError(
-                "nmpc",
+            raise DependencyError(
                 f"{what} failed to compute forward dynamics derivatives "
                 f"({' '.join(str(exc).split()) or type(exc).__name__}); "
                 f"{EXTRA_HINT}",
@@ -202,8 +198,7 @@ def _check_derivatives(fd_derivatives, robot, what: str, samples: int, seed: int
         )
         scale = 1.0 + max(float(np.abs(expected).max()), float(np.abs(Minv).max()))
         if not (np.isfinite(err) and err / scale <= 1e-6):
-            raise ConfigError(
-                "nmpc",
+            raise DependencyError(
                 f"{what} computes wrong forward dynamics derivatives "
                 f"(max error {err:.3g} against pinocchio.computeABADerivatives on "
                 f"{getattr(robot, 'name', 'the robot')}); {EXTRA_HINT}",
@@ -217,9 +212,9 @@ def check_crocoddyl(robot, samples: int = 6, seed: int = 0) -> float:
     on pinocchio's sample manipulator (where gravity acts on every joint: a build that loses
     gravity can look right on an arm moving in a horizontal plane, and is still broken).
 
-    Returns the largest error; raises ConfigError("nmpc", "crocoddyl <ver> with pinocchio <ver>
+    Returns the largest error; raises DependencyError("crocoddyl <ver> with pinocchio <ver>
     computes wrong forward dynamics (max error ...); install the nmpc extra ...") when they
-    disagree, and a ConfigError when crocoddyl is not importable.
+    disagree, and a DependencyError when crocoddyl is not importable.
     """
     version = crocoddyl_version()
     if version is None:
@@ -240,7 +235,7 @@ def _per_joint(value, n: int, field: str) -> np.ndarray:
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ConfigError(field, f"must be a non-negative number or {n} of them, got {value!r}")
+        raise BadArgument(field, f"must be a non-negative number or {n} of them, got {value!r}")
     return arr
 
 
@@ -282,17 +277,17 @@ class CrocoddylNMPC:
         check: bool = True,
     ) -> None:
         if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
-            raise ConfigError("controller.horizon", f"NMPC needs a horizon >= 1, got {horizon!r}")
+            raise BadArgument("horizon", f"NMPC needs a horizon >= 1, got {horizon!r}")
         if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 1):
-            raise ConfigError("nmpc.max_iterations", f"must be >= 1, got {max_iterations!r}")
+            raise BadArgument("max_iterations", f"must be >= 1, got {max_iterations!r}")
         if not (np.isfinite(ts) and ts > 0):
-            raise ConfigError("controller.ts", f"must be > 0 s, got {ts!r}")
+            raise BadArgument("ts", f"must be > 0 s, got {ts!r}")
         if integrator not in ("euler", "rk4"):
-            raise ConfigError("nmpc.integrator", f"must be 'euler' or 'rk4', got {integrator!r}")
+            raise BadArgument("integrator", f"must be 'euler' or 'rk4', got {integrator!r}")
         if not (isinstance(threads, (int, np.integer)) and threads >= 1):
-            raise ConfigError("nmpc.threads", f"must be >= 1, got {threads!r}")
+            raise BadArgument("threads", f"must be >= 1, got {threads!r}")
         if not (np.isfinite(terminal_factor) and terminal_factor >= 0):
-            raise ConfigError("nmpc.terminal_factor", f"must be >= 0, got {terminal_factor!r}")
+            raise BadArgument("terminal_factor", f"must be >= 0, got {terminal_factor!r}")
         crocoddyl = _import_crocoddyl()
         self.check_error = check_crocoddyl(robot) if check else None
         model = robot.model
@@ -302,9 +297,9 @@ class CrocoddylNMPC:
         self.preview_samples = self.horizon
         self.crocoddyl_version = crocoddyl_version()
         self._euclidean = nq == nv
-        wq = _per_joint(q_weight, nv, "nmpc.q_weight")
-        wv = _per_joint(v_weight, nv, "nmpc.v_weight")
-        wu = _per_joint(u_weight, nv, "nmpc.u_weight")
+        wq = _per_joint(q_weight, nv, "q_weight")
+        wv = _per_joint(v_weight, nv, "v_weight")
+        wu = _per_joint(u_weight, nv, "u_weight")
         self.weights = {"q": wq, "v": wv, "u": wu, "terminal_factor": float(terminal_factor)}
 
         state = crocoddyl.StateMultibody(model)
@@ -349,8 +344,7 @@ class CrocoddylNMPC:
                 self.problem.nthreads = int(threads)
             self.solver = crocoddyl.SolverFDDP(self.problem)
         except Exception as exc:  # a crocoddyl built against another pinocchio fails here
-            raise ConfigError(
-                "nmpc",
+            raise DependencyError(
                 f"crocoddyl {self.crocoddyl_version} with pinocchio "
                 f"{pin.__version__} could not build the problem "
                 f"({' '.join(str(exc).split()) or type(exc).__name__}); "
