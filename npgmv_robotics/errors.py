@@ -6,10 +6,22 @@
   named by the argument, as python-control names its arguments. It is a ValueError; the scenario
   layer, which knows which key an argument came from, re-raises it as a `ConfigError`
   (`ConfigError.from_argument`). Type errors below the scenario layer are plain TypeErrors.
+- `DependencyError`: an optional dependency is missing or broken (how to fix it in the message).
 - `RunStopped`: a run stopped on something unusable at run time.
+
+`folded_c_output` keeps what a C library prints on file descriptor 2 during one call (urdfdom's
+parse errors, for example) out of the terminal and hands it on as one line: a `Notice`, or a note
+on the exception the call raised.
 """
 
 from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+import threading
+from collections.abc import Iterator
 
 SHOWN_CHARS = 60  # characters of a value echoed back in a message
 
@@ -24,7 +36,7 @@ def one_line(text: object) -> str:
 
 
 def show(value: object, limit: int = SHOWN_CHARS) -> str:
-    """repr(value) on one line, cut to `limit` characters (a 10 MB value is not echoed whole)."""
+    """repr(value) on one line, cut to `limit` characters (a huge value is not echoed whole)."""
     text = one_line(repr(value))
     return text if len(text) <= limit else f"{text[: limit - 15]}... ({len(text)} chars)"
 
@@ -50,19 +62,20 @@ class ConfigError(ValueError):
         super().__init__(f"{field}: {message}")
 
     @classmethod
-    def from_argument(
-        cls, exc: BadArgument, keys: dict[str, str], default: str, say_argument: bool = False
-    ) -> ConfigError:
-        """`exc` under the config key its argument came from (`keys`: argument -> dotted key;
-        `default` for an argument not in `keys`). say_argument keeps the argument's name in the
-        message (where the key alone does not say which part was wrong, e.g. a URDF's link)."""
-        key = keys.get(exc.argument, default)
-        message = (
-            f"{exc.argument}: {exc.message}" if say_argument or key == default else exc.message
-        )
-        if key == default and exc.argument in (default, key.rpartition(".")[2]):
-            message = exc.message
-        return cls(key, message)
+    def from_argument(cls, exc: BadArgument, keys: dict[str, str], default: str) -> ConfigError:
+        """`exc` under the config key its argument came from (`keys`: argument -> dotted key).
+        An argument not in `keys` is reported under `default`, its name kept in the message
+        (a URDF's "link 'wrist'" under robot.urdf, say)."""
+        if exc.argument in keys:
+            return cls(keys[exc.argument], exc.message)
+        if exc.argument == default.rpartition(".")[2]:
+            return cls(default, exc.message)
+        return cls(default, f"{exc.argument}: {exc.message}")
+
+
+class DependencyError(RuntimeError):
+    """An optional dependency is missing or broken (crocoddyl not importable, or computing wrong
+    dynamics beside this pinocchio); the message says how to install one that works."""
 
 
 class RunStopped(RuntimeError):
@@ -81,3 +94,75 @@ def notify(message: str) -> None:
     import warnings
 
     warnings.warn(" ".join(message.split()), Notice, stacklevel=3)
+
+
+SUMMARY_CHARS = 200  # characters of the first captured line kept in a folded summary
+_FD2_LOCK = threading.RLock()  # file descriptor 2 is process-wide: one capture at a time
+
+
+def summary(lines: list[str]) -> str:
+    """Lines of text as one: the first (cut to SUMMARY_CHARS), and how many more there were."""
+    first = one_line(lines[0])
+    if len(first) > SUMMARY_CHARS:
+        first = first[: SUMMARY_CHARS - 3] + "..."
+    return first + (f" (and {len(lines) - 1} more lines)" if len(lines) > 1 else "")
+
+
+@contextlib.contextmanager
+def folded_c_output(source: str) -> Iterator[None]:
+    """Capture what is written to file descriptor 2 during the block (C and C++ code printing to
+    stderr, which Python's sys.stderr does not see) and fold it into one line naming `source`:
+    if the block raises, a note on the exception (``exc.add_note``, shown with the exception's
+    message by the CLI and in a traceback); otherwise a `Notice`.
+
+    Wrap only the C calls that print (a URDF parse, a model compile), not a whole command: the
+    descriptor is the process's, so output of other threads or of subprocesses started meanwhile
+    would be captured too. Captures are serialised by a lock, and nest. Without a file
+    descriptor 2 (a detached process) the block runs uncaptured."""
+    with _FD2_LOCK:
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            sys.stderr.flush()  # Python's pending output goes out before, not into the capture
+        try:
+            saved = os.dup(2)
+        except OSError:
+            yield
+            return
+        lines: list[str] = []
+        with tempfile.TemporaryFile() as sink:
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield
+            except BaseException as exc:
+                _restore_fd2(saved, sink, lines)
+                if lines:
+                    exc.add_note(f"{source} printed: {summary(lines)}")
+                raise
+            _restore_fd2(saved, sink, lines)
+    if lines:
+        notify(f"{source} printed: {summary(lines)}")
+
+
+def _restore_fd2(saved: int, sink, lines: list[str]) -> None:
+    """Point file descriptor 2 back at `saved` (and close it); the lines written to `sink`."""
+    os.dup2(saved, 2)
+    os.close(saved)
+    sink.seek(0)
+    text = sink.read().decode("utf-8", errors="replace")
+    lines.extend(line.strip() for line in text.splitlines() if line.strip())
+
+
+def notes(exc: BaseException) -> list[str]:
+    """The notes (``add_note``) of `exc` and of the exceptions it was raised from or during,
+    each on one line and each once: what `folded_c_output` attached to an exception that a
+    caller then translated (``raise ConfigError(...) from None`` keeps it as the context)."""
+    found: list[str] = []
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        for note in getattr(current, "__notes__", ()):
+            line = one_line(note)
+            if line and line not in found:
+                found.append(line)
+        current = current.__cause__ or current.__context__
+    return found
