@@ -6,6 +6,14 @@
  * Plain C on the buffer protocol (no NumPy headers). LAPACK's dsyev and dposv and BLAS's
  * dgemm come from SciPy's cython_lapack / cython_blas capsules, so the kernel links against
  * nothing and uses the LAPACK SciPy ships. Every array is row-major float64.
+ *
+ * Memory: no Python call can make the kernel touch memory that is gone. The design data (Ys,
+ * d, sqrt_d, inv_sqrt_d, half_ts_b, b_v, tau_limit) are copied into the kernel's own
+ * allocation; every buffer it shares with Python (M, s, out and their views, tau, u0) must lie
+ * inside one of the bytearrays of `memory`, whose buffer exports the kernel holds for its
+ * life, so that none of them can be resized or freed under it (a bytearray refuses to be
+ * resized while exported). Every method refuses an object whose __init__ did not run or
+ * failed (`ready`), and the copies between shared buffers are memmoves.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -18,6 +26,11 @@ typedef void (*dsyev_t)(char *, char *, int *, double *, int *, double *, double
 typedef void (*dposv_t)(char *, int *, int *, double *, int *, double *, int *, int *);
 typedef void (*dgemm_t)(char *, char *, int *, int *, int *, double *, double *, int *,
                         double *, int *, double *, double *, int *);
+
+/* The interface version: law/compiled.py refuses a module whose ABI_VERSION differs (a stale
+ * build). Raise it with every change of ArmStep's arguments or of what they mean. */
+#define ARMSTEP_ABI_VERSION 2
+#define MAX_MEMORY 4 /* bytearrays in `memory` */
 
 static dsyev_t dsyev_ptr;
 static dposv_t dposv_ptr;
@@ -36,10 +49,20 @@ static const char *buffer_names[N_BUFFERS] = {
     "b", "Ys", "d", "sqrt_d", "inv_sqrt_d", "half_ts_b", "b_v", "v", "disturbance",
     "tau_limit", "tau", "u0"};
 
+/* the design data, copied into the kernel's own allocation at __init__ */
+static const int owned_buffers[] = {B_YS, B_D, B_SQRT_D, B_INV_SQRT_D, B_HALF_TS_B, B_B_V,
+                                    B_LIMIT};
+#define N_OWNED ((int)(sizeof owned_buffers / sizeof owned_buffers[0]))
+
 typedef struct {
     PyObject_HEAD
+    int ready;        /* __init__ completed: every method checks it */
+    int initialising; /* __init__ running (refuses a re-entrant one) */
+    Py_buffer memory[MAX_MEMORY]; /* the exports of the bytearrays shared buffers lie in */
+    int n_memory;
     Py_buffer view[N_BUFFERS];
     int held[N_BUFFERS];
+    double *owned; /* the copies of owned_buffers */
     double *p[N_BUFFERS];
     int m, mp, n_blocks, channels, rows, ns, offset, lwork; /* mp: m padded to 4k */
     Py_ssize_t pc;
@@ -77,32 +100,116 @@ static int hold(ArmStep *self, int which, PyObject *obj, Py_ssize_t size, int wr
 
 static Py_ssize_t length(ArmStep *self, int which) { return self->view[which].len / 8; }
 
-static void ArmStep_dealloc(ArmStep *self)
+/* Everything __init__ acquired, released: the object is back to its state after tp_new. */
+static void clear(ArmStep *self)
 {
-    for (int i = 0; i < N_BUFFERS; i++)
+    self->ready = 0;
+    for (int i = 0; i < N_BUFFERS; i++) {
         if (self->held[i])
             PyBuffer_Release(&self->view[i]);
+        self->held[i] = 0;
+        self->p[i] = NULL;
+    }
+    for (int i = 0; i < self->n_memory; i++)
+        PyBuffer_Release(&self->memory[i]);
+    self->n_memory = 0;
     PyMem_Free(self->work);
-    Py_XDECREF(self->tau_copy);
+    PyMem_Free(self->owned);
+    self->work = self->owned = NULL;
+    Py_CLEAR(self->tau_copy);
+}
+
+static void ArmStep_dealloc(ArmStep *self)
+{
+    clear(self);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
+/* 1 when [buf, buf + len) lies inside one of the held bytearrays. */
+static int inside_memory(ArmStep *self, const Py_buffer *v)
+{
+    const char *a = (const char *)v->buf;
+    for (int i = 0; i < self->n_memory; i++) {
+        const char *lo = (const char *)self->memory[i].buf;
+        if (a >= lo && v->len <= self->memory[i].len && a - lo <= self->memory[i].len - v->len)
+            return 1;
+    }
+    return 0;
+}
+
+/* 1 when the held buffers which and other share a byte. */
+static int overlap(ArmStep *self, int which, int other)
+{
+    const char *a = (const char *)self->view[which].buf, *b = (const char *)self->view[other].buf;
+    return a < b + self->view[other].len && b < a + self->view[which].len;
+}
+
+static int not_ready(ArmStep *self)
+{
+    if (self->ready)
+        return 0;
+    PyErr_SetString(PyExc_RuntimeError,
+                    "ArmStep: not initialised (its __init__ did not run, or failed)");
+    return 1;
+}
+
+static int init(ArmStep *self, PyObject *args, PyObject *kwds);
+
 static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
+{
+    if (self->ready || self->initialising) { /* buffers held: __init__ runs once */
+        PyErr_SetString(PyExc_RuntimeError, "ArmStep: already initialised");
+        return -1;
+    }
+    clear(self);
+    self->initialising = 1;
+    int status = init(self, args, kwds);
+    self->initialising = 0;
+    if (status < 0)
+        clear(self); /* no half-built object: every method refuses it */
+    else
+        self->ready = 1;
+    return status;
+}
+
+static int init(ArmStep *self, PyObject *args, PyObject *kwds)
 {
     static char *keywords[] = {
         "M", "s", "out", "y", "r", "x_pred", "state_src", "state_dst", "window", "rp", "u0_slot",
         "b", "Ys", "d", "sqrt_d", "inv_sqrt_d", "half_ts_b", "b_v", "v", "disturbance",
-        "tau_limit", "tau", "u0", "channels", "offset", NULL};
-    PyObject *o[N_BUFFERS];
+        "tau_limit", "tau", "u0", "memory", "channels", "offset", NULL};
+    PyObject *o[N_BUFFERS], *memory;
     int channels, offset;
     if (!PyArg_ParseTupleAndKeywords(
-            args, kwds, "OOOOOOOOOOOOOOOOOOOOOOOip:ArmStep", keywords, &o[0], &o[1], &o[2],
+            args, kwds, "OOOOOOOOOOOOOOOOOOOOOOOO!ip:ArmStep", keywords, &o[0], &o[1], &o[2],
             &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13],
-            &o[14], &o[15], &o[16], &o[17], &o[18], &o[19], &o[20], &o[21], &o[22], &channels,
-            &offset))
+            &o[14], &o[15], &o[16], &o[17], &o[18], &o[19], &o[20], &o[21], &o[22],
+            &PyTuple_Type, &memory, &channels, &offset))
         return -1;
-    if (self->work != NULL || self->held[B_D]) { /* buffers held: __init__ runs once */
-        PyErr_SetString(PyExc_RuntimeError, "ArmStep: already initialised");
+    /* the bytearrays every shared buffer must lie in, held for the object's life */
+    Py_ssize_t n_memory = PyTuple_GET_SIZE(memory);
+    if (n_memory < 1 || n_memory > MAX_MEMORY) {
+        PyErr_Format(PyExc_ValueError, "ArmStep: memory must be 1 to %d bytearrays", MAX_MEMORY);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n_memory; i++) {
+        PyObject *item = PyTuple_GET_ITEM(memory, i);
+        if (!PyByteArray_CheckExact(item)) {
+            PyErr_SetString(PyExc_TypeError, "ArmStep: memory must hold bytearrays");
+            return -1;
+        }
+        if (PyObject_GetBuffer(item, &self->memory[i], PyBUF_SIMPLE | PyBUF_WRITABLE) < 0)
+            return -1;
+        self->n_memory = (int)i + 1;
+    }
+    if (o[B_TAU] == Py_None) {
+        PyErr_SetString(PyExc_TypeError, "ArmStep: tau is required");
+        return -1;
+    }
+    self->tau_copy = PyObject_GetAttrString(o[B_TAU], "copy");
+    if (self->tau_copy == NULL || !PyCallable_Check(self->tau_copy)) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "ArmStep: tau must be a NumPy array (it has no copy())");
         return -1;
     }
     /* sizes follow from d (m), Ys (N+1)^2, M's rows x columns and the channels */
@@ -150,6 +257,23 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
         PyErr_SetString(PyExc_ValueError, "ArmStep: inconsistent optional buffers");
         return -1;
     }
+    /* the buffers shared with Python lie in `memory`; the product's output overlaps neither
+     * of its factors (BLAS would read what it writes) */
+    for (int i = 0; i < N_BUFFERS; i++) {
+        int owned = 0;
+        for (int j = 0; j < N_OWNED; j++)
+            owned |= owned_buffers[j] == i;
+        if (!owned && self->held[i] && !inside_memory(self, &self->view[i])) {
+            PyErr_Format(PyExc_ValueError,
+                         "ArmStep: %s must be a view of one of memory's bytearrays",
+                         buffer_names[i]);
+            return -1;
+        }
+    }
+    if (overlap(self, B_OUT, B_M) || overlap(self, B_OUT, B_S)) {
+        PyErr_SetString(PyExc_ValueError, "ArmStep: out overlaps M or s");
+        return -1;
+    }
     self->m = (int)m, self->n_blocks = (int)N1, self->channels = channels;
     self->rows = (int)rows, self->ns = (int)ns, self->offset = offset;
     self->pc = length(self, B_RP);
@@ -162,9 +286,26 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     self->mp = (int)((m + 3) / 4 * 4);
     Py_ssize_t total = 7 * m * m + 3 * m + m + 2 * N1 * self->mp + self->lwork;
     self->work = PyMem_Calloc((size_t)total, sizeof(double));
-    if (self->work == NULL) {
+    Py_ssize_t n_owned = 0;
+    for (int j = 0; j < N_OWNED; j++)
+        n_owned += self->held[owned_buffers[j]] ? length(self, owned_buffers[j]) : 0;
+    self->owned = PyMem_Calloc((size_t)(n_owned > 0 ? n_owned : 1), sizeof(double));
+    if (self->work == NULL || self->owned == NULL) {
         PyErr_NoMemory();
         return -1;
+    }
+    /* the design data into the kernel's own memory; their exports are released */
+    double *own = self->owned;
+    for (int j = 0; j < N_OWNED; j++) {
+        int i = owned_buffers[j];
+        if (!self->held[i])
+            continue;
+        Py_ssize_t len = length(self, i);
+        memcpy(own, self->view[i].buf, (size_t)len * sizeof(double));
+        self->p[i] = own;
+        own += len;
+        PyBuffer_Release(&self->view[i]);
+        self->held[i] = 0;
     }
     double *w = self->work;
     self->Hw = w, w += m * m;
@@ -183,8 +324,7 @@ static int ArmStep_init(ArmStep *self, PyObject *args, PyObject *kwds)
     for (Py_ssize_t i = 0; i < m; i++) /* the first warm start: the identity */
         self->V[i * m + i] = 1.0;
     self->lwork_buf = w;
-    self->tau_copy = PyObject_GetAttrString(o[B_TAU], "copy");
-    return self->tau_copy == NULL ? -1 : 0;
+    return 0;
 }
 
 /* -------------------------------------------------------------------------- reading inputs */
@@ -242,6 +382,8 @@ static int read_upper(PyObject *obj, int n, double *dst)
 
 static PyObject *ArmStep_advance(ArmStep *self, PyObject *const *args, Py_ssize_t nargs)
 {
+    if (not_ready(self))
+        return NULL;
     if (nargs != 2) {
         PyErr_SetString(PyExc_TypeError, "advance(y, r_newest) takes 2 arguments");
         return NULL;
@@ -404,6 +546,8 @@ static void back_substitute(double *restrict Z, const double *restrict Ys, int N
 
 static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t nargs)
 {
+    if (not_ready(self))
+        return NULL;
     if (nargs != 3) {
         PyErr_SetString(PyExc_TypeError, "finish(H, n, g) takes 3 arguments");
         return NULL;
@@ -513,25 +657,29 @@ static PyObject *ArmStep_finish(ArmStep *self, PyObject *const *args, Py_ssize_t
             PyErr_SetString(LinAlgError, "the inertia is not positive definite");
             return NULL;
         }
-        memcpy(slot, x, (size_t)m * sizeof(double));
+        memcpy(slot, x, (size_t)m * sizeof(double)); /* x: the kernel's own scratch */
     } else
-        memcpy(slot, u0, (size_t)m * sizeof(double));
-    memcpy(self->p[B_STATE_DST], self->p[B_STATE_SRC],
-           (size_t)length(self, B_STATE_DST) * sizeof(double));
+        memmove(slot, u0, (size_t)m * sizeof(double)); /* both shared: may alias */
+    memmove(self->p[B_STATE_DST], self->p[B_STATE_SRC],
+            (size_t)length(self, B_STATE_DST) * sizeof(double));
     double *window = self->p[B_WINDOW];
     Py_ssize_t n_window = length(self, B_WINDOW), pc = self->pc;
     memmove(window, window + pc, (size_t)(n_window - pc) * sizeof(double));
-    memcpy(window + n_window - pc, self->p[B_RP], (size_t)pc * sizeof(double));
+    memmove(window + n_window - pc, self->p[B_RP], (size_t)pc * sizeof(double));
     return PyObject_CallNoArgs(self->tau_copy);
 }
 
 static PyObject *ArmStep_eigensolves(ArmStep *self, PyObject *Py_UNUSED(ignored))
 {
+    if (not_ready(self))
+        return NULL;
     return Py_BuildValue("(ll)", self->warm_steps, self->cold_steps);
 }
 
 static PyObject *ArmStep_reset(ArmStep *self, PyObject *Py_UNUSED(ignored))
 {
+    if (not_ready(self))
+        return NULL;
     memset(self->V, 0, (size_t)self->m * self->m * sizeof(double));
     for (int i = 0; i < self->m; i++)
         self->V[i * self->m + i] = 1.0;
@@ -612,6 +760,10 @@ PyMODINIT_FUNC PyInit__armstep(void)
     PyObject *module = PyModule_Create(&armstep_module);
     if (module == NULL)
         return NULL;
+    if (PyModule_AddIntConstant(module, "ABI_VERSION", ARMSTEP_ABI_VERSION) < 0) {
+        Py_DECREF(module);
+        return NULL;
+    }
     Py_INCREF(&ArmStepType);
     if (PyModule_AddObject(module, "ArmStep", (PyObject *)&ArmStepType) < 0) {
         Py_DECREF(&ArmStepType);

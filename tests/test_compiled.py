@@ -164,7 +164,7 @@ def test_a_whole_run_agrees_and_takes_the_warm_eigendecomposition():
     steps = setup.reference.n_samples
     worst, *_ = _run_both(setup, fast, slow, steps)
     assert worst < 1e-9, worst
-    warm, cold = fast._compiled_kernel.eigensolves()
+    warm, cold = fast.compiled.eigensolves()
     assert warm + cold == steps and warm == steps, (warm, cold)
 
 
@@ -176,7 +176,7 @@ def test_large_arms_take_dsyev():
     )
     worst, *_ = _run_both(setup, fast, slow, 20, noise_std=1e-4)
     assert worst < 1e-9, worst
-    assert fast._compiled_kernel.eigensolves() == (0, 20)
+    assert fast.compiled.eigensolves() == (0, 20)
 
 
 def test_a_repeated_run_is_the_same_to_the_bit(panda):

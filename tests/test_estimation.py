@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.law.estimation import KStepPredictor, SteadyStateKalmanFilter
 from npgmv_robotics.law.linear import (
     LinearSubsystem,
@@ -55,5 +55,5 @@ def test_kalman_estimate_beats_the_raw_measurement():
 
 def test_bad_noise_is_refused():
     sys = double_integrator(1, 0.01)
-    with pytest.raises(ConfigError, match="estimator.meas_noise_std"):
+    with pytest.raises(BadArgument, match="^meas_noise_std: must be finite and > 0"):
         SteadyStateKalmanFilter(sys, 0.0)

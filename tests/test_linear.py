@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.law.linear import (
     LinearSubsystem,
     augment_weighting,
@@ -54,22 +54,24 @@ def test_augmented_output_equals_weighting_applied_to_the_plant_output():
 @pytest.mark.parametrize(
     "kwargs, field",
     [
-        (dict(A=np.eye(2), B=np.ones((3, 1)), C=np.ones((1, 2))), "linear.B"),
-        (dict(A=np.ones((2, 3)), B=np.ones((2, 1)), C=np.ones((1, 2))), "linear.A"),
-        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 3))), "linear.C"),
-        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), E=np.ones((2, 1))), "linear.E"),
-        (dict(A=[[1.0, np.nan], [0, 1]], B=np.ones((2, 1)), C=np.ones((1, 2))), "linear.A"),
-        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), delay=-1), "linear.delay"),
-        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), D=np.ones((3, 1))), "linear.D"),
+        (dict(A=np.eye(2), B=np.ones((3, 1)), C=np.ones((1, 2))), "B"),
+        (dict(A=np.ones((2, 3)), B=np.ones((2, 1)), C=np.ones((1, 2))), "A"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 3))), "C"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), E=np.ones((2, 1))), "E"),
+        (dict(A=[[1.0, np.nan], [0, 1]], B=np.ones((2, 1)), C=np.ones((1, 2))), "A"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), delay=-1), "delay"),
+        (dict(A=np.eye(2), B=np.ones((2, 1)), C=np.ones((1, 2)), D=np.ones((3, 1))), "D"),
     ],
 )
 def test_shapes_and_values_are_checked_at_construction(kwargs, field):
-    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+    """Each refusal names the argument (BadArgument), never a config key."""
+    with pytest.raises(BadArgument, match=f"^{field}: ") as caught:
         LinearSubsystem(**kwargs)
+    assert caught.value.argument == field
 
 
 def test_zero_sample_time_is_refused():
-    with pytest.raises(ConfigError, match="controller.ts"):
+    with pytest.raises(BadArgument, match="^ts: sample time must be > 0 s, got 0.0$"):
         double_integrator(2, 0.0)
 
 

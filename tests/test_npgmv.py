@@ -4,7 +4,7 @@ condition (40) to round-off, NGMV at N = 0, and the choice of factor Y."""
 import numpy as np
 import pytest
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.law.linear import (
     LinearSubsystem,
     augment_weighting,
@@ -163,18 +163,18 @@ def test_upper_triangular_factor_keeps_predictive_action():
 @pytest.mark.parametrize("bad", [-1, 1.5, True])
 def test_bad_horizon_is_refused(bad):
     sys = random_system(np.random.default_rng(0))
-    with pytest.raises(ConfigError, match="controller.horizon"):
+    with pytest.raises(BadArgument, match="^horizon: must be an integer >= 0"):
         NPGMV(sys, horizon=bad)
 
 
 def test_singular_weights_are_refused():
     A = np.eye(2)
     sys = LinearSubsystem(A, np.zeros((2, 1)), np.eye(2)[:1], delay=0)
-    with pytest.raises(ConfigError, match="never reaches"):
+    with pytest.raises(BadArgument, match="^linear: the input u0 never reaches"):
         NPGMV(sys, horizon=3)
     # input reaches only after relative degree 1, but lam = 0 and p < m: V^T V singular
     sys2 = LinearSubsystem(np.eye(2), np.eye(2), np.ones((1, 2)), E=np.ones((1, 2)))
-    with pytest.raises(ConfigError, match="singular"):
+    with pytest.raises(BadArgument, match="^horizon: .*singular"):
         NPGMV(sys2, horizon=2, lam=0.0)
 
 

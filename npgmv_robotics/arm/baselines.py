@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.law.linear import as_gain
 from npgmv_robotics.loop.interfaces import LinearController, Preview
 
@@ -30,7 +30,7 @@ class PDController:
             else (np.asarray(Kd).shape[0] if np.ndim(Kd) else None)
         )
         if size is None:
-            raise ConfigError("Kp", "scalar gains need n, the number of joints")
+            raise BadArgument("Kp", "scalar gains need n, the number of joints")
         self.Kp, self.Kd, self.ts = as_gain(Kp, size, "Kp"), as_gain(Kd, size, "Kd"), ts
         self._e_prev: np.ndarray | None = None
 

@@ -10,6 +10,7 @@ paper's example (where g = 0).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import warnings
 from collections.abc import Callable
@@ -18,10 +19,9 @@ from typing import cast
 import numpy as np
 import pinocchio as pin
 import scipy.linalg
-import scipy.linalg.blas
 
 from npgmv_robotics.arm.plant_input import LinearisedInput, ManipulatorInput
-from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.errors import BadArgument, RunStopped
 from npgmv_robotics.law.channels import single_channel, single_channel_weighting, uniform
 from npgmv_robotics.law.compiled import CompiledStructuredStep
 from npgmv_robotics.law.compiled import available as compiled_kernel_available
@@ -36,6 +36,8 @@ from npgmv_robotics.law.linear import (
     pd_weighting,
 )
 from npgmv_robotics.law.npgmv import NPGMV
+from npgmv_robotics.law.step_plan import StepPlan, plan_step
+from npgmv_robotics.law.structured_step import NumpyStructuredStep, StructuredArmStep
 from npgmv_robotics.loop.interfaces import LinearController, Preview
 
 
@@ -87,6 +89,11 @@ class ArmNPGMVController:
         the package: `compiled` is then the compiled step, None otherwise (set it to None to
         run the NumPy step). The same law either way (tests/test_compiled.py); `step_path` says
         which runs.
+
+    Which path a sample takes is the step plan (law/step_plan.py), `plan`, decided once from
+    the law's facts and the controller's: the reference step (fused=False), the fused step
+    with the law's solve (`NPGMV.control_at`), or the structured arm step
+    (law/structured_step.py) in the compiled kernel or in NumPy.
     """
 
     name = "npgmv"
@@ -117,14 +124,14 @@ class ArmNPGMVController:
         n = robot.nv
         Kp, Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
         if not np.isfinite(rho) or rho <= 0:
-            raise ConfigError("controller.rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
+            raise BadArgument("rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
         self.robot, self.ts, self.n = robot, ts, n
         self.Pc = pd_weighting(Kp, Kd, ts) if Pc is None else Pc
         self._memoryless_weighting = not np.any(self.Pc.Aw)  # w(t+1) = Bw y(t), as the PD
         if self.Pc.Dw.shape != (n, n):
-            raise ConfigError(
-                "weighting.D",
-                f"must be {n} x {n} (one weighted error per joint), got {self.Pc.Dw.shape}",
+            raise BadArgument(
+                "Pc",
+                f"its D must be {n} x {n} (one weighted error per joint), got {self.Pc.Dw.shape}",
             )
         self.linear = arm_linear_model(n, ts, self.Pc, delay, accel_noise_std, disturbance_std)
         self._d_slice = slice(2 * n, 3 * n) if disturbance_std else None
@@ -155,20 +162,20 @@ class ArmNPGMVController:
         )
         self.fused = FusedLinearStep(self.linear, self.filter, self.Pc, self.law) if fused else None
         if stability_check not in ("error", "warn", "off"):
-            raise ConfigError(
-                "controller.stability_check", f"must be error, warn or off, got {stability_check!r}"
+            raise BadArgument(
+                "stability_check", f"must be error, warn or off, got {stability_check!r}"
             )
         self.stability_radius = (
             None
             if stability_check == "off"
             else self.check_stability(warn_only=stability_check == "warn")
         )
-        self._last_upper_inverse: tuple[np.ndarray, np.ndarray] | None = None
-        self._arm_solve = self._structured_arm_solve()
         self.tau_limit = None if tau_limit is None else np.asarray(tau_limit, float)
         self._inv_tau_limit = None if self.tau_limit is None else 1.0 / self.tau_limit
-        self._compiled_kernel: CompiledStructuredStep | None = None
-        self.compiled = self._compiled_arm_step() if compiled else None
+        self._per_joint = per_joint
+        self._arm: StructuredArmStep | None = None
+        self._arm_call: Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None = None
+        self.plan = self._plan(compiled)
         self.reset()
 
     def check_stability(self, warn_only: bool = False) -> float:
@@ -189,7 +196,7 @@ class ArmNPGMVController:
                 "or the horizon"
             )
             if not warn_only:
-                raise ConfigError("controller", message)
+                raise BadArgument("design", message)
             warnings.warn(message, stacklevel=3)
         return radius
 
@@ -209,8 +216,8 @@ class ArmNPGMVController:
     def reset(self) -> None:
         """Forget the run: the next step starts the filter at the measured pose, at rest (and
         the compiled step's warm start from scratch: a repeated run is the same to the bit)."""
-        if self._compiled_kernel is not None:
-            self._compiled_kernel.reset()
+        if self._arm is not None:
+            self._arm.reset()
         N, n = self.horizon, self.n
         self._past_u0 = np.zeros((self.delay, n))
         self._zeros = np.zeros(n)
@@ -225,7 +232,7 @@ class ArmNPGMVController:
         q0 = np.asarray(q0, dtype=float)
         preview_q = np.asarray(preview.q, dtype=float)
         if q0.shape != (self.n,) or preview_q.shape != (self.preview_samples + 1, self.n):
-            raise ConfigError(
+            raise BadArgument(
                 "preview",
                 f"expected q_measured ({self.n},) and preview.q "
                 f"({self.preview_samples + 1}, {self.n}) in joint "
@@ -270,9 +277,9 @@ class ArmNPGMVController:
             return self._reference_step(q_measured, preview)
         if not self._started:
             self._start(q_measured, preview)
-        compiled = self.compiled
-        if compiled is not None:
-            tau = compiled(q_measured, preview.q[-1])
+        arm_call = self._arm_call
+        if arm_call is not None:
+            tau = arm_call(q_measured, preview.q[-1])
             if tau is None:
                 raise RunStopped(
                     f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the run was stopped"
@@ -283,111 +290,97 @@ class ArmNPGMVController:
             raise RunStopped(
                 f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the run was stopped"
             )
-        solve = self._arm_solve
-        tau = self.law.control_at(x_pred, fused.b) if solve is None else solve()
+        tau = self.law.control_at(x_pred, fused.b)
         fused.commit(self._applied_u0(tau))
         return tau
 
-    def _structured_arm_solve(self) -> Callable[[], np.ndarray] | None:
-        """`law.control_at(fused.x_pred, fused.b)` for the common design (structured, mild or no
-        damping modelled, revolute and prismatic joints only), with its Pinocchio calls made
-        directly on views of x^(t+k|t): CRBA's upper triangle is all the structured solve reads,
-        so H is not symmetrised, and the gravity offset is evaluated without a second call
-        through the plant input. The same law (tests/test_fused.py); None where it does not
-        apply."""
-        law, fused = self.law, self.fused
-        plant_input, structured = law.plant_input, law.structured_solve
-        if (
-            fused is None
-            or structured is None
-            or not isinstance(plant_input, ManipulatorInput)
-            or plant_input.exact_damping
-            or not self.robot.is_euclidean
-        ):
-            return None
-        b_v = plant_input.damping  # mild: H_d = H + B_v Ts / 2, n + B_v q_dot (plant_input.py)
-        half_ts_B = None if b_v is None else np.diag(0.5 * plant_input.ts * b_v)
-        model, data = plant_input._model, plant_input._data
-        q, v = fused.x_pred[plant_input.q_slice], fused.x_pred[plant_input.v_slice]
-        d = None if self._d_slice is None else fused.x_pred[self._d_slice]
-        crba, nle, gravity = pin.crba, pin.nonLinearEffects, pin.computeGeneralizedGravity
-        solve, b, dsymv = structured.solve, fused.b, scipy.linalg.blas.dsymv
-        offset = law.control_offset is not None
-
-        def arm_solve() -> np.ndarray:
-            H = crba(model, data, q)  # upper triangle
-            n = nle(model, data, q, v)
-            if b_v is not None:
-                H += half_ts_B
-                n += b_v * v
-            u_bar = None
-            if offset:
-                u_bar = gravity(model, data, q)
-                if d is not None:  # less the torque of the estimated disturbance, H d
-                    u_bar = u_bar - dsymv(1.0, H, d)
-            u, u0 = solve(H, n, u_bar, b)
-            law.last_U0 = u0[None, :]
-            self._last_upper_inverse = (H, n)
-            return u
-
-        return arm_solve
-
-    @property
-    def step_path(self) -> str:
-        """How the online step solves condition (40), in words (analyze, bench)."""
-        if self.compiled is None or self.fused is None:
-            return self.law.solve_path
-        m, N1 = self.n, self.horizon + 1
-        return (
-            f"structured: {m} triangular systems of size {N1}, one back-substitution, "
-            "in the compiled kernel"
+    def _plan(self, compiled: bool) -> StepPlan:
+        """The step plan (law/step_plan.py) from the law's facts and the controller's, and the
+        structured arm step it names, built (`_arm`, and `_arm_call` around it)."""
+        law, fused, plant_input = self.law, self.fused, self.law.plant_input
+        arm_input = isinstance(plant_input, ManipulatorInput)
+        plan = plan_step(
+            dataclasses.replace(
+                law.step_facts,
+                fused=fused is not None,
+                per_joint_model=self._per_joint,
+                arm_input=arm_input,
+                exact_damping=arm_input and cast(ManipulatorInput, plant_input).exact_damping,
+                euclidean=self.robot.is_euclidean,
+                kernel_available=compiled_kernel_available(),
+                compiled=compiled,
+            )
         )
-
-    def _compiled_arm_step(self) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None:
-        """`step` after the start in two calls into the compiled kernel around the three
-        Pinocchio calls, for structured designs with mild or no damping modelled (continuous
-        joints too: their configuration is formed from x^(t+k|t) for Pinocchio); None where it
-        does not apply or the kernel was not built. Returns None for a non-finite x^(t+k|t)."""
-        law, fused = self.law, self.fused
-        plant_input, structured = law.plant_input, law.structured_solve
-        if (
-            not compiled_kernel_available()
-            or fused is None
-            or structured is None
-            or not isinstance(plant_input, ManipulatorInput)
-            or plant_input.exact_damping
-        ):
-            return None
+        if fused is not None and fused.channels != plan.channels:
+            raise RuntimeError(
+                f"the fused step has {fused.channels} channels, the step plan {plan.channels}"
+            )
+        self._arm, self._arm_call = None, None
+        structured = law.structured_solve
+        if plan.arm_step is None or fused is None or structured is None:
+            return plan
+        pi = cast(ManipulatorInput, plant_input)
+        b_v = pi.damping
         x_pred = fused.x_pred
-        q, v = x_pred[plant_input.q_slice], x_pred[plant_input.v_slice]
-        b_v = plant_input.damping
-        offset = law.control_offset is not None
-        kernel = CompiledStructuredStep(
-            fused,
-            structured,
-            offset=offset,
-            damping=None if b_v is None else (0.5 * plant_input.ts * b_v, b_v, v),
+        arguments = dict(
+            offset=law.control_offset is not None,
+            damping=None if b_v is None else (0.5 * pi.ts * b_v, b_v, x_pred[pi.v_slice]),
             disturbance=None if self._d_slice is None else x_pred[self._d_slice],
             tau_limit=self.tau_limit,
         )
-        law.last_U0 = kernel.u0[None, :]  # the kernel writes u0(t) there at every step
-        self._compiled_kernel = kernel
-        advance, finish = kernel.advance, kernel.finish
-        model, data = plant_input._model, plant_input._data
+        kind = CompiledStructuredStep if plan.arm_step == "compiled" else NumpyStructuredStep
+        arm: StructuredArmStep = kind(fused, structured, **arguments)  # type: ignore[arg-type]
+        self._arm = arm
+        self._arm_call = self._pinocchio_around(arm, plan, bool(arguments["offset"]))
+        return plan
+
+    def _pinocchio_around(
+        self, arm: StructuredArmStep, plan: StepPlan, offset: bool
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None]:
+        """`step` after the start for the structured arm step: `arm.advance`, the three
+        Pinocchio calls at x^(t+k|t) (CRBA's upper triangle is all the structured solve reads,
+        so H is not symmetrised; continuous joints: the configuration formed from the
+        coordinates), `arm.finish`, and the law told the u0 it applied. None for a non-finite
+        x^(t+k|t)."""
+        pi = cast(ManipulatorInput, self.law.plant_input)
+        fused = cast(FusedLinearStep, self.fused)
+        q, v = fused.x_pred[pi.q_slice], fused.x_pred[pi.v_slice]
+        model, data = pi.model, pi.data
         crba, nle, gravity = pin.crba, pin.nonLinearEffects, pin.computeGeneralizedGravity
-        configuration = None if self.robot.is_euclidean else self.robot.configuration
+        configuration = self.robot.configuration if plan.configuration else None
+        advance, finish, record = arm.advance, arm.finish, self.law.record_u0
 
         def step(y: np.ndarray, r: np.ndarray) -> np.ndarray | None:
             if not advance(y, r):
                 return None
             qc = q if configuration is None else configuration(q)
-            return finish(
+            tau = finish(
                 crba(model, data, qc),
                 nle(model, data, qc, v),
                 gravity(model, data, qc) if offset else None,
             )
+            record(arm.u0)
+            return tau
 
         return step
+
+    @property
+    def compiled(self) -> CompiledStructuredStep | None:
+        """The compiled structured step when the plan runs it, else None; set it to None to run
+        the same step in NumPy (the plan is made again without the kernel)."""
+        arm = self._arm
+        return arm if isinstance(arm, CompiledStructuredStep) else None
+
+    @compiled.setter
+    def compiled(self, value: None) -> None:
+        if value is not None:
+            raise TypeError("compiled can only be set to None (to run the NumPy step)")
+        self.plan = self._plan(False)
+
+    @property
+    def step_path(self) -> str:
+        """How the online step solves condition (40), in words (analyze, bench)."""
+        return self.plan.describe()
 
     def _reference_step(self, q_measured: np.ndarray, preview: Preview) -> np.ndarray:
         """`step` operation by operation (fused=False)."""
@@ -450,7 +443,8 @@ class ArmNPGMVController:
             innovation = y - f.C @ x - (f.E @ delayed if has_E else 0.0)
             x = x + f.gain @ innovation
             tau = frozen.control(x, references, past)
-            assert frozen.last_U0 is not None  # set by control
+            if frozen.last_U0 is None:  # set by control
+                raise RuntimeError("the law's control left no u0")
             u0 = frozen.last_U0[0]
             if k:
                 return np.concatenate([f.A @ x + f.B @ delayed, past[1:].ravel(), u0]), tau
@@ -472,7 +466,8 @@ class ArmNPGMVController:
     def _applied_u0(self, tau: np.ndarray) -> np.ndarray:
         """u0(t) the model believes was applied: through the torque limit the controller knows."""
         law = self.law
-        assert law.last_U0 is not None  # set by law.control
+        if law.last_U0 is None:  # set by law.control
+            raise RuntimeError("the law's control left no u0")
         limit = self.tau_limit
         if limit is None:
             return law.last_U0[0]
@@ -481,10 +476,6 @@ class ArmNPGMVController:
         if ratio @ ratio <= 1.0 or not (np.abs(tau) > limit).any():
             return law.last_U0[0]
         applied = np.clip(tau, -limit, limit)
-        if self.fused is not None and self._arm_solve is not None:
-            assert self._last_upper_inverse is not None  # set by the step that gave tau
-            H, n = self._last_upper_inverse  # the upper triangle: what cholesky reads
-            return scipy.linalg.solve(H, applied - n, assume_a="pos", lower=False)
         if law.last_inverse is not None and (law.is_structured or law.input_coupling is not None):
             H, n = law.last_inverse  # u0(t) = H^-1 (u(t) - n): no coupling in the first block
             return scipy.linalg.solve(H, applied - n, assume_a="pos")

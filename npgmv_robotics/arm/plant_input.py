@@ -29,6 +29,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
+from npgmv_robotics.errors import BadArgument
+
 MILD_DAMPING = 0.05  # Ts * lambda_max(H^-1 B_v) below which H_d = H + B_v Ts / 2
 # N Ts lambda_max below which the damping torque is frozen over the horizon (the structured
 # solve); above it, it is propagated (`input_coupling`): z1's wrist at N = 10 has 26
@@ -79,7 +81,7 @@ class ManipulatorInput:
         if damping is not None and (
             damping.shape != (nv,) or np.any(damping < 0) or not np.all(np.isfinite(damping))
         ):
-            raise ValueError(f"damping must be ({nv},) finite and >= 0, got {damping}")
+            raise BadArgument("damping", f"must be ({nv},) finite and >= 0, got {damping}")
         self.damping = None if damping is None or not np.any(damping) else damping
         self.exact_damping = False
         # NPGMV's `input_coupling`: the damping torque B_v q_dot(t+j) of a future sample grows
@@ -87,13 +89,24 @@ class ManipulatorInput:
         self.input_coupling = None
         if self.damping is not None:
             if ts is None or not ts > 0:
-                raise ValueError("ts (s) is needed to discretise the damping")
+                raise BadArgument("ts", f"must be > 0 s to discretise the damping, got {ts!r}")
             self.ts = float(ts)
             self._B = np.diag(self.damping)
             lam_max = damping_rate(robot, self.damping)
             self.exact_damping = lam_max * self.ts >= MILD_DAMPING
             if horizon * lam_max * self.ts >= COUPLING_THRESHOLD:
                 self.input_coupling = self.ts * self._B
+
+    @property
+    def model(self) -> pin.Model:
+        """The Pinocchio model W_1k is evaluated with (the robot's; read only)."""
+        return self._model
+
+    @property
+    def data(self) -> pin.Data:
+        """The Pinocchio data this input evaluates in (its own, not the robot's): a caller that
+        makes the same calls directly (the structured arm step) uses it too."""
+        return self._data
 
     def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
         H = pin.crba(self._model, self._data, q)  # a new array, the upper triangle filled

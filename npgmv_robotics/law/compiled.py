@@ -21,12 +21,20 @@ condition (40), the u0 believed applied and the commit, in two calls into C per 
 
 What is left in Python per sample is the call of the kernel and the Pinocchio calls between
 `advance` and `finish` (they need x^(t+k|t)). The kernel is an optional part of the install
-(setup.py): `available()` says whether it was built, and without it the controller runs the
-same step in NumPy. tests/test_compiled.py holds the two to each other.
+(setup.py): `available()` says whether it was built (and matches this Python side: its
+`ABI_VERSION` is `ABI_VERSION` here; a stale build is refused, `unavailable_reason()` says
+why), and without it the controller runs the same step in NumPy (law/structured_step.py, the
+same interface). tests/test_compiled.py holds the two to each other.
+
+No Python call can crash the process through the kernel (tests/test_kernel_guards.py): it
+copies the design data it reads, requires every buffer it shares with Python to lie in a
+bytearray whose export it holds for its life (the fused step's `memory` and this object's own),
+and refuses to run on an object whose construction did not complete.
 """
 
 from __future__ import annotations
 
+import warnings
 from types import ModuleType
 
 import numpy as np
@@ -34,21 +42,42 @@ import numpy as np
 from npgmv_robotics.law.fused import FusedLinearStep
 from npgmv_robotics.law.structured import StructuredSolve
 
+# the interface of npgmv_robotics/_armstep.c this module speaks (the C side's ARMSTEP_ABI_VERSION)
+ABI_VERSION = 2
+
 _armstep: ModuleType | None
+_unavailable = ""
 try:
     from npgmv_robotics import _armstep  # type: ignore[no-redef]
 except ImportError:  # built without a C compiler: the NumPy step runs instead
     _armstep = None
+    _unavailable = "npgmv_robotics._armstep was not built (no C compiler at install)"
+else:
+    _found = getattr(_armstep, "ABI_VERSION", None)
+    if _found != ABI_VERSION:  # a stale build beside newer Python code: refused
+        _unavailable = (
+            f"npgmv_robotics._armstep ({getattr(_armstep, '__file__', '?')}) is a stale build: its ABI_VERSION is "
+            f"{_found}, this package needs {ABI_VERSION}; rebuild it (pip install -e . or "
+            "python3 setup.py build_ext --inplace); the NumPy step runs meanwhile"
+        )
+        warnings.warn(_unavailable, RuntimeWarning, stacklevel=2)
+        _armstep = None
 
 
 def available() -> bool:
-    """True when the compiled kernel was built with the package."""
+    """True when the compiled kernel was built with the package and matches it."""
     return _armstep is not None
 
 
+def unavailable_reason() -> str:
+    """Why `available()` is False, in one line ("" when it is True)."""
+    return _unavailable
+
+
 class CompiledStructuredStep:
-    """The kernel for one controller (module docstring). Writes only the buffers of `fused`,
-    its own `tau` and `u0` (the law's u0(t), before the torque limit), which stay in place.
+    """The kernel for one controller (module docstring), a `StructuredArmStep`
+    (law/structured_step.py). Writes only the buffers of `fused`, its own `tau` and `u0` (the
+    law's u0(t), before the torque limit), which stay in place.
 
     offset: u_bar from g (True) or zero; damping: (B_v Ts / 2, B_v, q_dot view of x^(t+k|t))
     or None; disturbance: the view of x^(t+k|t) holding the estimated input disturbance, or
@@ -65,9 +94,11 @@ class CompiledStructuredStep:
         tau_limit: np.ndarray | None = None,
     ) -> None:
         if _armstep is None:
-            raise RuntimeError("the compiled kernel npgmv_robotics._armstep was not built")
+            raise RuntimeError(f"the compiled kernel is not available: {_unavailable}")
         m = solve.m
-        self.tau, self.u0 = np.zeros(m), np.zeros(m)
+        self._memory = bytearray(16 * m)  # tau and u0, held by the kernel (module docstring)
+        own = np.frombuffer(self._memory, dtype=float)
+        self.tau, self.u0 = own[:m], own[m:]
         buffers = fused.buffers()
         half_ts_b, b_v, v = (None, None, None) if damping is None else damping
         self._kernel = _armstep.ArmStep(
@@ -83,6 +114,7 @@ class CompiledStructuredStep:
             tau_limit=tau_limit,
             tau=self.tau,
             u0=self.u0,
+            memory=(fused.memory, self._memory),
             channels=fused.channels,
             offset=offset,
         )

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.law.channels import single_channel, uniform
 from npgmv_robotics.law.linear import LinearSubsystem
 
@@ -48,9 +48,7 @@ def _steady_state_gain(linear: LinearSubsystem, std: np.ndarray) -> tuple[np.nda
     try:
         P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ConfigError(
-            "estimator", f"no steady-state Kalman gain for this model ({exc})"
-        ) from None
+        raise BadArgument("linear", f"no steady-state Kalman gain for this model ({exc})") from None
     S = C @ P @ C.T + R
     return scipy.linalg.solve(S, C @ P, assume_a="pos").T, P
 
@@ -65,7 +63,7 @@ class SteadyStateKalmanFilter:
     channels: c > 1 when the model is c identical decoupled channels (law/channels.py) measured
     with the same noise: the Riccati equation is then solved for one channel and the gain
     repeated, K = K_s (x) I_c (`channel_gain` is K_s, `channel_model` the one channel's
-    subsystem), exactly; otherwise ValueError.
+    subsystem), exactly; otherwise BadArgument (a ValueError).
     """
 
     def __init__(self, linear: LinearSubsystem, meas_noise_std, channels: int = 1) -> None:
@@ -73,14 +71,16 @@ class SteadyStateKalmanFilter:
         r = C.shape[0]
         std = np.broadcast_to(np.asarray(meas_noise_std, dtype=float), (r,))
         if not np.all(np.isfinite(std)) or np.any(std <= 0):
-            raise ConfigError(
-                "estimator.meas_noise_std", f"must be finite and > 0 (rad), got {meas_noise_std!r}"
+            raise BadArgument(
+                "meas_noise_std", f"must be finite and > 0 (rad), got {meas_noise_std!r}"
             )
         self.channels = channels
         if channels > 1:
             channel = single_channel(linear, channels)
             if channel is None or uniform(std, r) is None:
-                raise ValueError(f"the model is not {channels} identical decoupled channels")
+                raise BadArgument(
+                    "channels", f"the model is not {channels} identical decoupled channels"
+                )
             gain_s, P_s = _steady_state_gain(channel, std[::channels])
             eye = np.eye(channels)
             self.channel_gain, self.channel_model = gain_s, channel

@@ -20,14 +20,16 @@ With c identical decoupled channels (law/channels.py: one double integrator per 
 PD weighting and measurement noise on every joint) M is built for one channel and acts on s seen
 as an (n_s, c) matrix: the product is M_s S, (n_s x c), with M = M_s (x) I_c never formed.
 
-The step writes only into buffers made here; `x_pred` is a view into them, valid until the next
-`advance`. (Pinocchio and LAPACK return their small results, m x m at most, as new arrays.)
+The step writes only into buffers made here, all in one bytearray (`memory`) that no array
+seeing it owns, so that none can be resized under the compiled kernel; `x_pred` is a view into
+them, valid until the next `advance`. (Pinocchio and LAPACK return their small results, m x m at most, as new arrays.)
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.law.channels import single_channel_weighting
 from npgmv_robotics.law.estimation import SteadyStateKalmanFilter
 from npgmv_robotics.law.linear import LinearSubsystem, Weighting
@@ -56,7 +58,7 @@ class FusedLinearStep:
         nx, mi, r = A.shape[0], B.shape[1], Cm.shape[0]
         nw, p, ni = Pc.n_states, Pc.Dw.shape[0], Pc.Dw.shape[1]
         if p * c != law.n_outputs or p != channel.C.shape[0]:
-            raise ValueError("the weighting's outputs are not the law's weighted outputs")
+            raise BadArgument("weighting", "its outputs are not the law's weighted outputs")
 
         # columns of s (per channel); R is the window r_p(t+o-1+i), i = 0..N (o the preview
         # offset) that the sample advances by one
@@ -99,7 +101,14 @@ class FusedLinearStep:
             "b": law.channel_P_CN(c) @ (window - np.vstack(CA) @ X_pred),
             "rp": rp,  # the window itself is shifted by `commit`, not by the product
         }
-        self._M = np.vstack(list(rows.values()))
+        M = np.vstack(list(rows.values()))
+        # M, s and the product out live in one bytearray, seen through arrays that do not own it:
+        # NumPy refuses to resize them, and the bytearray refuses to be resized while they (or
+        # the compiled kernel, which holds it) see it (law/compiled.py)
+        self.memory = bytearray(8 * (M.size + ns * c + M.shape[0] * c))
+        arena = np.frombuffer(self.memory, dtype=float)
+        self._M: np.ndarray = arena[: M.size].reshape(M.shape)
+        self._M[:] = M
         out_rows, start = {}, 0
         for name, block in rows.items():
             out_rows[name] = slice(start, start + block.shape[0])
@@ -108,9 +117,9 @@ class FusedLinearStep:
         def flat(block: slice) -> slice:
             return slice(block.start * c, block.stop * c)
 
-        self._s = np.zeros(ns * c)
+        self._s = arena[M.size : M.size + ns * c]
         self._S = self._s.reshape(ns, c)
-        self._out = np.zeros(self._M.shape[0] * c)
+        self._out = arena[M.size + ns * c :]
         self._Out = self._out.reshape(-1, c)
         self._y, self._r = self._s[flat(cols["y"])], self._s[flat(cols["r"])]
         self._state = flat(slice(0, cols["z0"].stop))  # xu, h, w, z0: the same in s and out
@@ -134,7 +143,7 @@ class FusedLinearStep:
         ones): M, the state s and the product out, the views y and r (written by `advance`),
         x_pred and b (read after it), the state rows copied out -> s by `commit` (state_src,
         state_dst), the window R and r_p(t+L) appended to it (window, rp), and the slot of the
-        u0 believed applied (u0_slot)."""
+        u0 believed applied (u0_slot); all of them views of `memory`, a bytearray."""
         return {
             "M": self._M,
             "s": self._s,
@@ -153,7 +162,7 @@ class FusedLinearStep:
     @property
     def size(self) -> tuple[int, int]:
         """The shape of the fused matrix M_s (rows, columns): the per-channel product."""
-        return self._M.shape
+        return int(self._M.shape[0]), int(self._M.shape[1])
 
     def start(self, x0: np.ndarray, preview_q: np.ndarray) -> None:
         """Begin a run: x^(0|-1) = x0 and the weighting run over the preview's first L samples

@@ -14,26 +14,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 
 
 def as_matrix(value, rows: int | None, cols: int | None, field: str) -> np.ndarray:
-    """A finite float matrix of the given shape (None: any), or ConfigError naming `field`."""
+    """A finite float matrix of the given shape (None: any), or BadArgument naming `field`
+    (the argument it was given as)."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
-        raise ConfigError(field, "must be a matrix of numbers") from None
+        raise BadArgument(field, "must be a matrix of numbers") from None
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     if arr.ndim == 1:
         arr = arr.reshape(-1, 1) if cols == 1 else arr.reshape(1, -1)
     if arr.ndim != 2:
-        raise ConfigError(field, f"must be a 2-D matrix, got {arr.ndim} dimensions")
+        raise BadArgument(field, f"must be a 2-D matrix, got {arr.ndim} dimensions")
     if (rows is not None and arr.shape[0] != rows) or (cols is not None and arr.shape[1] != cols):
         want = f"({'any' if rows is None else rows}, {'any' if cols is None else cols})"
-        raise ConfigError(field, f"has shape {arr.shape}, expected {want}")
+        raise BadArgument(field, f"has shape {arr.shape}, expected {want}")
     if not np.all(np.isfinite(arr)):
-        raise ConfigError(field, "contains NaN or infinite entries")
+        raise BadArgument(field, "contains NaN or infinite entries")
     return arr
 
 
@@ -55,26 +56,26 @@ class LinearSubsystem:
     E_meas: np.ndarray
 
     def __init__(self, A, B, C, D=None, E=None, delay: int = 0, C_meas=None, E_meas=None) -> None:
-        A = as_matrix(A, None, None, "linear.A")
+        A = as_matrix(A, None, None, "A")
         n = A.shape[0]
         if A.shape[1] != n:
-            raise ConfigError("linear.A", f"must be square, got shape {A.shape}")
-        B = as_matrix(B, n, None, "linear.B")
+            raise BadArgument("A", f"must be square, got shape {A.shape}")
+        B = as_matrix(B, n, None, "B")
         m = B.shape[1]
-        C = as_matrix(C, None, n, "linear.C")
+        C = as_matrix(C, None, n, "C")
         p = C.shape[0]
-        D = np.zeros((n, 1)) if D is None else as_matrix(D, n, None, "linear.D")
-        E = np.zeros((p, m)) if E is None else as_matrix(E, p, m, "linear.E")
+        D = np.zeros((n, 1)) if D is None else as_matrix(D, n, None, "D")
+        E = np.zeros((p, m)) if E is None else as_matrix(E, p, m, "E")
         if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-            raise ConfigError("linear.delay", f"must be an integer >= 0 (samples), got {delay!r}")
+            raise BadArgument("delay", f"must be an integer >= 0 (samples), got {delay!r}")
         if C_meas is None:
             C_meas, E_meas = C, E
         else:
-            C_meas = as_matrix(C_meas, None, n, "linear.C_meas")
+            C_meas = as_matrix(C_meas, None, n, "C_meas")
             E_meas = (
                 np.zeros((C_meas.shape[0], m))
                 if E_meas is None
-                else as_matrix(E_meas, C_meas.shape[0], m, "linear.E_meas")
+                else as_matrix(E_meas, C_meas.shape[0], m, "E_meas")
             )
         for name, value in dict(
             A=A, B=B, C=C, D=D, E=E, delay=int(delay), C_meas=C_meas, E_meas=E_meas
@@ -112,17 +113,15 @@ class Weighting:
 
     def __post_init__(self) -> None:
         nw = np.asarray(self.Aw).shape[0] if np.asarray(self.Aw).size else 0
-        Dw = as_matrix(self.Dw, None, None, "weighting.D")
+        Dw = as_matrix(self.Dw, None, None, "Dw")
         p_out, p_in = Dw.shape
         object.__setattr__(self, "Dw", Dw)
+        object.__setattr__(self, "Aw", as_matrix(self.Aw, nw, nw, "Aw") if nw else np.zeros((0, 0)))
         object.__setattr__(
-            self, "Aw", as_matrix(self.Aw, nw, nw, "weighting.A") if nw else np.zeros((0, 0))
+            self, "Bw", as_matrix(self.Bw, nw, p_in, "Bw") if nw else np.zeros((0, p_in))
         )
         object.__setattr__(
-            self, "Bw", as_matrix(self.Bw, nw, p_in, "weighting.B") if nw else np.zeros((0, p_in))
-        )
-        object.__setattr__(
-            self, "Cw", as_matrix(self.Cw, p_out, nw, "weighting.C") if nw else np.zeros((p_out, 0))
+            self, "Cw", as_matrix(self.Cw, p_out, nw, "Cw") if nw else np.zeros((p_out, 0))
         )
 
     @property
@@ -166,12 +165,12 @@ def as_gain(K, n: int, name: str) -> np.ndarray:
     elif K.ndim == 1 and K.shape == (n,):
         K = np.diag(K)
     elif K.shape != (n, n):
-        raise ConfigError(
+        raise BadArgument(
             name,
             f"must be a scalar, {n} per-joint values or an {n} x {n} matrix, got shape {K.shape}",
         )
     if not np.all(np.isfinite(K)):
-        raise ConfigError(name, "contains NaN or infinite entries")
+        raise BadArgument(name, "contains NaN or infinite entries")
     return K
 
 
@@ -230,7 +229,7 @@ def double_integrator(
     predictions carry it: tracking becomes offset-free against model error.
     """
     if not ts > 0 or not np.isfinite(ts):
-        raise ConfigError("controller.ts", f"sample time must be > 0 s, got {ts!r}")
+        raise BadArgument("ts", f"sample time must be > 0 s, got {ts!r}")
     n, eye, zero = n_joints, np.eye(n_joints), np.zeros((n_joints, n_joints))
     A = np.block([[eye, ts * eye], [zero, eye]])
     B = np.vstack([0.5 * ts**2 * eye, ts * eye])
@@ -249,8 +248,8 @@ def augment_weighting(plant: LinearSubsystem, Pc: Weighting) -> LinearSubsystem:
     """
     n, nw = plant.n_states, Pc.n_states
     if Pc.Dw.shape[1] != plant.n_outputs:
-        raise ConfigError(
-            "weighting", f"weights {Pc.Dw.shape[1]} outputs, the plant has {plant.n_outputs}"
+        raise BadArgument(
+            "Pc", f"weights {Pc.Dw.shape[1]} outputs, the plant has {plant.n_outputs}"
         )
     A = np.block([[plant.A, np.zeros((n, nw))], [Pc.Bw @ plant.C, Pc.Aw]])
     B = np.vstack([plant.B, Pc.Bw @ plant.E])

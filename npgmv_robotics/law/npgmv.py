@@ -25,9 +25,10 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg import lapack
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.law.estimation import KStepPredictor
 from npgmv_robotics.law.linear import LinearSubsystem, as_matrix
+from npgmv_robotics.law.step_plan import StepFacts, plan_step
 from npgmv_robotics.law.structured import StructuredSolve
 
 MAX_STACKED_SIZE = 20_000  # m (N+1): the dense design matrices are its square
@@ -102,8 +103,8 @@ def relative_degree(linear: LinearSubsystem) -> int:
         if np.any(np.abs(linear.C @ AiB) > 1e-14 * max(1.0, np.abs(linear.C).max())):
             return d
         AiB = linear.A @ AiB
-    raise ConfigError(
-        "weighting",
+    raise BadArgument(
+        "linear",
         "the input u0 never reaches the weighted output (all Markov "
         "parameters are zero): V_N = 0 in eq. (7)",
     )
@@ -149,13 +150,13 @@ class NPGMV:
         saturation: tuple[np.ndarray, float] | None = None,
     ) -> None:
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
-            raise ConfigError("controller.horizon", f"must be an integer >= 0, got {horizon!r}")
+            raise BadArgument("horizon", f"must be an integer >= 0, got {horizon!r}")
         self.linear = linear
         self.horizon = N = int(horizon)
         m, p = linear.n_inputs, linear.n_outputs
         if (N + 1) * max(m, p) > MAX_STACKED_SIZE:
-            raise ConfigError(
-                "controller.horizon",
+            raise BadArgument(
+                "horizon",
                 f"N = {N} stacks {(N + 1) * max(m, p)} "
                 f"values (N+1 blocks of {max(m, p)}); the limit is "
                 f"{MAX_STACKED_SIZE}",
@@ -184,8 +185,8 @@ class NPGMV:
             else np.asarray(lam, dtype=float)
         )
         if lam_arr.shape != (N + 1,) or not np.all(np.isfinite(lam_arr)):
-            raise ConfigError(
-                "controller.lam",
+            raise BadArgument(
+                "lam",
                 f"must be a finite scalar or {N + 1} values "
                 f"(one per step of the horizon), got {lam!r}",
             )
@@ -226,15 +227,13 @@ class NPGMV:
         if (control_offset is not None or saturation is not None) and (
             Fc is None or self._Fc_callable
         ):
-            raise ConfigError(
-                "controller.Fc", "a control offset or saturation needs Fc as a matrix"
-            )
+            raise BadArgument("Fc", "a control offset or saturation needs Fc as a matrix")
         self.saturation: tuple[np.ndarray, float] | None = None
         if saturation is not None:
             u_max, kappa = saturation
             u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (m,)).copy()
             if np.any(~(u_max > 0)) or not (np.isfinite(kappa) and kappa >= 0):
-                raise ConfigError("controller.antiwindup_gain", "needs limits > 0 and a gain >= 0")
+                raise BadArgument("saturation", "needs limits > 0 and a gain >= 0")
             self.saturation = (u_max, float(kappa))
         # an (m, m) matrix, or a callable u -> F_ck(u) when self._Fc_callable
         self.Fc: Any
@@ -243,14 +242,14 @@ class NPGMV:
         elif self._Fc_callable:
             self.Fc = Fc
         else:
-            self.Fc = as_matrix(Fc, m, m, "controller.Fc")
+            self.Fc = as_matrix(Fc, m, m, "Fc")
         # W_1k,N along the horizon: U = M U0 + 1 (x) n, M = I (x) H + S (x) K (S: strictly lower
         # triangular ones); condition (40) is then (Y - F M) U0 = b + F (1 (x) (n - u_bar))
         coupling = None if plant_input is None else getattr(plant_input, "input_coupling", None)
         self.input_coupling = None
         if coupling is not None and N > 0:
             if self._Fc_callable:
-                raise ConfigError("controller.Fc", "an input coupling needs Fc as a matrix")
+                raise BadArgument("Fc", "an input coupling needs Fc as a matrix")
             K = as_matrix(coupling, m, m, "input_coupling")
             self.input_coupling = K
             lower = np.tril(np.ones((N + 1, N + 1)), -1)
@@ -261,6 +260,8 @@ class NPGMV:
         self.last_affine: tuple[np.ndarray | None, np.ndarray | None] | None = None
         self.last_inverse: tuple[np.ndarray, np.ndarray] | None = None
         self._inverse_at: np.ndarray | None = None
+        self._facts = self._step_facts()
+        self.plan = plan_step(self._facts)  # law/step_plan.py: the one place it is decided
         self._kron = self._kronecker_structure()
 
     @staticmethod
@@ -276,33 +277,45 @@ class NPGMV:
             rcond, info = lapack.dpocon(L, np.abs(YtY).sum(axis=0).max(), uplo="L")
             rcond = rcond if info == 0 else 0.0
         if L is None or rcond < 1e-14:
-            key = "controller.horizon" if np.all(lam_arr == 0) and N > 0 else "controller.lam"
-            raise ConfigError(
+            key = "horizon" if np.all(lam_arr == 0) and N > 0 else "lam"
+            raise BadArgument(
                 key,
                 f"V_N^T V_N + Lambda_N^2 (eq. 20) is numerically singular "
                 f"(reciprocal condition {rcond:.2g} < 1e-14) at N = {N}: give "
-                "controller.lam > 0, a shorter horizon, or a model whose input "
+                "lam > 0, a shorter horizon, or a model whose input "
                 "reaches the weighted output",
             )
         return L
 
+    def _step_facts(self) -> StepFacts:
+        """The law's facts for the step plan (law/step_plan.py)."""
+        diagonal = False
+        if not self._Fc_callable:
+            d = -np.diag(self.Fc)
+            diagonal = not np.any(self.Fc - np.diag(np.diag(self.Fc))) and bool(np.all(d > 0))
+        return StepFacts(
+            identical_channels=self._Ys is not None and self._Ps is not None,
+            negative_diagonal_fc=diagonal,
+            m=self.n_inputs,
+            n_blocks=self.horizon + 1,
+            nonlinear_fc=self._Fc_callable,
+            saturation_aware=self.saturation is not None,
+            coupled_input=self.input_coupling is not None,
+            invertible_input=hasattr(self.plant_input, "inverse_affine_at"),
+        )
+
+    @property
+    def step_facts(self) -> StepFacts:
+        """The facts of this design that decide its step plan (a controller adds its own)."""
+        return self._facts
+
     def _kronecker_structure(self) -> StructuredSolve | None:
-        """The structure `control` exploits, when the design has it: identical decoupled
-        channels (Y = Y_s (x) I_m, built so in __init__: one double integrator per joint with the
-        same weighting), a negative diagonal F_ck and an input with `inverse_affine_at`."""
-        if (
-            self._Ys is None
-            or self._Ps is None
-            or self._Fc_callable
-            or self.saturation is not None
-            or self.input_coupling is not None
-            or not hasattr(self.plant_input, "inverse_affine_at")
-        ):
+        """The structure `control` exploits when the step plan says so (`plan_step`: identical
+        decoupled channels, Y = Y_s (x) I_m built so in __init__, a negative diagonal F_ck and an
+        input with `inverse_affine_at`)."""
+        if not self.plan.structured or self._Ys is None:
             return None
-        d = -np.diag(self.Fc)
-        if np.any(self.Fc - np.diag(np.diag(self.Fc))) or np.any(d <= 0):
-            return None
-        return StructuredSolve(self._Ys, d)
+        return StructuredSolve(self._Ys, -np.diag(self.Fc))
 
     # ------------------------------------------------- the dense design, built on first use
     def _dense_matrix(self, name: str) -> np.ndarray:
@@ -322,7 +335,8 @@ class NPGMV:
             M = np.kron(np.diag(self._lam**2), np.eye(m))
         else:  # structured: the single-channel factors exist
             factor = {"Y": self._Ys, "P_CN": self._Ps, "F_CN0": self._Fs0}[name]
-            assert factor is not None
+            if factor is None:
+                raise RuntimeError(f"{name}: the single-channel factor was not built")
             M = np.kron(factor, np.eye(m))
         self._dense[name] = M
         return M
@@ -393,14 +407,12 @@ class NPGMV:
     @property
     def solve_path(self) -> str:
         """How `control` solves condition (40) for this design, in words (analyze, bench)."""
-        if self._kron is not None:
-            return self._kron.description
-        size = (self.horizon + 1) * self.n_inputs
-        if self.input_coupling is not None:
-            return f"coupled: one dense solve of size {size}"
-        if self._Fc_callable or self.saturation is not None:
-            return f"general: block back-substitution, Newton per block ({size} values)"
-        return f"general: block back-substitution ({size} values)"
+        return self.plan.describe()
+
+    def record_u0(self, u0: np.ndarray) -> None:
+        """Record u0(t), the first block of U^0, of a sample solved outside `control` (the arm's
+        structured step, law/structured_step.py) as `last_U0` ((1, m): a view of u0)."""
+        self.last_U0 = u0.reshape(1, -1)
 
     # ------------------------------------------------------------------ online
     def control(
@@ -444,7 +456,7 @@ class NPGMV:
         """P_CN for one of c identical channels: P_s when c is the number of inputs of a design
         built per channel, P_CN itself for c = 1."""
         if not self.has_channel_factors(c):
-            raise ValueError(f"the design is not {c} identical channels")
+            raise BadArgument("c", f"the design is not {c} identical channels")
         return self.P_CN if c == 1 else cast(np.ndarray, self._Ps)
 
     def inverse_at(self, x_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -521,7 +533,8 @@ class NPGMV:
         if self.last_inverse is not None:  # evaluated by _general_controls
             H, n = self.last_inverse
         else:
-            assert G is not None and w is not None  # an input coupling comes with a plant_input
+            if G is None or w is None:  # an input coupling comes with a plant_input
+                raise RuntimeError("the coupled solve needs W_1k (a plant_input)")
             H = np.linalg.inv(G)
             n = -H @ w
             self.last_inverse = (H, n)
@@ -573,7 +586,8 @@ class NPGMV:
     def _solve_saturated_block(self, YG: np.ndarray, rhs: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Y_ii G u - Fc u - kappa Fc (u - sat(u)) = rhs: semi-smooth Newton from the linear
         solution (piecewise linear: it ends once the set of saturated channels settles)."""
-        assert self.saturation is not None  # called only with a saturation
+        if self.saturation is None:  # called only with a saturation
+            raise RuntimeError("the saturated block solve needs a saturation")
         u_max, kappa = self.saturation
         for _ in range(50):
             excess = u - np.clip(u, -u_max, u_max)
@@ -605,7 +619,7 @@ class NPGMV:
         A - B W0 D^-1 C_I0 C_phi on the reachable states, D = C_I0 Y_1 W0 - F_ck. The design
         satisfies the paper's stability condition when they all lie inside the unit circle."""
         if self._Fc_callable:
-            raise ConfigError("controller.Fc", "the stability check needs Fc as a matrix")
+            raise BadArgument("Fc", "the stability check needs Fc as a matrix")
         m = self.n_inputs
         W0 = as_matrix(W0, m, m, "W0")
         D = self._first_block_Y() @ W0 - self.Fc

@@ -59,13 +59,15 @@ class StructuredSolve:
             # rewritten in place with Y_s,jj + mu_i at every step
             self._T = np.asfortranarray(np.kron(np.eye(m), Ys))
             view = self._T.reshape(-1, order="F")[:: m * N1 + 1]
-            assert np.shares_memory(view, self._T)
+            if not np.shares_memory(view, self._T):
+                raise RuntimeError("the diagonal of I_m (x) Y_s is not a view of it")
             self._T_diag = view.reshape(m, N1)
             self._Ys_diag = np.broadcast_to(Ys_diag, (m, N1))
         else:
             self._T = np.asfortranarray(Ys.copy())
             self._T_diag = self._T.reshape(-1, order="F")[:: N1 + 1]
-            assert np.shares_memory(self._T_diag, self._T)
+            if not np.shares_memory(self._T_diag, self._T):
+                raise RuntimeError("the diagonal of Y_s is not a view of it")
             self._Ys_diag = Ys_diag
         self.solve = self._build_solve()
 
