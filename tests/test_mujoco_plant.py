@@ -15,7 +15,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 
 from npgmv_robotics.arm.robot import Robot  # noqa: E402
-from npgmv_robotics.errors import ConfigError, Notice  # noqa: E402
+from npgmv_robotics.errors import BadArgument, Notice  # noqa: E402
 from npgmv_robotics.plants.base import Plant, PlantStopped  # noqa: E402
 from npgmv_robotics.plants.mujoco import MuJoCoPlant  # noqa: E402
 
@@ -385,7 +385,7 @@ def test_balanced_inertia_is_reported_as_model_error(tmp_path):
 
 
 def test_massless_moving_link_is_refused_in_one_line(tmp_path):
-    with pytest.raises(ConfigError, match=r"^plant.engine: MuJoCo cannot compile .*mass") as e:
+    with pytest.raises(BadArgument, match=r"^robot: MuJoCo cannot compile .*mass") as e:
         make(one_link(tmp_path, end_mass=False))
     assert "\n" not in str(e.value)
 
@@ -410,13 +410,15 @@ def test_mimic_joint_follows_pinocchio(tmp_path):
     assert independent.mj_model.neq == 0 and independent.mj_model.nv == 2
     assert independent.model_check["mass_matrix"] <= 1e-12
     coupled = Robot(pin.buildModelFromUrdf(str(path), mimic=True), urdf_path=str(path))
-    with pytest.raises(ConfigError, match=r"joints the controller's model does not drive: j2"):
+    with pytest.raises(
+        BadArgument, match=r"^robot: .*joints the controller's model does not drive: j2"
+    ):
         MuJoCoPlant(coupled)
 
 
 def test_a_robot_without_urdf_is_refused():
     robot = Robot(pin.buildModelFromUrdf(str(TWO_LINK)))
-    with pytest.raises(ConfigError, match="urdf_path"):
+    with pytest.raises(BadArgument, match="^robot: .*urdf_path"):
         MuJoCoPlant(robot)
 
 
@@ -425,25 +427,28 @@ def test_a_robot_without_urdf_is_refused():
 
 def test_bad_inputs_are_refused_in_one_line(arms):
     plant, _ = make(arms["two_link"])
-    bad_calls = [
-        lambda: plant.apply(np.zeros(3), TS),
-        lambda: plant.apply(np.zeros((2, 1)), TS),
-        lambda: plant.apply([np.nan, 0.0], TS),
-        lambda: plant.apply([np.inf, 0.0], TS),
-        lambda: plant.apply(np.zeros(2), 0.0),
-        lambda: plant.apply(np.zeros(2), -TS),
-        lambda: plant.apply(np.zeros(2), float("nan")),
-        lambda: plant.reset(np.zeros(3), np.zeros(2)),
-        lambda: plant.reset(np.zeros(2), [0.0, np.inf]),
-        lambda: MuJoCoPlant(arms["two_link"], integrator="rk45"),
-        lambda: MuJoCoPlant(arms["two_link"], substeps=0),
-        lambda: MuJoCoPlant(arms["two_link"], viscous_friction=[1.0, 2.0, 3.0]),
-        lambda: MuJoCoPlant(arms["two_link"], coulomb_friction=-1.0),
+    bad_calls = [  # (call, the argument named)
+        (lambda: plant.apply(np.zeros(3), TS), "tau"),
+        (lambda: plant.apply(np.zeros((2, 1)), TS), "tau"),
+        (lambda: plant.apply([np.nan, 0.0], TS), "tau"),
+        (lambda: plant.apply([np.inf, 0.0], TS), "tau"),
+        (lambda: plant.apply(np.zeros(2), 0.0), "duration"),
+        (lambda: plant.apply(np.zeros(2), -TS), "duration"),
+        (lambda: plant.apply(np.zeros(2), float("nan")), "duration"),
+        (lambda: plant.reset(np.zeros(3), np.zeros(2)), "q0"),
+        (lambda: plant.reset(np.zeros(2), [0.0, np.inf]), "v0"),
+        (lambda: MuJoCoPlant(arms["two_link"], integrator="rk45"), "integrator"),
+        (lambda: MuJoCoPlant(arms["two_link"], substeps=0), "substeps"),
+        (
+            lambda: MuJoCoPlant(arms["two_link"], viscous_friction=[1.0, 2.0, 3.0]),
+            "viscous_friction",
+        ),
+        (lambda: MuJoCoPlant(arms["two_link"], coulomb_friction=-1.0), "coulomb_friction"),
     ]
-    for call in bad_calls:
-        with pytest.raises(ConfigError) as e:
+    for call, argument in bad_calls:
+        with pytest.raises(BadArgument) as e:
             call()
-        assert "\n" not in str(e.value)
+        assert e.value.argument == argument and "\n" not in str(e.value)
     # a huge but finite torque (whose square overflows) is no input error: it makes the plant
     # unstable
     plant.reset(np.zeros(2), np.zeros(2))

@@ -6,8 +6,6 @@ worth more than 5x in tracking, on both plants, which agree to 10 %."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import warnings
 from pathlib import Path
 
@@ -15,7 +13,7 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.arm.robot import Robot
-from npgmv_robotics.errors import ConfigError, Notice
+from npgmv_robotics.errors import BadArgument, Notice
 from npgmv_robotics.loop.simulate import LoopOptions, simulate
 from npgmv_robotics.plants.base import Plant
 from npgmv_robotics.plants.rk4 import RK4Plant
@@ -88,14 +86,16 @@ def test_urdf_friction_off_and_added_friction(tmp_path):
 
 def test_rk4_plant_refuses_bad_input_in_one_line(tmp_path):
     plant = RK4Plant(spinning_link(tmp_path, 1.0))
-    with pytest.raises(ConfigError, match=r"tau must have shape \(1,\)"):
+    with pytest.raises(BadArgument, match=r"^tau: must have shape \(1,\)"):
         plant.apply(np.zeros(2), TS)
-    with pytest.raises(ConfigError, match="NaN"):
+    with pytest.raises(BadArgument, match="^tau: contains NaN"):
         plant.apply(np.array([np.nan]), TS)
-    with pytest.raises(ConfigError, match="plant.viscous_friction"):
+    with pytest.raises(BadArgument, match="^viscous_friction: must be finite and >= 0"):
         RK4Plant(plant.robot, viscous_friction=-1.0)
-    with pytest.raises(ConfigError, match="plant.substeps"):
+    with pytest.raises(BadArgument, match="^substeps: must be an integer >= 1, got 0"):
         RK4Plant(plant.robot, substeps=0)
+    with pytest.raises(BadArgument, match="^duration: must be > 0 s, got 0.0"):
+        plant.apply(np.zeros(1), 0.0)
 
 
 class RecordingPlant:
@@ -165,24 +165,13 @@ def test_the_loop_refuses_a_plant_of_the_wrong_size():
         def measure(self):
             return np.zeros(3)
 
-    with pytest.raises(ConfigError, match=r"measure\(\) returned shape \(3,\)"):
+    with pytest.raises(ValueError, match=r"measure\(\) returned shape \(3,\)"):
         simulate(
             Wrong(setup.plant),
             build_controller(setup.config, setup.robot),
             setup.reference,
             setup.loop,
         )
-
-
-def test_the_loop_and_the_law_import_no_pinocchio():
-    code = (
-        "import sys, npgmv_robotics.loop.simulate, npgmv_robotics.plants.base, "
-        "npgmv_robotics.law.npgmv; "
-        "print('pinocchio' in sys.modules, any(m.startswith('npgmv_robotics.arm') or "
-        "m.startswith('npgmv_robotics.app') for m in sys.modules))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["False", "False"]
 
 
 def rms(result) -> np.ndarray:

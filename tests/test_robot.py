@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.arm.robot import Robot
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 
 REPO = Path(__file__).resolve().parents[1]
 TWO_LINK = REPO / "urdf" / "two_link_planar.urdf"
@@ -134,17 +134,17 @@ def test_example_robot_data_ur5() -> None:
 
 
 def test_unknown_example_robot_data_name() -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         Robot.load("no_such_robot")
-    assert "robot.model" in str(info.value)
-    assert "no_such_robot" in str(info.value) and "ur5" in str(info.value)
-    assert info.value.field == "robot.model"
+    assert str(info.value).startswith("name: unknown example-robot-data model 'no_such_robot'")
+    assert "ur5" in str(info.value)
+    assert info.value.argument == "name"
 
 
 def test_missing_urdf(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         Robot.load(str(tmp_path / "nowhere.urdf"))
-    assert "robot.urdf" in str(info.value)
+    assert info.value.argument == "urdf" and "URDF file not found" in str(info.value)
 
 
 @pytest.mark.parametrize(
@@ -160,9 +160,9 @@ def test_missing_urdf(tmp_path: Path) -> None:
 def test_garbage_urdf(tmp_path: Path, text: str) -> None:
     path = tmp_path / "garbage.urdf"
     path.write_text(text)
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         Robot.from_urdf(path)
-    assert info.value.field == "robot.urdf"
+    assert info.value.argument == "urdf"
     assert "\n" not in str(info.value)
 
 
@@ -176,8 +176,8 @@ def test_default_locks_and_fixed_base():
     assert so100.nq == 5 and "root_joint" not in so100.joint_names
     # the fingers are two branches after panda_joint7: with none locked the tree is refused
     with pytest.raises(
-        ConfigError,
-        match=r"robot.model: branched tree: after joint "
+        BadArgument,
+        match=r"^name: branched tree: after joint "
         r"'panda_joint7' the joints split into "
         r"\[panda_finger_joint1\] and \[panda_finger_joint2\]",
     ):
@@ -186,7 +186,7 @@ def test_default_locks_and_fixed_base():
 
 
 def test_locking_an_unknown_joint_names_it():
-    with pytest.raises(ConfigError, match="robot.locked_joints.*no_such_joint"):
+    with pytest.raises(BadArgument, match="^locked_joints: no joint named 'no_such_joint'"):
         Robot.from_example_robot_data("ur5", locked_joints=["no_such_joint"])
 
 
@@ -230,6 +230,6 @@ def test_every_known_model_loads_fixed_base_with_1_dof_joints():
 
 
 def test_load_passes_check_inertia_on():
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(BadArgument) as info:
         Robot.load("ur5", check_inertia="maybe")
-    assert info.value.field == "robot.check_inertia"
+    assert info.value.argument == "check_inertia"

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import shutil
 import warnings
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +23,8 @@ from npgmv_robotics.arm.robot import (
     Robot,
     default_locked_joints,
 )
-from npgmv_robotics.errors import ConfigError, Notice
+from npgmv_robotics.arm.urdf_checks import read_urdf
+from npgmv_robotics.errors import BadArgument, ConfigError, Notice
 from npgmv_robotics.scenario.schema import load_config
 from npgmv_robotics.scenario.setup import Setup
 
@@ -156,8 +156,8 @@ def write(tmp_path):
     return _write
 
 
-def refused(path, match: str | None = None, **kwargs) -> ConfigError:
-    with pytest.raises(ConfigError) as info:
+def refused(path, match: str | None = None, **kwargs) -> BadArgument:
+    with pytest.raises(BadArgument) as info:
         Robot.from_urdf(path, **kwargs)
     text = str(info.value)
     assert "\n" not in text
@@ -224,15 +224,15 @@ def test_a_mimic_joint_left_free_on_purpose_is_said(write):
 
 def test_floating_joint_in_mid_chain_is_refused_naming_it(write):
     error = refused(
-        write(arm(kinds={"j3": "floating"})), "joint 'j3' is floating (6 degrees of freedom)"
+        write(arm(kinds={"j3": "floating"})), "joint 'j3': is floating (6 degrees of freedom)"
     )
-    assert error.field == "robot.urdf"
-    assert 'lock it with robot.locked_joints = ["j3"]' in str(error)
+    assert error.argument == "joint 'j3'"
+    assert 'lock it with locked_joints = ["j3"]' in str(error)
 
 
 def test_planar_joint_is_refused_naming_it(write):
-    error = refused(write(arm(kinds={"j5": "planar"})), "joint 'j5' is planar (3 degrees")
-    assert 'robot.locked_joints = ["j5"]' in str(error)
+    error = refused(write(arm(kinds={"j5": "planar"})), "joint 'j5': is planar (3 degrees")
+    assert 'locked_joints = ["j5"]' in str(error)
 
 
 def test_locking_the_floating_joint_makes_it_loadable(write):
@@ -251,7 +251,8 @@ def test_branched_tree_is_refused_naming_the_branches(write):
         write(arm(extra=side)),
         "branched tree: after joint 'j3' the joints split into [j4, j5, j6] and [side1, side2]",
     )
-    assert 'robot.locked_joints = ["side1", "side2"] keeps \'j4\'' in str(error)
+    assert error.argument == "urdf"
+    assert 'locked_joints = ["side1", "side2"] keeps \'j4\'' in str(error)
     assert Robot.from_urdf(write(arm(extra=side)), locked_joints=["side1", "side2"]).nv == 6
 
 
@@ -264,7 +265,8 @@ def test_two_chains_from_the_base_are_a_branch(write):
 
 
 def test_no_joint_at_all_is_refused(write):
-    refused(write('<robot name="r">' + link("a") + "</robot>"), "r has no joint to control")
+    error = refused(write('<robot name="r">' + link("a") + "</robot>"), "r has no joint to control")
+    assert error.argument == "urdf"
 
 
 # ---------------------------------------------------------------------------------- limits
@@ -274,7 +276,7 @@ def test_lower_above_upper_is_refused_naming_the_joint(write):
     error = refused(
         write(arm(limits={"j2": (1.0, -1.0)})), "joint 'j2': position limits lower = 1 > upper = -1"
     )
-    assert error.field == "robot.urdf"
+    assert error.argument == "joint 'j2'"
 
 
 def test_equal_limits_still_mean_no_limits(write):
@@ -306,8 +308,8 @@ BAD_INERTIA = {  # case -> (tool link, the message)
 def test_unphysical_inertia_is_refused_naming_the_link(case, write):
     text, message = BAD_INERTIA[case]
     error = refused(write(arm(extra=text)), message)
-    assert str(error).startswith("robot.urdf: ")
-    assert str(error).endswith('; fix the URDF or set robot.check_inertia = "warn"')
+    assert error.argument == "link 'tool'"
+    assert str(error).endswith('; fix the URDF or set check_inertia = "warn"')
 
 
 @pytest.mark.parametrize("case", list(BAD_INERTIA))
@@ -316,7 +318,7 @@ def test_unphysical_inertia_is_only_warned_about_with_check_inertia_warn(case, w
     with pytest.warns(Notice) as record:
         robot = Robot.from_urdf(write(arm(extra=text)), check_inertia="warn")
     (line,) = notices(record)
-    assert message in line and 'robot.check_inertia = "warn"' in line
+    assert message in line and 'check_inertia = "warn"' in line
     q = robot.reference_pose()
     assert np.all(np.linalg.eigvalsh(robot.mass_matrix(q)) > 0)
     assert np.all(np.isfinite(robot.forward_dynamics(q, np.zeros(6), np.zeros(6))))
@@ -357,7 +359,7 @@ def test_a_moving_link_with_a_zero_tensor_is_refused(write):
 
 def test_check_inertia_must_be_error_or_warn(write):
     error = refused(write(arm()), check_inertia="ignore")
-    assert error.field == "robot.check_inertia"
+    assert error.argument == "check_inertia"
 
 
 def test_the_config_key_reaches_the_loader(write):
@@ -376,7 +378,7 @@ def test_the_config_key_reaches_the_loader(write):
 def test_every_known_model_loads_and_the_rule_gives_its_defaults(name):
     robot = Robot.from_example_robot_data(name)
     model = pin.buildModelFromUrdf(robot.urdf_path)
-    rule = default_locked_joints(model, ET.parse(robot.urdf_path).getroot())
+    rule = default_locked_joints(model, read_urdf(robot.urdf_path))
     assert tuple(rule) == DEFAULT_LOCKED_JOINTS.get(name, ())
     assert robot.locked_joints == list(rule)
     assert robot.missing_meshes == []
@@ -448,11 +450,7 @@ def test_missing_meshes_are_needed_only_to_draw(tmp_path, capsys):
     robot = Robot.from_urdf(path)
     assert robot.nv == 6 and robot.missing_meshes
     assert all(m.startswith("package://") for m in robot.missing_meshes)
-    with pytest.raises(
-        ConfigError,
-        match=r"robot.urdf: mesh not found: 'package://.*"
-        r"set robot.package_dirs$",
-    ):
+    with pytest.raises(BadArgument, match=r"^package_dirs: mesh not found: 'package://.*\]\)$"):
         robot.check_meshes()
 
     args = ["run", str(path), "--quiet", "--json", *sum((["--set", s] for s in SHORT), [])]
@@ -478,10 +476,10 @@ def test_drawing_raises_the_mesh_error(tmp_path):
     path = tmp_path / "ur5.urdf"
     shutil.copy(source, path)
     robot = Robot.from_urdf(path)
-    with pytest.raises(ConfigError, match="mesh not found"):
+    with pytest.raises(ConfigError, match="^robot.urdf: mesh not found.*set robot.package_dirs$"):
         viz.uses_collision_meshes(robot)
     # the plant's copy (plant.* model error) keeps the record
-    with pytest.raises(ConfigError, match="mesh not found"):
+    with pytest.raises(BadArgument, match="mesh not found"):
         robot.with_model_error(mass_scale=1.1).check_meshes()
     # with the right package directory the meshes are found
     share = Path(source).parents[3]

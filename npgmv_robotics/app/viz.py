@@ -24,7 +24,9 @@ URL at once; :func:`write_html` writes a page that needs no server and no networ
 inlined once: the ghost's meshes are sent as empty placeholders and take the arm's three.js
 geometry in the page (the live viewer gets both copies).
 
-meshcat 0.3.2 specifics handled here (see DESIGN.md):
+meshcat 0.3.2 specifics handled here (see DESIGN.md); pyproject.toml pins ``meshcat==0.3.2``
+because these workarounds (the regular expression over its page script above all) assume that
+version's page and viewer:
 
 - there is no ``set_cam_pos`` and no camera target: the camera node's ``position`` property is set
   (``/Cameras/default/rotated/<object>``, y-up coordinates), and because the camera always looks
@@ -66,6 +68,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from npgmv_robotics.errors import BadArgument, ConfigError
 from npgmv_robotics.loop.simulate import SimulationResult
 
 __all__ = [
@@ -77,6 +80,7 @@ __all__ = [
     "end_effector_frame",
     "play_meshcat",
     "pose_html",
+    "require_meshes",
     "uses_collision_meshes",
     "wait_meshcat",
     "write_html",
@@ -239,13 +243,22 @@ def dae_draws_in_part(path: str) -> bool:
     return len(instances) > 1 and any(primitives.get(i, 0) > 1 for i in instances)
 
 
-def _require_meshes(robot) -> None:
-    """Drawing needs the meshes the dynamics did without: ``robot.check_meshes()`` raises
-    ConfigError (``robot.urdf: mesh not found: ...; set robot.package_dirs``) when the URDF's
-    meshes cannot be found. Robots without that method are drawn as they are."""
+# the config key of the argument that named a Robot's file (`Robot.source`)
+_SOURCE_KEYS = {"urdf": "robot.urdf", "name": "robot.model"}
+
+
+def require_meshes(robot) -> None:
+    """Drawing needs the meshes the dynamics did without: one ConfigError (``robot.urdf: mesh
+    not found: ...; set robot.package_dirs``) when ``robot.check_meshes()`` finds the URDF's
+    meshes missing. Robots without that method are drawn as they are."""
     check = getattr(robot, "check_meshes", None)
-    if check is not None:
+    if check is None:
+        return
+    try:
         check()
+    except BadArgument as exc:
+        key = _SOURCE_KEYS.get(getattr(robot, "source", "urdf"), "robot.urdf")
+        raise ConfigError(key, f"{exc.message}; set robot.package_dirs") from None
 
 
 def uses_collision_meshes(robot, use_collision: bool | None = None) -> bool:
@@ -253,7 +266,7 @@ def uses_collision_meshes(robot, use_collision: bool | None = None) -> bool:
     robot's entry in ``COLLISION_FALLBACK``, else whether any of its visual .dae meshes
     :func:`dae_draws_in_part`. Always when it has no visual geometry, never when it has no collision
     geometry. Raises ConfigError when the URDF's meshes cannot be found."""
-    _require_meshes(robot)
+    require_meshes(robot)
     visual, collision = robot.visual_model, robot.collision_model
     if visual is None or len(visual.geometryObjects) == 0:
         return True
@@ -678,7 +691,7 @@ def play_meshcat(
     ConfigError (one line) when the URDF's meshes cannot be found, before any server starts.
     """
     global _atexit_registered
-    _require_meshes(robot)  # before a meshcat-server is started
+    require_meshes(robot)  # before a meshcat-server is started
     viewer = _new_visualizer(zmq_url)
     try:
         scene = _Scene(viewer, robot, result, use_collision, ee_frame)
@@ -794,9 +807,10 @@ def _ordered_html(html: str, shared: Sequence[tuple[str, str]] = ()) -> str:
 
     import umsgpack
 
-    blobs = _FETCH.findall(html)
-    if not blobs:
+    first = _FETCH.search(html)
+    if first is None:  # not meshcat 0.3.2's page: left as it is
         return html
+    blobs = _FETCH.findall(html)
 
     def is_animation(b64: str) -> bool:
         try:
@@ -812,8 +826,6 @@ def _ordered_html(html: str, shared: Sequence[tuple[str, str]] = ()) -> str:
         for name, last in (("npgmv_commands", False), ("npgmv_animations", True))
     )
     listing += f"var npgmv_shared = {json.dumps([list(pair) for pair in shared])};\n"
-    first = _FETCH.search(html)
-    assert first is not None  # blobs is not empty
     rest = _FETCH.sub("", html[first.end() :])
     return html[: first.start()] + listing + _ORDERED_RUNNER + rest
 
@@ -828,7 +840,7 @@ def _static_page(
     pose_index: int | None = None,
     ghost: bool = True,
 ) -> str:
-    _require_meshes(robot)  # before a meshcat-server is started
+    require_meshes(robot)  # before a meshcat-server is started
     viewer = _new_visualizer()
     try:
         scene = _Scene(
@@ -857,8 +869,7 @@ def write_html(
     """Write a self-contained HTML animation of the run to `path` and return it as a Path.
 
     The page (meshcat's ``static_html()``; each mesh inlined once, the ghost drawing the arm's
-    geometry, so about 1 MB for the paper's arm and 2-30 MB for example-robot-data arms) needs no
-    server and no network. It shows the arm, the translucent green reference arm (`ghost` False
+    geometry) needs no server and no network. It shows the arm, the translucent green reference arm (`ghost` False
     leaves it out) and both end-effector paths; the motion, downsampled to `fps` frames per second
     of ``result.t``, plays once when the page opens and can be replayed or scrubbed from the
     viewer's "Animations" panel. Raises ConfigError (one line, ``robot.urdf: mesh not found: ...;

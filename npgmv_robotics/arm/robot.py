@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from typing import Any
 
@@ -30,15 +29,17 @@ import pinocchio as pin
 from npgmv_robotics.arm.urdf_checks import (
     GRIPPER_WORDS,
     TINY_PRISMATIC_RANGE_M,
+    UrdfDocument,
     check_bodies,
     check_inertias,
     check_limits,
     check_structure,
     default_locked_joints,
+    joint_kind,
     mimics,
     read_urdf,
 )
-from npgmv_robotics.errors import ConfigError, notify, one_line
+from npgmv_robotics.errors import BadArgument, folded_c_output, notify, one_line
 
 __all__ = [
     "Robot",
@@ -93,13 +94,12 @@ def _quiet():
         yield
 
 
-def _missing_meshes(root: ET.Element, urdf_path: str, package_dirs: Sequence[str]) -> list[str]:
+def _missing_meshes(urdf: UrdfDocument, package_dirs: Sequence[str]) -> list[str]:
     """The <mesh filename=...> of a URDF that cannot be found: package://pkg/... in a package
     directory (as pkg/... or ...), file:// or absolute paths as given, others beside the URDF."""
-    here = os.path.dirname(os.path.abspath(urdf_path))
+    here = os.path.dirname(os.path.abspath(urdf.path))
     missing = []
-    for mesh in root.iter("mesh"):
-        name = mesh.get("filename", "")
+    for name in urdf.mesh_files():
         if name.startswith("package://"):
             rest = name[len("package://") :]
             candidates = [os.path.join(d, rest) for d in package_dirs]
@@ -108,7 +108,7 @@ def _missing_meshes(root: ET.Element, urdf_path: str, package_dirs: Sequence[str
             candidates = [name[len("file://") :]]
         else:
             candidates = [name if os.path.isabs(name) else os.path.join(here, name)]
-        if name and not any(os.path.isfile(c) for c in candidates) and name not in missing:
+        if not any(os.path.isfile(c) for c in candidates):
             missing.append(name)
     return missing
 
@@ -159,8 +159,11 @@ class Robot:
     missing_meshes:
         The URDF's meshes that could not be found: the dynamics do not need them, drawing does
         (:meth:`check_meshes`).
-    source_key:
-        The config key the model came from (``robot.urdf`` or ``robot.model``), for messages.
+    urdf:
+        The URDF as read once (`read_urdf`); read from `urdf_path` on first use when not given.
+    source:
+        The argument that named the model's file: ``"urdf"`` (:meth:`from_urdf`) or ``"name"``
+        (:meth:`from_example_robot_data`), for the layers above to say which setting it was.
     """
 
     def __init__(
@@ -177,7 +180,8 @@ class Robot:
         locked_configuration: dict[str, np.ndarray] | None = None,
         model_error: dict | None = None,
         missing_meshes: Sequence[str] = (),
-        source_key: str = "robot.urdf",
+        urdf: UrdfDocument | None = None,
+        source: str = "urdf",
     ) -> None:
         self.model: pin.Model = model
         self.data: pin.Data = model.createData()
@@ -194,13 +198,21 @@ class Robot:
         # the plant.* model error of `with_model_error` (payload_kg, payload_offset_m, mass_scale)
         self.model_error = dict(model_error or {})
         self.missing_meshes = list(missing_meshes)
-        self.source_key = source_key
+        self._urdf = urdf
+        self.source = source
         self._reference_pose = None if reference_pose is None else np.array(reference_pose, float)
         # Constant scratch for the hot path.
         nv = model.nv
         self._lower_mask = np.tril(np.ones((nv, nv), dtype=bool), -1)
         self._neutral = pin.neutral(model)
         self._euclidean = model.nq == model.nv and np.all(self._neutral == 0.0)
+
+    @property
+    def urdf(self) -> UrdfDocument | None:
+        """The URDF the model came from, read and parsed once (None without `urdf_path`)."""
+        if self._urdf is None and self.urdf_path:
+            self._urdf = read_urdf(self.urdf_path)
+        return self._urdf
 
     @property
     def visual_model(self) -> pin.GeometryModel | None:
@@ -220,17 +232,16 @@ class Robot:
             self._visual_model, self._collision_model = loader()
 
     def check_meshes(self) -> None:
-        """Raise ConfigError (one line, on robot.urdf or robot.model) if some of the URDF's meshes
-        cannot be found: what drawing the arm (meshcat, HTML) needs and the dynamics do not."""
+        """Raise BadArgument (one line, on ``package_dirs``) if some of the URDF's meshes cannot
+        be found: what drawing the arm (meshcat, HTML) needs and the dynamics do not."""
         if self.missing_meshes:
             first, more = self.missing_meshes[0], len(self.missing_meshes) - 1
             dirs = self.package_dirs if self.package_dirs is not None else []
-            raise ConfigError(
-                self.source_key,
+            raise BadArgument(
+                "package_dirs",
                 f"mesh not found: {first!r}"
                 + (f" (and {more} more)" if more else "")
-                + f" (looked beside the URDF and in {list(dirs)}); set "
-                "robot.package_dirs",
+                + f" (looked beside the URDF and in {list(dirs)})",
             )
 
     # ------------------------------------------------------------------ loading
@@ -261,17 +272,21 @@ class Robot:
         than one degree of freedom, a branched tree, lower > upper, inertias that are not physical
         (only warned about with ``check_inertia="warn"``).
 
+        The file is read and parsed once (`read_urdf`): Pinocchio builds the model and the
+        geometry from that text, and the document is kept (``urdf``) for the MuJoCo plant.
+
         Raises
         ------
-        ConfigError
-            ``robot.urdf``: the file does not exist, is not a URDF that Pinocchio can parse, or
-            describes what the controller cannot control; ``robot.locked_joints``: a joint to lock
-            is not in the model.
+        BadArgument
+            ``"urdf"``: the file does not exist, is not a URDF that Pinocchio can parse, has no
+            joint to control or a branched tree; ``"joint 'name'"`` or ``"link 'name'"``: that
+            element describes what the controller cannot control; ``"locked_joints"``: a joint to
+            lock is not in the model; ``"check_inertia"``: neither "error" nor "warn".
         """
         path = os.fspath(path)
         if not os.path.isfile(path):
-            raise ConfigError("robot.urdf", f"URDF file not found: {path!r}")
-        root = read_urdf(path, "robot.urdf")
+            raise BadArgument("urdf", f"URDF file not found: {path!r}")
+        urdf = read_urdf(path, "urdf")
 
         if package_dirs is None:
             here = os.path.dirname(os.path.abspath(path))
@@ -282,18 +297,18 @@ class Robot:
             package_dirs = [os.fspath(p) for p in package_dirs]
 
         try:
-            model = pin.buildModelFromUrdf(path)
+            with folded_c_output("Pinocchio's URDF parser"):
+                model = pin.buildModelFromXML(urdf.text)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with multi-line text
-            raise ConfigError("robot.urdf", f"cannot parse {path!r}: {one_line(exc)}") from None
+            raise BadArgument("urdf", f"cannot parse {path!r}: {one_line(exc)}") from None
         return cls._assemble(
             model,
-            path,
+            urdf,
             package_dirs,
             name or model.name,
             locked_joints,
             reference_pose,
-            root=root,
-            key="robot.urdf",
+            source="urdf",
             check_inertia=check_inertia,
             announce_defaults=True,
         )
@@ -302,14 +317,13 @@ class Robot:
     def _assemble(
         cls,
         model: pin.Model,
-        urdf_path: str,
+        urdf: UrdfDocument,
         package_dirs: list[str],
         name: str,
         locked_joints: Sequence[str] | None,
         reference_pose: np.ndarray | None,
         *,
-        root: ET.Element | None = None,
-        key: str = "robot.urdf",
+        source: str = "urdf",
         check_inertia: str = "error",
         announce_defaults: bool = False,
     ) -> Robot:
@@ -320,16 +334,17 @@ class Robot:
         position limits of the joints left (lower > upper refused), the structure after locking
         (a fixed-base serial chain of 1-DOF joints), the URDF's inertias per link (refused, or
         notified with `check_inertia` "warn") and the bodies each joint moves (mass > 0 and a
-        positive-definite rotational inertia, always: else H(q) is singular)."""
+        positive-definite rotational inertia, always: else H(q) is singular). `source` names the
+        argument that named the file, for the refusals about the file as a whole."""
         if check_inertia not in _CHECK_INERTIA:
-            raise ConfigError(
-                "robot.check_inertia",
+            raise BadArgument(
+                "check_inertia",
                 f"must be one of {list(_CHECK_INERTIA)}, got {check_inertia!r}",
             )
-        mimic = {n: leader for n, leader in mimics(root).items() if model.existJointName(n)}
+        mimic = {n: leader for n, leader in mimics(urdf).items() if model.existJointName(n)}
         notices = []  # issued once every check has passed: a refusal stays one line
         if locked_joints is None:
-            locked_joints = default_locked_joints(model, root)
+            locked_joints = default_locked_joints(model, urdf)
             if locked_joints and announce_defaults:
                 kinds = (
                     "gripper and mimic joints"
@@ -343,8 +358,8 @@ class Robot:
         locked_joints = list(locked_joints)
         for joint in locked_joints:
             if joint == model.names[0]:
-                raise ConfigError(
-                    "robot.locked_joints",
+                raise BadArgument(
+                    "locked_joints",
                     f"{joint!r} is Pinocchio's root (the "
                     f"fixed world), not a joint of {name}: remove it",
                 )
@@ -352,12 +367,12 @@ class Robot:
                 joints = ", ".join(list(model.names)[1:])
                 if len(joints) > 300:
                     joints = joints[:290] + "..."
-                raise ConfigError(
-                    "robot.locked_joints",
+                raise BadArgument(
+                    "locked_joints",
                     f"no joint named {joint!r} in {name}; its joints: {joints}",
                 )
         if len(set(locked_joints)) != len(locked_joints):
-            raise ConfigError("robot.locked_joints", "names a joint twice")
+            raise BadArgument("locked_joints", "names a joint twice")
         for follower, leader in mimic.items():
             if follower not in locked_joints:
                 notices.append(
@@ -365,22 +380,21 @@ class Robot:
                     "driven as an independent joint: robot.locked_joints leaves it "
                     "free"
                 )
-        check_limits(model, key, skip=locked_joints)
+        check_limits(model, skip=locked_joints)
 
         def geometry():
             try:
-                return (
-                    pin.buildGeomFromUrdf(
-                        model, urdf_path, pin.GeometryType.VISUAL, package_dirs=package_dirs
-                    ),
-                    pin.buildGeomFromUrdf(
-                        model, urdf_path, pin.GeometryType.COLLISION, package_dirs=package_dirs
-                    ),
-                )
+                with folded_c_output("Pinocchio's URDF parser"):
+                    return tuple(
+                        pin.buildGeomFromUrdfString(
+                            model, urdf.text, kind, package_dirs=package_dirs
+                        )
+                        for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION)
+                    )
             except Exception:  # missing meshes or no collision support: dynamics only
                 return None, None
 
-        missing = [] if root is None else _missing_meshes(root, urdf_path, package_dirs)
+        missing = _missing_meshes(urdf, package_dirs)
         q_full = inside_limits(
             model,
             pin.neutral(model) if reference_pose is None else np.asarray(reference_pose, float),
@@ -388,10 +402,11 @@ class Robot:
         ids = [model.getJointId(joint) for joint in locked_joints]
         common: dict[str, Any] = dict(
             name=name,
-            urdf_path=os.path.abspath(urdf_path),
+            urdf_path=os.path.abspath(urdf.path),
             package_dirs=package_dirs,
             missing_meshes=missing,
-            source_key=key,
+            urdf=urdf,
+            source=source,
         )
         if ids:
             # buildReducedModel looks frames up by the joint's name and refuses a link of the
@@ -405,14 +420,14 @@ class Robot:
             try:
                 reduced = pin.buildReducedModel(renamed, ids, q_full)
             except Exception as exc:
-                raise ConfigError(
-                    "robot.locked_joints", f"cannot lock {list(locked_joints)}: {one_line(exc)}"
+                raise BadArgument(
+                    "locked_joints", f"cannot lock {list(locked_joints)}: {one_line(exc)}"
                 ) from None
         else:
             reduced = model
-        check_structure(reduced, root, key, locked_joints, name)
-        notices += check_inertias(root, locked_joints, key, check_inertia)
-        check_bodies(reduced, root, key)
+        check_structure(reduced, source, locked_joints, name)
+        notices += check_inertias(urdf, locked_joints, check_inertia, name)
+        check_bodies(reduced, urdf)
         for notice in notices:
             notify(notice)
         if not ids:
@@ -466,32 +481,33 @@ class Robot:
 
         Raises
         ------
-        ConfigError
-            ``robot.model``: the name is unknown, or its files cannot be found.
+        BadArgument
+            ``"name"``: the name is unknown, or its files cannot be found; the others as
+            :meth:`from_urdf` raises them.
         """
         import example_robot_data
         from example_robot_data.utils import getModelPath, readParamsFromSrdf
 
         known = example_robot_data.ROBOTS
         if name not in known:
-            raise ConfigError(
-                "robot.model",
+            raise BadArgument(
+                "name",
                 f"unknown example-robot-data model {name!r}; the arms it knows: "
                 f"{', '.join(KNOWN_MODELS)} (npgmv-robotics robots lists them)",
             )
         loader = known[MODEL_ALIASES.get(name, name)]
         if not loader.urdf_filename:
-            raise ConfigError("robot.model", f"{name!r} has no URDF (an SDF model): unsupported")
+            raise BadArgument("name", f"{name!r} has no URDF (an SDF model): unsupported")
         sub = os.path.join(loader.path, loader.urdf_subpath, loader.urdf_filename)
         try:
             root = loader.model_path or getModelPath(sub)
         except OSError as exc:
-            raise ConfigError(
-                "robot.model", f"example-robot-data files for {name!r} not found: {one_line(exc)}"
+            raise BadArgument(
+                "name", f"example-robot-data files for {name!r} not found: {one_line(exc)}"
             ) from None
-        urdf = os.path.normpath(os.path.join(root, sub))
-        xml = read_urdf(urdf, "robot.model")
-        model = pin.buildModelFromUrdf(urdf)
+        urdf = read_urdf(os.path.normpath(os.path.join(root, sub)), "name")
+        with folded_c_output("Pinocchio's URDF parser"):
+            model = pin.buildModelFromXML(urdf.text)
         pose = None
         if loader.srdf_filename:
             srdf = os.path.join(root, loader.path, loader.srdf_subpath, loader.srdf_filename)
@@ -509,8 +525,7 @@ class Robot:
             name,
             locked_joints,
             pose,
-            root=xml,
-            key="robot.model",
+            source="name",
             check_inertia=check_inertia,
         )
 
@@ -679,7 +694,8 @@ class Robot:
             locked_configuration=self.locked_configuration,
             model_error=error,
             missing_meshes=self.missing_meshes,
-            source_key=self.source_key,
+            urdf=self._urdf,
+            source=self.source,
         )
 
     def _load_geometry_pair(self):
@@ -723,20 +739,11 @@ class Robot:
         }
 
     def joint_kinds(self) -> list[str]:
-        """Per velocity coordinate: 'revolute', 'prismatic' or 'continuous' (or the joint type)."""
+        """Per velocity coordinate: 'revolute', 'prismatic' or 'continuous' (or the joint's kind
+        as `urdf_checks.joint_kind` names it), from Pinocchio's joint models."""
         kinds = []
         for joint in self.model.joints[1:]:
-            short = joint.shortname()
-            kind = (
-                "continuous"
-                if "RUB" in short or "Unbounded" in short
-                else "prismatic"
-                if "JointModelP" in short and "Planar" not in short
-                else "revolute"
-                if "JointModelR" in short
-                else short
-            )
-            kinds.extend([kind] * joint.nv)
+            kinds.extend([joint_kind(joint)] * joint.nv)
         return kinds
 
     # ------------------------------------------------------------------ dynamics

@@ -1,22 +1,32 @@
-"""A URDF as written, read and checked before the arm is built: the joints that are locked by
-default (grippers and mimic joints), and the refusals of what the controller cannot control (a
+"""A URDF as written, read once and checked before the arm is built: the joints that are locked
+by default (grippers and mimic joints), and the refusals of what the controller cannot control (a
 floating, planar or branched joint tree; position limits with lower > upper; masses and inertias
-that are not physical). Each refusal is one `ConfigError` naming the joint or link and the key
-that fixes it."""
+that are not physical). Each refusal is one `BadArgument` naming the joint or link (``"joint
+'j3'"``, ``"link 'l6'"``) or the argument that names the file, and says which argument fixes it.
+
+The file is read and parsed once, by `read_urdf`, into a `UrdfDocument` that the `Robot` keeps:
+Pinocchio builds the model and the geometry from its text, and the checks here, the mesh lookup
+and the MuJoCo plant read its tree. What Pinocchio's model already says (joint types, limits,
+the inertias of the bodies it merged) is read from the model; the tree is read for what the model
+no longer has (mimic tags, each link's own <inertial>, child link names, mesh file names)."""
 
 from __future__ import annotations
 
+import copy
 import json
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import ConfigError, one_line
+from npgmv_robotics.errors import BadArgument, one_line
 
 __all__ = [
+    "UrdfDocument",
     "default_locked_joints",
+    "joint_kind",
     "read_urdf",
     "mimics",
     "check_structure",
@@ -34,34 +44,86 @@ TINY_PRISMATIC_RANGE_M = 0.1
 _TRIANGLE_RTOL = 1e-9
 
 
-def read_urdf(path: str, key: str) -> ET.Element:
-    """The URDF's XML root, checked here first: the message is clearer than urdfdom's (which
-    would also print to stderr)."""
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise ConfigError(key, f"{path!r} is not valid XML ({one_line(exc)})") from None
-    except OSError as exc:
-        raise ConfigError(key, f"cannot read {path!r} ({one_line(exc)})") from None
-    if root.tag != "robot":
-        raise ConfigError(
-            key, f"{path!r} is not a URDF (root element <{root.tag}>, expected <robot>)"
+@dataclass(frozen=True, eq=False)
+class UrdfDocument:
+    """A URDF file read and parsed once (`read_urdf`).
+
+    path: the file (absolute); text: its contents, from which Pinocchio builds the model and the
+    geometry (`pinocchio.buildModelFromXML`, `buildGeomFromUrdfString`); root: its XML tree, for
+    the checks, the mesh lookup and the MuJoCo plant. The tree is shared: read it, and rewrite
+    only the copy `copy_root` gives."""
+
+    path: str
+    text: str
+    root: ET.Element
+    joints: dict[str, ET.Element] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # the <joint> children of <robot> by name (a <transmission>'s <joint> is a reference)
+        object.__setattr__(
+            self, "joints", {j.get("name", ""): j for j in self.root.findall("joint")}
         )
-    return root
+
+    def copy_root(self) -> ET.Element:
+        """A deep copy of the tree, to rewrite (the MuJoCo plant's model)."""
+        return copy.deepcopy(self.root)
+
+    def mesh_files(self) -> list[str]:
+        """The filename of every <mesh>, in document order, each once."""
+        names = (m.get("filename", "") for m in self.root.iter("mesh"))
+        return list(dict.fromkeys(n for n in names if n))
 
 
-def _urdf_joints(root: ET.Element | None) -> dict[str, ET.Element]:
-    """The URDF's <joint> elements by name (children of <robot> only: a <transmission>'s <joint>
-    is a reference, not a joint)."""
-    if root is None:
-        return {}
-    return {j.get("name", ""): j for j in root.findall("joint")}
+def read_urdf(path: str, argument: str = "urdf") -> UrdfDocument:
+    """Read and parse the URDF at `path` once, checked here first: the message is clearer than
+    urdfdom's (which would also print to stderr). A file that cannot be read, is not XML or is
+    not a URDF is one BadArgument naming `argument` (the caller's argument that named the file)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        raise BadArgument(argument, f"cannot read {path!r} ({one_line(exc)})") from None
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise BadArgument(argument, f"{path!r} is not valid XML ({one_line(exc)})") from None
+    if root.tag != "robot":
+        raise BadArgument(
+            argument, f"{path!r} is not a URDF (root element <{root.tag}>, expected <robot>)"
+        )
+    return UrdfDocument(path, data.decode("utf-8", errors="replace"), root)
 
 
-def mimics(root: ET.Element | None) -> dict[str, str]:
+def _urdf_joints(urdf: UrdfDocument | None) -> dict[str, ET.Element]:
+    """The URDF's <joint> elements by name ({} without a URDF)."""
+    return {} if urdf is None else urdf.joints
+
+
+_KINDS = {
+    "JointModelFreeFlyer": "floating",
+    "JointModelPlanar": "planar",
+    "JointModelSpherical": "spherical",
+    "JointModelSphericalZYX": "spherical",
+}
+
+
+def joint_kind(joint: pin.JointModel) -> str:
+    """A Pinocchio joint's kind in the URDF's words: 'revolute', 'continuous', 'prismatic',
+    'floating', 'planar', 'spherical' (else Pinocchio's short name)."""
+    short = joint.shortname()
+    if "RUB" in short or "Unbounded" in short:
+        return "continuous"
+    if short.startswith("JointModelP") and "Planar" not in short:
+        return "prismatic"
+    if short.startswith("JointModelR"):
+        return "revolute"
+    return _KINDS.get(short, short)
+
+
+def mimics(urdf: UrdfDocument | None) -> dict[str, str]:
     """Mimic joint -> the joint it follows, for the URDF's non-fixed joints with <mimic>."""
     out = {}
-    for name, joint in _urdf_joints(root).items():
+    for name, joint in _urdf_joints(urdf).items():
         mimic = joint.find("mimic")
         if mimic is not None and joint.get("type") != "fixed":
             out[name] = mimic.get("joint", "")
@@ -79,10 +141,11 @@ def _descendants(model: pin.Model) -> list[list[int]]:
     return out
 
 
-def default_locked_joints(model: pin.Model, root: ET.Element | None) -> list[str]:
-    """The joints locked when robot.locked_joints is not given: the gripper and mimic joints.
+def default_locked_joints(model: pin.Model, urdf: UrdfDocument | None) -> list[str]:
+    """The joints locked when no locked_joints are given: the gripper and mimic joints.
 
-    The rule, for the joints of the model as Pinocchio parsed the URDF (`root`, its XML):
+    The rule, for the joints of the model as Pinocchio parsed the URDF (`urdf`, for its mimic
+    tags):
 
     - every mimic joint (a non-fixed joint with ``<mimic>``): it is never driven independently;
     - gripper joints: prismatic joints of range below `TINY_PRISMATIC_RANGE_M` (0.1 m), joints
@@ -96,8 +159,7 @@ def default_locked_joints(model: pin.Model, root: ET.Element | None) -> list[str
     models, and nothing for the other `KNOWN_MODELS`.
     """
     names = list(model.names)
-    joints = _urdf_joints(root)
-    mimic = {n: leader for n, leader in mimics(root).items() if model.existJointName(n)}
+    mimic = {n: leader for n, leader in mimics(urdf).items() if model.existJointName(n)}
     mimic_ids = {model.getJointId(n) for n in mimic}
     below = _descendants(model)
 
@@ -105,9 +167,8 @@ def default_locked_joints(model: pin.Model, root: ET.Element | None) -> list[str
         name = names[j]
         if any(word in name.lower() for word in GRIPPER_WORDS):
             return True
-        element = joints.get(name)
-        if element is not None and element.get("type") == "prismatic":
-            joint = model.joints[j]
+        joint = model.joints[j]
+        if joint_kind(joint) == "prismatic":
             lo = model.lowerPositionLimit[joint.idx_q]
             hi = model.upperPositionLimit[joint.idx_q]
             return bool(0 < hi - lo < TINY_PRISMATIC_RANGE_M)
@@ -132,51 +193,35 @@ def default_locked_joints(model: pin.Model, root: ET.Element | None) -> list[str
     return [names[j] for j in sorted(locked)]
 
 
-def _joint_kind(model: pin.Model, j: int, joints: dict[str, ET.Element]) -> str:
-    element = joints.get(model.names[j])
-    kind = element.get("type") if element is not None else None
-    if kind:
-        return kind
-    short = model.joints[j].shortname()
-    return {
-        "JointModelFreeFlyer": "floating",
-        "JointModelPlanar": "planar",
-        "JointModelSpherical": "spherical",
-    }.get(short, short)
-
-
-def _child_links(root: ET.Element | None) -> dict[str, str]:
+def _child_links(urdf: UrdfDocument | None) -> dict[str, str]:
     """Joint name -> its child link, from the URDF."""
     out = {}
-    for name, joint in _urdf_joints(root).items():
+    for name, joint in _urdf_joints(urdf).items():
         child = joint.find("child")
         if child is not None:
             out[name] = child.get("link", "")
     return out
 
 
-def check_structure(
-    model: pin.Model, root: ET.Element | None, key: str, locked: Sequence[str], name: str
-) -> None:
-    """Refuse what the controller cannot control: no joint at all, a joint of more than one
-    degree of freedom (floating, planar), or a branched tree of actuated joints."""
-    joints = _urdf_joints(root)
+def check_structure(model: pin.Model, source: str, locked: Sequence[str], name: str) -> None:
+    """Refuse what the controller cannot control: no joint at all (a BadArgument on `source`,
+    the argument that named the file), a joint of more than one degree of freedom (floating,
+    planar: on that joint), or a branched tree of actuated joints (on `source`)."""
     if model.nv == 0:
-        raise ConfigError(
-            key,
+        raise BadArgument(
+            source,
             f"{name} has no joint to control (every joint is fixed"
-            + (" or locked by robot.locked_joints)" if locked else ")"),
+            + (" or locked by locked_joints)" if locked else ")"),
         )
     for j in range(1, model.njoints):
         joint = model.joints[j]
         if joint.nv != 1:
-            kind = _joint_kind(model, j, joints)
-            raise ConfigError(
-                key,
-                f"joint {model.names[j]!r} is {kind} ({joint.nv} degrees of "
+            raise BadArgument(
+                f"joint {model.names[j]!r}",
+                f"is {joint_kind(joint)} ({joint.nv} degrees of "
                 "freedom); the controller drives a fixed-base serial chain of "
                 "1-DOF joints (revolute, prismatic, continuous): lock it with "
-                f"robot.locked_joints = {json.dumps(list(locked) + [model.names[j]])}",
+                f"locked_joints = {json.dumps(list(locked) + [model.names[j]])}",
             )
     below = _descendants(model)
     for j in range(1, model.njoints):
@@ -189,18 +234,18 @@ def check_structure(
         others = [n for i, b in enumerate(branches) if i != keep for n in b]
         where = "the base" if parent == 0 else f"joint {model.names[parent]!r}"
         listing = " and ".join("[" + ", ".join(b) + "]" for b in branches)
-        raise ConfigError(
-            key,
+        raise BadArgument(
+            source,
             f"branched tree: after {where} the joints split into {listing}; "
             "the controller drives one serial chain: choose it with "
-            f"robot.locked_joints (e.g. robot.locked_joints = "
+            f"locked_joints (e.g. locked_joints = "
             f"{json.dumps(list(locked) + others)} keeps {branches[keep][0]!r})",
         )
 
 
-def check_limits(model: pin.Model, key: str, skip: Sequence[str] = ()) -> None:
+def check_limits(model: pin.Model, skip: Sequence[str] = ()) -> None:
     """Refuse position limits with lower > upper (lower == upper means "no limits"), on the
-    single-coordinate joints not in `skip` (the locked ones)."""
+    single-coordinate joints not in `skip` (the locked ones): a BadArgument on the joint."""
     for j in range(1, model.njoints):
         joint = model.joints[j]
         if joint.nq != 1 or model.names[j] in skip:
@@ -208,31 +253,29 @@ def check_limits(model: pin.Model, key: str, skip: Sequence[str] = ()) -> None:
         lo = model.lowerPositionLimit[joint.idx_q]
         hi = model.upperPositionLimit[joint.idx_q]
         if lo > hi:
-            raise ConfigError(
-                key,
-                f"joint {model.names[j]!r}: position limits lower = {lo:g} > "
+            raise BadArgument(
+                f"joint {model.names[j]!r}",
+                f"position limits lower = {lo:g} > "
                 f"upper = {hi:g}; fix its <limit> in the URDF (lower = upper means "
                 "no limits)",
             )
 
 
-def _floats(element: ET.Element | None, names: Sequence[str], link: str, key: str) -> list[float]:
+def _floats(element: ET.Element | None, names: Sequence[str], link: str) -> list[float]:
     values = []
     for n in names:
         text = "0" if element is None else element.get(n, "0")
         try:
             values.append(float(text))
         except ValueError:
-            raise ConfigError(
-                key, f"link {link!r}: <inertial> {n}={text!r} is not a number"
+            raise BadArgument(
+                f"link {link!r}", f"<inertial> {n}={text!r} is not a number"
             ) from None
     return values
 
 
-def _inertia_problems(
-    root: ET.Element | None, locked: Sequence[str], key: str = "robot.urdf"
-) -> list[str]:
-    """Per URDF link with an <inertial>: what is not physical, one message per link.
+def _inertia_problems(urdf: UrdfDocument | None, locked: Sequence[str]) -> list[tuple[str, str]]:
+    """Per URDF link with an <inertial>: what is not physical, one (link, message) per link.
 
     A link that moves (some joint between it and the root is neither fixed nor locked) must have
     mass > 0; every mass must be >= 0; every inertia tensor positive definite and its principal
@@ -240,11 +283,11 @@ def _inertia_problems(
     on a link attached by a fixed (or locked) joint, or at the root: a point mass, or a massless
     frame such as tool0 (mass 0 and tensor 0), which Pinocchio merges into the link it is fixed to.
     """
-    if root is None:
+    if urdf is None:
         return []
     locked_set = set(locked)
     parent_of: dict[str, tuple[str, str, str]] = {}  # child link -> (joint, type, parent link)
-    for jname, joint in _urdf_joints(root).items():
+    for jname, joint in _urdf_joints(urdf).items():
         child, parent = joint.find("child"), joint.find("parent")
         if child is not None and parent is not None:
             parent_of[child.get("link", "")] = (
@@ -263,69 +306,77 @@ def _inertia_problems(
         return False
 
     problems = []
-    for link in root.findall("link"):
+    for link in urdf.root.findall("link"):
         inertial = link.find("inertial")
         if inertial is None:
             continue
         name = link.get("name", "")
-        (mass,) = _floats(inertial.find("mass"), ["value"], name, key)
+        (mass,) = _floats(inertial.find("mass"), ["value"], name)
         ixx, ixy, ixz, iyy, iyz, izz = _floats(
-            inertial.find("inertia"), ["ixx", "ixy", "ixz", "iyy", "iyz", "izz"], name, key
+            inertial.find("inertia"), ["ixx", "ixy", "ixz", "iyy", "iyz", "izz"], name
         )
         tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
         if not (np.isfinite(mass) and np.all(np.isfinite(tensor))):
-            problems.append(f"link {name!r}: mass or inertia is not finite")
+            problems.append((name, "mass or inertia is not finite"))
             continue
         via = parent_of.get(name)  # (joint, type, parent link) attaching this link
         rigid = via is None or via[1] == "fixed" or via[0] in locked_set
         zero = not np.any(tensor)
         if mass < 0:
-            problems.append(f"link {name!r}: negative mass ({mass:g} kg)")
+            problems.append((name, f"negative mass ({mass:g} kg)"))
         elif mass == 0 and moves(name) and not (zero and rigid):
-            problems.append(f"link {name!r}: mass 0 on a link that moves (it must be > 0)")
+            problems.append((name, "mass 0 on a link that moves (it must be > 0)"))
         elif zero:
             if not rigid:
                 problems.append(
-                    f"link {name!r}: inertia is zero on a link that moves with its "
-                    "own joint (it must be positive definite)"
+                    (
+                        name,
+                        "inertia is zero on a link that moves with its own joint (it must be "
+                        "positive definite)",
+                    )
                 )
         else:
             moments = np.linalg.eigvalsh(tensor)
             a, b, c = moments
             if a <= 0:
                 problems.append(
-                    f"link {name!r}: inertia is not positive definite (principal "
-                    f"moments {a:.6g}, {b:.6g}, {c:.6g})"
+                    (
+                        name,
+                        f"inertia is not positive definite (principal moments {a:.6g}, "
+                        f"{b:.6g}, {c:.6g})",
+                    )
                 )
             elif a + b < c - _TRIANGLE_RTOL * (a + b + c):
                 problems.append(
-                    f"link {name!r}: inertia violates A + B >= C ({a:.6g} + {b:.6g} < {c:.6g})"
+                    (name, f"inertia violates A + B >= C ({a:.6g} + {b:.6g} < {c:.6g})")
                 )
     return problems
 
 
 def check_inertias(
-    root: ET.Element | None, locked: Sequence[str], key: str, check_inertia: str
+    urdf: UrdfDocument | None, locked: Sequence[str], check_inertia: str, name: str = ""
 ) -> list[str]:
-    """Refuse (check_inertia = "error") what `_inertia_problems` finds, or return it as notices
-    to issue ("warn")."""
-    problems = _inertia_problems(root, locked, key)
+    """Refuse (check_inertia = "error": a BadArgument on the first link) what `_inertia_problems`
+    finds, or return it as notices to issue ("warn"); `name` (the robot's) starts each notice."""
+    problems = _inertia_problems(urdf, locked)
     if problems and check_inertia == "error":
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        raise ConfigError(
-            key, f'{problems[0]}{more}; fix the URDF or set robot.check_inertia = "warn"'
+        link, problem = problems[0]
+        raise BadArgument(
+            f"link {link!r}", f'{problem}{more}; fix the URDF or set check_inertia = "warn"'
         )
+    where = f"{name}: " if name else ""
     return [
-        f'warning: {key}: {problem} (loaded anyway: robot.check_inertia = "warn")'
-        for problem in problems
+        f'warning: {where}link {link!r}: {problem} (loaded anyway: check_inertia = "warn")'
+        for link, problem in problems
     ]
 
 
-def check_bodies(model: pin.Model, root: ET.Element | None, key: str) -> None:
+def check_bodies(model: pin.Model, urdf: UrdfDocument | None) -> None:
     """Every joint must move a body with mass > 0 and a positive-definite rotational inertia
     (model.inertias, after Pinocchio merged the fixed and locked links): then H(q) is positive
-    definite at every q. Refused whatever robot.check_inertia says."""
-    children = _child_links(root)
+    definite at every q. Refused (a BadArgument on the joint) whatever check_inertia says."""
+    children = _child_links(urdf)
     for j in range(1, model.njoints):
         inertia = model.inertias[j]
         name = model.names[j]
@@ -333,22 +384,21 @@ def check_bodies(model: pin.Model, root: ET.Element | None, key: str) -> None:
         body = f"the body it moves (link {child!r} and the links fixed to it)"
         mass, rot = float(inertia.mass), np.asarray(inertia.inertia, float)
         if not (np.isfinite(mass) and np.all(np.isfinite(rot))):
-            raise ConfigError(
-                key,
-                f"joint {name!r}: {body} has a mass or inertia that is not finite; fix the URDF",
+            raise BadArgument(
+                f"joint {name!r}", f"{body} has a mass or inertia that is not finite; fix the URDF"
             )
         if mass <= 0:
-            raise ConfigError(
-                key,
-                f"joint {name!r}: {body} has mass {mass:g} kg, so H(q) is "
+            raise BadArgument(
+                f"joint {name!r}",
+                f"{body} has mass {mass:g} kg, so H(q) is "
                 f"singular; give link {child!r} a mass > 0 in the URDF or lock the "
-                "joint with robot.locked_joints",
+                "joint with locked_joints",
             )
         moments = np.linalg.eigvalsh(0.5 * (rot + rot.T))
         if moments[0] <= 0:
-            raise ConfigError(
-                key,
-                f"joint {name!r}: {body} has a rotational inertia that is not "
+            raise BadArgument(
+                f"joint {name!r}",
+                f"{body} has a rotational inertia that is not "
                 f"positive definite (principal moments "
                 f"{', '.join(f'{m:.6g}' for m in moments)}), so H(q) can be "
                 f"singular; fix the <inertial> of link {child!r} in the URDF",

@@ -4,13 +4,13 @@ coordinates through the `Plant` interface.
 What is modelled
 ----------------
 The rigid-body dynamics of eq. (47) as MuJoCo computes them, H(q) q̈ + C(q, q̇) q̇ + g(q) = τ − f,
-from the robot's URDF (`robot.urdf_path`) rewritten in memory so that it is the model the
-controller's Pinocchio model describes:
+from the robot's URDF as the robot read it once (`robot.urdf`; a copy of its tree) rewritten in
+memory so that it is the model the controller's Pinocchio model describes:
 
 - geometry dropped: every <visual> and <collision> is removed (and <transmission>, <gazebo>, any
   <mujoco> block), so a URDF whose meshes are missing runs; there are no contacts;
 - `<compiler fusestatic="false" discardvisual="true"/>`: fusing static bodies would drop the
-  rotational inertia of massless intermediate links (Panda's H was 21 % off with it);
+  rotational inertia of massless intermediate links (Panda's H was far off with it);
 - the robot's locked joints (`robot.locked_joints`) become fixed joints whose origin is composed
   with the joint's motion at its locked value (`robot.locked_configuration`);
 - the robot's model error (`robot.model_error`, from `Robot.with_model_error`): every <inertial>
@@ -73,10 +73,11 @@ import math
 import xml.etree.ElementTree as ET
 from typing import cast
 
+import mujoco
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import ConfigError, notify, one_line
+from npgmv_robotics.errors import BadArgument, folded_c_output, notify, one_line
 from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
 
 __all__ = ["MuJoCoPlant", "INTEGRATORS"]
@@ -114,7 +115,7 @@ def _lock(joint: ET.Element, name: str, values: np.ndarray) -> None:
     axis = _vector(None if axis_element is None else axis_element.get("xyz"), (1.0, 0.0, 0.0))
     norm = np.linalg.norm(axis)
     if kind in ("revolute", "continuous", "prismatic") and not norm > 0:
-        raise ConfigError("robot.locked_joints", f"joint {name!r} has a zero axis")
+        raise BadArgument(f"joint {name!r}", "has a zero axis: it cannot be locked")
     axis = axis / norm if norm > 0 else axis
     values = np.asarray(values, dtype=float)
     if kind == "revolute":
@@ -129,10 +130,10 @@ def _lock(joint: ET.Element, name: str, values: np.ndarray) -> None:
     elif kind == "fixed":
         return
     else:
-        raise ConfigError(
-            "robot.locked_joints",
-            f"cannot lock joint {name!r} of type {kind!r} "
-            "in the MuJoCo plant (revolute, continuous, prismatic, floating only)",
+        raise BadArgument(
+            f"joint {name!r}",
+            f"cannot be locked in the MuJoCo plant: it is of type {kind!r} "
+            "(revolute, continuous, prismatic, floating only)",
         )
     placement = placement * motion
     origin.set("xyz", _numbers(placement.translation))
@@ -184,18 +185,17 @@ def mujoco_urdf(
     robot, balance_inertia: bool = False, joint_limits: bool = False
 ) -> tuple[str, dict[str, np.ndarray]]:
     """The robot's URDF rewritten for MuJoCo (module docstring), as a string, and each link's
-    inertia tensor as written (for naming the links MuJoCo had to balance)."""
-    path = robot.urdf_path
-    if not path:
-        raise ConfigError(
-            "plant.engine",
+    inertia tensor as written (for naming the links MuJoCo had to balance). The tree rewritten is
+    a copy of the one the robot read (`robot.urdf`): the file is not read again."""
+    urdf = robot.urdf
+    if urdf is None:
+        raise BadArgument(
+            "robot",
             f"the MuJoCo plant builds {robot.name} from its URDF, "
-            "and this robot has none (robot.urdf_path is empty)",
+            "and this robot has none (its urdf_path is empty)",
         )
-    try:
-        root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError) as exc:
-        raise ConfigError("robot.urdf", f"cannot read {path!r}: {one_line(exc)}") from None
+    path = urdf.path
+    root = urdf.copy_root()
     for parent in root.iter():
         for child in list(parent):
             if child.tag in ("visual", "collision"):
@@ -207,11 +207,13 @@ def mujoco_urdf(
     joints = {j.get("name"): j for j in root.findall("joint")}
     for name in robot.locked_joints:
         if name not in joints:
-            raise ConfigError("robot.locked_joints", f"no joint named {name!r} in {path!r}")
+            raise BadArgument(
+                "robot", f"locks joint {name!r}, and its URDF {path!r} has no joint of that name"
+            )
         if name not in robot.locked_configuration:
-            raise ConfigError(
-                "robot.locked_joints",
-                f"joint {name!r} is locked but its value is unknown (robot.locked_configuration)",
+            raise BadArgument(
+                "robot",
+                f"locks joint {name!r} but does not say at which value (its locked_configuration)",
             )
         _lock(joints[name], name, robot.locked_configuration[name])
     # position limits: left out unless asked for, and never when empty (MuJoCo warns on them)
@@ -241,9 +243,9 @@ def mujoco_urdf(
         child_tag = joints[last].find("child") if last in joints else None
         child_link = child_tag.get("link") if child_tag is not None else None
         if not child_link:
-            raise ConfigError(
-                "plant.payload",
-                f"the payload goes on the child link of joint "
+            raise BadArgument(
+                "robot",
+                f"its model error's payload goes on the child link of joint "
                 f"{last!r}, which the URDF does not give",
             )
         _add_payload(root, child_link, payload, error.get("payload_offset_m", [0, 0, 0]))
@@ -300,28 +302,22 @@ class MuJoCoPlant:
         coulomb_friction: np.ndarray | float = 0.0,
         joint_limits: bool = False,
     ) -> None:
-        try:
-            import mujoco
-        except ImportError:
-            raise ConfigError(
-                "plant.engine", "mujoco is not installed (pip install mujoco)"
-            ) from None
         self._mujoco = mujoco
         if (
             isinstance(substeps, bool)
             or not isinstance(substeps, (int, np.integer))
             or substeps < 1
         ):
-            raise ConfigError("plant.substeps", f"must be an integer >= 1, got {substeps!r}")
+            raise BadArgument("substeps", f"must be an integer >= 1, got {substeps!r}")
         if integrator not in INTEGRATORS:
-            raise ConfigError(
-                "plant.mujoco_integrator",
+            raise BadArgument(
+                "integrator",
                 f"must be one of {', '.join(INTEGRATORS)}, got {integrator!r}",
             )
         nv = robot.nv
         self.robot, self.nv, self.substeps, self.integrator = robot, nv, int(substeps), integrator
-        viscous = per_joint_friction("plant.viscous_friction", viscous_friction, nv)
-        coulomb = per_joint_friction("plant.coulomb_friction", coulomb_friction, nv)
+        viscous = per_joint_friction("viscous_friction", viscous_friction, nv)
+        coulomb = per_joint_friction("coulomb_friction", coulomb_friction, nv)
         if urdf_friction:
             viscous = viscous + np.maximum(robot.damping, 0.0)
             coulomb = coulomb + np.maximum(robot.coulomb_friction, 0.0)
@@ -400,20 +396,21 @@ class MuJoCoPlant:
         self.balanced_links: list[str] = []
         xml, inertias = mujoco_urdf(robot, joint_limits=joint_limits)
         try:
-            return mujoco.MjModel.from_xml_string(xml)
+            with folded_c_output("MuJoCo's compiler"):
+                return mujoco.MjModel.from_xml_string(xml)
         except ValueError as exc:
             message = one_line(exc)
             if "balanceinertia" not in message and "A + B" not in message:
-                raise ConfigError(
-                    "plant.engine",
-                    f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {message}",
+                raise BadArgument(
+                    "robot", f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {message}"
                 ) from None
         xml, inertias = mujoco_urdf(robot, balance_inertia=True, joint_limits=joint_limits)
         try:
-            m = mujoco.MjModel.from_xml_string(xml)
+            with folded_c_output("MuJoCo's compiler"):
+                m = mujoco.MjModel.from_xml_string(xml)
         except ValueError as exc:
-            raise ConfigError(
-                "plant.engine",
+            raise BadArgument(
+                "robot",
                 f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {one_line(exc)}",
             ) from None
         changed = []
@@ -442,20 +439,18 @@ class MuJoCoPlant:
         for name, kind in zip(names, kinds):
             j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
             if kind not in ("revolute", "continuous", "prismatic") or names.count(name) != 1:
-                raise ConfigError(
-                    "plant.engine",
-                    f"joint {name!r} is a {kind} joint: the MuJoCo "
+                raise BadArgument(
+                    f"joint {name!r}",
+                    f"is a {kind} joint: the MuJoCo "
                     "plant drives revolute, continuous and prismatic joints only",
                 )
             if j < 0:
-                raise ConfigError(
-                    "plant.engine", f"MuJoCo's model of {robot.name} has no joint {name!r}"
-                )
+                raise BadArgument(f"joint {name!r}", f"is not in MuJoCo's model of {robot.name}")
             expected = slide if kind == "prismatic" else hinge
             if m.jnt_type[j] != expected:
-                raise ConfigError(
-                    "plant.engine",
-                    f"joint {name!r} is {kind} in Pinocchio but a "
+                raise BadArgument(
+                    f"joint {name!r}",
+                    f"is {kind} in Pinocchio but a "
                     f"{mujoco.mjtJoint(m.jnt_type[j]).name} joint in MuJoCo",
                 )
             qadr.append(int(m.jnt_qposadr[j]))
@@ -467,12 +462,12 @@ class MuJoCoPlant:
             if j not in mj_joints
         ]
         if extra or m.nv != len(dof):
-            raise ConfigError(
-                "plant.engine",
+            raise BadArgument(
+                "robot",
                 f"MuJoCo's model of {robot.name} has joints the "
                 f"controller's model does not drive: {', '.join(map(str, extra))} "
-                "(a mimic joint Pinocchio couples rigidly?); lock them "
-                "(robot.locked_joints)",
+                "(a mimic joint Pinocchio couples rigidly?); lock them (the robot's "
+                "locked_joints)",
             )
         self.qpos_address = np.array(qadr, dtype=int)
         self.dof_address = np.array(dof, dtype=int)
@@ -569,11 +564,11 @@ class MuJoCoPlant:
         try:
             duration = float(duration)
         except (TypeError, ValueError):
-            raise ConfigError(
-                "plant", f"duration must be a number of seconds > 0, got {duration!r}"
+            raise BadArgument(
+                "duration", f"must be a number of seconds > 0, got {duration!r}"
             ) from None
         if not (duration > 0 and math.isfinite(duration)):
-            raise ConfigError("plant", f"duration must be > 0 s and finite, got {duration!r}")
+            raise BadArgument("duration", f"must be > 0 s and finite, got {duration!r}")
         n = self.substeps
         if duration > n * self.h_max:
             n = math.ceil(duration / self.h_max)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
 
 __all__ = ["RK4Plant", "COULOMB_SMOOTHING"]
@@ -65,11 +65,11 @@ class RK4Plant:
             or not isinstance(substeps, (int, np.integer))
             or substeps < 1
         ):
-            raise ConfigError("plant.substeps", f"must be an integer >= 1, got {substeps!r}")
+            raise BadArgument("substeps", f"must be an integer >= 1, got {substeps!r}")
         self.robot, self.substeps, self.nv = robot, int(substeps), robot.nv
         nv = robot.nv
-        self.viscous = per_joint_friction("plant.viscous_friction", viscous_friction, nv)
-        self.coulomb = per_joint_friction("plant.coulomb_friction", coulomb_friction, nv)
+        self.viscous = per_joint_friction("viscous_friction", viscous_friction, nv)
+        self.coulomb = per_joint_friction("coulomb_friction", coulomb_friction, nv)
         if urdf_friction:
             self.viscous = self.viscous + np.maximum(robot.damping, 0.0)
             self.coulomb = self.coulomb + np.maximum(robot.coulomb_friction, 0.0)
@@ -108,7 +108,7 @@ class RK4Plant:
         """Hold tau (nv,) for `duration` s: `substeps` RK4 steps with implicit friction."""
         tau = self._checked("tau", tau)
         if not duration > 0 or not np.isfinite(duration):
-            raise ConfigError("plant", f"duration must be > 0 s, got {duration!r}")
+            raise BadArgument("duration", f"must be > 0 s, got {duration!r}")
         h = duration / self.substeps
         q, v = self._q, self._v
         implicit = self._has_coulomb or (self._has_viscous and h * self._lambda_max >= MILD_DAMPING)
