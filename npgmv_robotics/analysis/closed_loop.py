@@ -35,13 +35,13 @@ def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, mar
         margins=margins,
     )
     worst = max(results, key=lambda r: r.radius)
-    fused = getattr(controller, "fused", None)
+    plan = getattr(controller, "plan", None)  # NPGMV's step plan (law/step_plan.py)
     row: dict[str, Any] = {
         "controller": kind,
         "horizon": horizon if kind == "npgmv" else None,
         # how the online step runs: the solve of condition (40), and the fused linear part
-        "solve_path": getattr(controller, "step_path", None),
-        "fused_channels": None if fused is None else fused.channels,
+        "solve_path": None if plan is None else plan.describe(),
+        "fused_channels": None if plan is None or not plan.fused else plan.channels,
         "worst_radius": worst.radius,
         "worst_pose": worst.label,
         "worst_q": [float(x) for x in worst.q],

@@ -210,20 +210,27 @@ def pd_gains(config: Config, n: int) -> tuple[np.ndarray, np.ndarray]:
 def npgmv_is_structured(config: Config, robot: Robot, horizon: int | None = None) -> bool:
     """Whether the scenario's NPGMV design takes the structured solve (law/structured.py: no
     matrix of size (m(N+1))^2), predicted from the config before anything is built, for the
-    budget. The conditions are those of `NPGMV._kronecker_structure` for an arm: the same PD
-    gains on every joint, no user weighting, no saturation-aware weighting, no damping
+    budget. The step plan decides it (law/step_plan.py, as for the built law) from the facts
+    the config gives: the same PD gains on every joint and no user weighting (identical
+    channels), F_ck = -rho S^-1 (negative diagonal), a saturation-aware weighting, damping
     propagated over the horizon. False when in doubt (the dense estimate is the larger)."""
-    c = config.sections["controller"]
-    if config.sections["weighting"]["D"] is not None:
-        return False
-    for K in pd_gains(config, robot.nv):
-        if not np.array_equal(K, K[0, 0] * np.eye(robot.nv)):
-            return False
-    if c["antiwindup_gain"] and c["knows_tau_limit"]:
-        return False
-    N = c["horizon"] if horizon is None else horizon
-    damping = robot.damping if c["model_friction"] else None
-    return not damping_is_coupled(robot, damping, c["ts"], N)
+    from npgmv_robotics.law.step_plan import StepFacts, plan_step
+
+    c = config.controller
+    identical = config.weighting.D is None and all(
+        np.array_equal(K, K[0, 0] * np.eye(robot.nv)) for K in pd_gains(config, robot.nv)
+    )
+    N = c.horizon if horizon is None else horizon
+    damping = robot.damping if c.model_friction else None
+    facts = StepFacts(
+        identical_channels=identical,
+        negative_diagonal_fc=True,  # rho > 0 and S > 0, checked where they are built
+        m=robot.nv,
+        n_blocks=N + 1,
+        saturation_aware=bool(c.antiwindup_gain and c.knows_tau_limit),
+        coupled_input=damping_is_coupled(robot, damping, c.ts, N),
+    )
+    return plan_step(facts).structured
 
 
 def torque_scale(config: Config, robot: Robot) -> np.ndarray:
