@@ -14,7 +14,7 @@ import pytest
 
 from npgmv_robotics.app import report
 from npgmv_robotics.app.report import plot_compare, plot_run
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.errors import BadArgument, ConfigError
 from npgmv_robotics.loop.metrics import METRIC_KEYS, metrics
 from npgmv_robotics.loop.simulate import SimulationResult
 
@@ -28,6 +28,11 @@ NEAR_LIMIT = 300  # tau_cmd[300, 0] = 50 (1 - 1e-12): counts as saturated
 BELOW_LIMIT = 301  # tau_cmd[301, 0] = 0.999 * 50: does not
 N_SATURATED = len(set(SAT_J1) | set(SAT_J2) | {NEAR_LIMIT})  # 25 + 1
 WALL_S = 0.25
+# The step times, built so that their median and 99th percentile are known whatever the
+# percentile's interpolation: sorted, samples 240..259 (around the median, 249.5 of 0..499) are
+# 30 us and the ten slowest (490..499, around 494.01) 200 us.
+STEP_TIMES_S = np.repeat([20e-6, 30e-6, 40e-6, 200e-6], [240, 20, 230, 10])
+STEP_MEDIAN_US, STEP_P99_US = 30.0, 200.0
 
 
 def make_result(
@@ -50,8 +55,7 @@ def make_result(
     tau_cmd[NEAR_LIMIT, 0] = 50.0 * (1 - 1e-12)
     tau_cmd[BELOW_LIMIT, 0] = 0.999 * 50.0
     tau = np.clip(tau_cmd, -TAU_LIMIT, TAU_LIMIT)
-    steps = rng.uniform(20e-6, 40e-6, T)
-    steps[::50] = 200e-6  # ten slow steps: they set the 99th percentile
+    steps = rng.permutation(STEP_TIMES_S)  # in no order: the percentiles must sort them
     res = SimulationResult(name, TS, t, q, v, q_ref, tau, tau_cmd, steps, WALL_S)
     return res, noise
 
@@ -107,10 +111,9 @@ def test_torque_and_saturation_metrics(run):
 def test_timing_metrics(run):
     res, _ = run
     m = metrics(res, TAU_LIMIT)
-    assert m["step_time_us_median"] == pytest.approx(np.percentile(res.step_time_s, 50) * 1e6)
-    assert m["step_time_us_p99"] == pytest.approx(np.percentile(res.step_time_s, 99) * 1e6)
-    assert 20.0 <= m["step_time_us_median"] <= 40.0
-    assert m["step_time_us_p99"] > 100.0
+    assert len(STEP_TIMES_S) == T
+    assert m["step_time_us_median"] == pytest.approx(STEP_MEDIAN_US, rel=1e-12)
+    assert m["step_time_us_p99"] == pytest.approx(STEP_P99_US, rel=1e-12)
     assert m["sim_wall_s"] == WALL_S
     assert m["duration_s"] == pytest.approx((T - 1) * TS)
     assert m["real_time_factor"] == pytest.approx((T - 1) * TS / WALL_S)
@@ -125,14 +128,14 @@ def test_extra_keys_and_errors(run):
     )
     assert m["scenario"] == "paper-two-link" and m["rho"] == 0.1 and m["gains"] == [1.0, 2.0]
     json.dumps(m, allow_nan=False)
-    with pytest.raises(ConfigError, match="extra"):
+    with pytest.raises(BadArgument, match="extra"):
         metrics(res, TAU_LIMIT, extra={"controller": "x"})
-    with pytest.raises(ConfigError, match="tau_limit"):
+    with pytest.raises(BadArgument, match="tau_limit"):
         metrics(res, np.array([50.0, 0.0]))
-    with pytest.raises(ConfigError, match="tau_limit"):
+    with pytest.raises(BadArgument, match="tau_limit"):
         metrics(res, np.array([50.0, 20.0, 10.0]))
     bad = dataclasses.replace(res, q_ref=res.q_ref[:, :1])
-    with pytest.raises(ConfigError, match="q_ref"):
+    with pytest.raises(BadArgument, match="q_ref"):
         metrics(bad, TAU_LIMIT)
     zero_wall = dataclasses.replace(res, wall_s=0.0)
     assert metrics(zero_wall, TAU_LIMIT)["real_time_factor"] is None
@@ -182,43 +185,38 @@ def compare_runs(horizons=(0, 1, 5, 10, 20)):
 
 @pytest.mark.parametrize("horizons", [(0, 1, 5, 10, 20), (0, 1, 2, 5, 10, 20, 50, 100, 200)])
 def test_plot_compare_draws_pd_apart_and_the_legend_on_one_row(horizons):
-    import matplotlib.pyplot as plt
-
     runs = compare_runs(horizons)
     fig = report._compare_figure(runs, "synthetic comparison")
-    try:
-        data_axes = [ax for ax in fig.axes if ax.get_lines()]
-        assert len(data_axes) == 3 * 2  # 3 rows, 2 joints
-        for ax in data_axes:
-            lines = {line.get_label(): line for line in ax.get_lines()}
-            pd_line, n0 = lines["PD"], lines["N = 0"]
-            # PD: grey, dashed (N = 0 is solid), thicker, and drawn over every NPGMV run
-            assert pd_line.get_linestyle() == "--" and n0.get_linestyle() == "-"
-            assert pd_line.get_color() == report.PD_COLOUR != n0.get_color()
-            assert pd_line.get_linewidth() > n0.get_linewidth()
-            npgmv = [line for label, line in lines.items() if label.startswith("N = ")]
-            assert all(pd_line.get_zorder() > line.get_zorder() for line in npgmv)
-            ref = lines.get("reference $q_d$")
-            if ref is not None:  # the reference: dashed black, thinner, other dashes
-                assert ref.get_color() == "k" and ref.get_linestyle() == "--"
-                assert ref.get_linewidth() < pd_line.get_linewidth()
-                assert ref._dash_pattern != pd_line._dash_pattern
-            # the two coincide: PD's gaps let N = 0 show through
-            assert np.array_equal(pd_line.get_ydata(), n0.get_ydata())
-        # one legend, every run and the reference in it, on one row inside the figure
-        assert len(fig.legends) == 1
-        legend = fig.legends[0]
-        names = [t.get_text() for t in legend.get_texts()]
-        assert names == [label for label, _ in runs] + ["reference $q_d$"]
-        fig.canvas.draw()
-        renderer = fig.canvas.get_renderer()
-        boxes = [t.get_window_extent(renderer) for t in legend.get_texts()]
-        centres = [0.5 * (b.y0 + b.y1) for b in boxes]
-        assert max(centres) - min(centres) < 1.0, centres  # one row
-        assert all(b.x1 > a.x1 for a, b in itertools.pairwise(boxes))  # left to right
-        frame = legend.get_window_extent(renderer)
-        assert frame.x0 >= 0 and frame.x1 <= fig.bbox.width, (frame, fig.bbox)
-        # the legend lies below every panel (it hides no curve)
-        assert frame.y1 <= min(ax.get_window_extent(renderer).y0 for ax in data_axes) + 1.0
-    finally:
-        plt.close(fig)
+    data_axes = [ax for ax in fig.axes if ax.get_lines()]
+    assert len(data_axes) == 3 * 2  # 3 rows, 2 joints
+    for ax in data_axes:
+        lines = {line.get_label(): line for line in ax.get_lines()}
+        pd_line, n0 = lines["PD"], lines["N = 0"]
+        # PD: grey, dashed (N = 0 is solid), thicker, and drawn over every NPGMV run
+        assert pd_line.get_linestyle() == "--" and n0.get_linestyle() == "-"
+        assert pd_line.get_color() == report.PD_COLOUR != n0.get_color()
+        assert pd_line.get_linewidth() > n0.get_linewidth()
+        npgmv = [line for label, line in lines.items() if label.startswith("N = ")]
+        assert all(pd_line.get_zorder() > line.get_zorder() for line in npgmv)
+        ref = lines.get("reference $q_d$")
+        if ref is not None:  # the reference: dashed black, thinner, other dashes
+            assert ref.get_color() == "k" and ref.get_linestyle() == "--"
+            assert ref.get_linewidth() < pd_line.get_linewidth()
+            assert ref._dash_pattern != pd_line._dash_pattern
+        # the two coincide: PD's gaps let N = 0 show through
+        assert np.array_equal(pd_line.get_ydata(), n0.get_ydata())
+    # one legend, every run and the reference in it, on one row inside the figure
+    assert len(fig.legends) == 1
+    legend = fig.legends[0]
+    names = [t.get_text() for t in legend.get_texts()]
+    assert names == [label for label, _ in runs] + ["reference $q_d$"]
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(renderer) for t in legend.get_texts()]
+    centres = [0.5 * (b.y0 + b.y1) for b in boxes]
+    assert max(centres) - min(centres) < 1.0, centres  # one row
+    assert all(b.x1 > a.x1 for a, b in itertools.pairwise(boxes))  # left to right
+    frame = legend.get_window_extent(renderer)
+    assert frame.x0 >= 0 and frame.x1 <= fig.bbox.width, (frame, fig.bbox)
+    # the legend lies below every panel (it hides no curve)
+    assert frame.y1 <= min(ax.get_window_extent(renderer).y0 for ax in data_axes) + 1.0

@@ -5,18 +5,31 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import signal
 import sys
-import tempfile
+import traceback
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING
 
 from npgmv_robotics.app.arguments import scenario_arguments
-from npgmv_robotics.errors import ConfigError, RunStopped
+from npgmv_robotics.errors import (
+    BadArgument,
+    ConfigError,
+    DependencyError,
+    RunStopped,
+    notes,
+    one_line,
+)
 from npgmv_robotics.loop.simulate import stderr_progress
 from npgmv_robotics.scenario.schema import load_config
 from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
+
+if TYPE_CHECKING:
+    from npgmv_robotics.arm.robot import Robot
+
+
+DEBUG_HELP = "on an error, print the full traceback before the one-line message"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -27,6 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     from npgmv_robotics import __version__
 
     parser.add_argument("--version", action="version", version=f"npgmv-robotics {__version__}")
+    parser.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
@@ -103,6 +117,10 @@ def _parser() -> argparse.ArgumentParser:
     add_tune_parser(sub)
     robots = sub.add_parser("robots", help="the arm models it knows, with sizes and limits")
     robots.add_argument("--json", action="store_true", help="print the list as JSON")
+    for command in sub.choices.values():  # --debug before or after the command's name
+        command.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP
+        )
     return parser
 
 
@@ -261,23 +279,32 @@ def _stopped_record(kind: str, horizon, exc: BaseException) -> dict:
         "controller": kind,
         "horizon": horizon,
         "status": "stopped",
-        "cause": " ".join(str(exc).split()),
+        "cause": one_line(exc),
     }
+
+
+def _plant_robot(setup: Setup) -> Robot:
+    """The simulated arm (`Setup` sets it to the controller's arm when the plant has no model
+    error of its own)."""
+    if setup.plant_robot is None:
+        raise RuntimeError("Setup.plant_robot is None after Setup.__post_init__")
+    return setup.plant_robot
 
 
 def _run(args) -> int:
     from npgmv_robotics.analysis.closed_loop import check_closed_loop
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
-    from npgmv_robotics.app.report import plot_run
     from npgmv_robotics.loop.metrics import metrics
     from npgmv_robotics.scenario.budget import warn_if_long
 
     _check_outputs(args)
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
-    assert setup.plant_robot is not None  # set by Setup.__post_init__
+    plant_robot = _plant_robot(setup)
     if args.html or args.meshcat:  # before the run: a missing mesh must not waste it
-        setup.plant_robot.check_meshes()
+        from npgmv_robotics.app.viz import require_meshes
+
+        require_meshes(plant_robot)
     _warn_overload(setup)
     kind = config.get("controller.type")
     horizon = config.get("controller.horizon") if kind == "npgmv" else None
@@ -308,13 +335,15 @@ def _run(args) -> int:
         result,
         setup.loop.tau_limit,
         horizon=horizon,
-        position_limits=setup.plant_robot.coordinate_limits(),
+        position_limits=plant_robot.coordinate_limits(),
     )
     _say_verdict(record)
     if timing is not None:
         record["realtime"] = timing.as_dict()
     quiet = args.quiet or (args.json and not sys.stderr.isatty())
-    if args.plot:
+    if args.plot:  # matplotlib only now: a run that draws nothing does not import it
+        from npgmv_robotics.app.report import plot_run
+
         with atomic_output(args.plot, "--plot") as tmp:
             plot_run(
                 result,
@@ -327,13 +356,13 @@ def _run(args) -> int:
         from npgmv_robotics.app.viz import write_html
 
         with atomic_output(args.html, "--html") as tmp:
-            write_html(setup.plant_robot, result, tmp)
+            write_html(plant_robot, result, tmp)
         say_wrote(args.html, quiet)
     url = None
     if args.meshcat:
         from npgmv_robotics.app.viz import play_meshcat
 
-        url = play_meshcat(setup.plant_robot, result)
+        url = play_meshcat(plant_robot, result)
         print(f"meshcat viewer: {url}", file=sys.stderr, flush=True)
     _say_slow_steps([record], setup.reference.ts)
     if args.json:
@@ -348,16 +377,16 @@ def _run(args) -> int:
 def _warn_overload(setup) -> None:
     """The arm must hold its reference pose within its effort limits: the plant's arm (its
     payload and mass scale included), which is what the actuators carry."""
-    for arm, what in ((setup.plant_robot, "with the plant's model error"),):
-        overload = arm.gravity_overload()
-        if overload:
-            extra = f" {what}" if arm is not setup.robot else ""
-            print(
-                f"npgmv-robotics: warning: {setup.robot.name}{extra} cannot hold its "
-                f"reference pose against gravity within its effort limits "
-                f"({'; '.join(overload)}); set robot.gravity or plant.tau_limit",
-                file=sys.stderr,
-            )
+    arm = _plant_robot(setup)
+    overload = arm.gravity_overload()
+    if overload:
+        extra = " with the plant's model error" if arm is not setup.robot else ""
+        print(
+            f"npgmv-robotics: warning: {setup.robot.name}{extra} cannot hold its "
+            f"reference pose against gravity within its effort limits "
+            f"({'; '.join(overload)}); set robot.gravity or plant.tau_limit",
+            file=sys.stderr,
+        )
 
 
 def _keep_viewer_open() -> None:
@@ -397,7 +426,6 @@ def _html_run(args) -> str:
 def _compare(args) -> int:
     from npgmv_robotics.analysis.closed_loop import check_closed_loop
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
-    from npgmv_robotics.app.report import plot_compare
     from npgmv_robotics.loop.metrics import metrics
     from npgmv_robotics.scenario.budget import check_design_sizes, warn_if_long
 
@@ -409,7 +437,7 @@ def _compare(args) -> int:
     html_label = _html_run(args)
     config = load_config(args.config, args.overrides)
     setup = Setup.from_config(config)
-    assert setup.plant_robot is not None  # set by Setup.__post_init__
+    plant_robot = _plant_robot(setup)
     for n in args.horizons:  # every horizon within the budget before the first run
         check_design_sizes(
             config,
@@ -426,7 +454,9 @@ def _compare(args) -> int:
         structured=npgmv_is_structured(config, setup.robot),
     )
     if args.html:
-        setup.plant_robot.check_meshes()
+        from npgmv_robotics.app.viz import require_meshes
+
+        require_meshes(plant_robot)
     _warn_overload(setup)
     check = "off" if config.get("controller.stability_check") == "off" else "warn"
     check_closed_loop(setup, "pd", None, check)
@@ -436,7 +466,7 @@ def _compare(args) -> int:
         runs.append(
             (f"N = {n}", n, setup.run("npgmv", n, progress=_progress(args, f"NPGMV N={n}")))
         )
-    limits = setup.plant_robot.coordinate_limits()
+    limits = plant_robot.coordinate_limits()
     records = [
         metrics(r, setup.loop.tau_limit, horizon=n, position_limits=limits) for _, n, r in runs
     ]
@@ -444,6 +474,8 @@ def _compare(args) -> int:
         _say_verdict(record)
     quiet = args.quiet or (args.json and not sys.stderr.isatty())
     if args.plot:
+        from npgmv_robotics.app.report import plot_compare
+
         with atomic_output(args.plot, "--plot") as tmp:
             plot_compare(
                 [(label, r) for label, _, r in runs],
@@ -456,7 +488,7 @@ def _compare(args) -> int:
 
         label, _, chosen = next(r for r in runs if r[0] == html_label)
         with atomic_output(args.html, "--html") as tmp:
-            write_html(setup.plant_robot, chosen, tmp)
+            write_html(plant_robot, chosen, tmp)
         say_wrote(
             f"{args.html} (the animation of {'PD' if label == 'PD' else 'NPGMV ' + label})", quiet
         )
@@ -468,15 +500,24 @@ def _compare(args) -> int:
     return 0
 
 
-def _one_line_warnings() -> None:
-    """Warnings and notices as one line each on stderr (no source line, no file name), each
-    distinct message once."""
+EXIT_OK = 0
+EXIT_RUN_STOPPED = 1  # a run stopped on something unusable at run time (RunStopped)
+EXIT_BAD_INPUT = 2  # bad input, or a computation the input made impossible (argparse's too)
+EXIT_INTERNAL_ERROR = 70  # sysexits.h EX_SOFTWARE: an unexpected exception, a bug to report
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+MESSAGE_CHARS = 300  # characters of an unexpected exception's message kept in its line
+
+
+def _one_line_warning_printer() -> Callable[..., None]:
+    """A `warnings.showwarning` that prints warnings and notices as one line each on stderr (no
+    source line, no file name), each distinct message once."""
     from npgmv_robotics.errors import Notice
 
-    seen: set[str] = set()
+    seen: set[tuple[str, str]] = set()
 
-    def show(message, category, filename, lineno, file=None, line=None):
-        text = " ".join(str(message).split())
+    def print_warning(message, category, filename, lineno, file=None, line=None) -> None:
+        text = one_line(message)
         if len(text) > 400:
             text = text[:380] + f"... ({len(text)} chars)"
         kind = "" if issubclass(category, Notice) else "warning: "
@@ -487,7 +528,7 @@ def _one_line_warnings() -> None:
             f"npgmv-robotics: {kind}{text}", file=sys.stderr if file is None else file, flush=True
         )
 
-    warnings.showwarning = show
+    return print_warning
 
 
 class _Terminated(Exception):
@@ -495,101 +536,106 @@ class _Terminated(Exception):
 
 
 @contextlib.contextmanager
-def _c_stderr() -> Iterator[list[str]]:
-    """Capture what C libraries (urdfdom, LAPACK, MuJoCo, subprocesses) write to file
-    descriptor 2, while Python's own stderr keeps going to the terminal; the captured lines are
-    handed back (a list filled on exit). Only when stderr is the process's real stderr (not under
-    pytest's capsys)."""
-    captured: list[str] = []
-    try:
-        real = sys.stderr.fileno() == 2
-    except (AttributeError, OSError, ValueError):
-        real = False
-    if not real:
-        yield captured
-        return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    python_stderr = sys.stderr
-    sys.stderr = open(os.dup(saved), "w", buffering=1, encoding="utf-8", errors="replace")
-    with tempfile.TemporaryFile() as sink:
-        os.dup2(sink.fileno(), 2)
-        try:
-            yield captured
-        finally:
-            sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
-            sys.stderr.close()
-            sys.stderr = python_stderr
-            sink.seek(0)
-            text = sink.read().decode("utf-8", errors="replace")
-            captured.extend(line.strip() for line in text.splitlines() if line.strip())
-
-
-def _summary(lines: list[str]) -> str:
-    first = lines[0] if len(lines[0]) <= 200 else lines[0][:190] + "..."
-    return first + (f" (and {len(lines) - 1} more lines)" if len(lines) > 1 else "")
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """The one exception boundary: every error becomes one line on stderr, exit 2 (bad input or
-    a computation the input made impossible), 1 (a run stopped), 130 (Ctrl-C) or 143
-    (SIGTERM); what C libraries print is folded into that line."""
-    args = _parser().parse_args(argv)
-    _one_line_warnings()
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM raises `_Terminated` inside the block; the previous handler is put back after
+    (the default one if the previous was not installed from Python). Outside the main thread
+    no handler can be set: the block runs as it is."""
 
     def terminate(signum, frame):
         raise _Terminated()
 
-    previous = None
-    with contextlib.suppress(ValueError):  # not in the main thread: no handler
-        previous = signal.signal(signal.SIGTERM, terminate)
-    code, message = 0, None
-    with _c_stderr() as c_lines:
-        try:
-            from npgmv_robotics.app.sweep_commands import sweep_command, tune_command
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        signal.signal(signal.SIGTERM, terminate)
+    except ValueError:  # not in the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
-            code = {
-                "run": _run,
-                "compare": _compare,
-                "robots": _robots,
-                "bench": _bench,
-                "analyze": _analyze,
-                "sweep": sweep_command,
-                "tune": tune_command,
-            }[args.command](args)
-        except ConfigError as exc:
-            code, message = 2, f"error: {exc}"
-        except RunStopped as exc:
-            code, message = 1, f"run stopped: {exc}"
-        except KeyboardInterrupt:
-            code, message = 130, "interrupted"
-        except _Terminated:
-            code, message = 143, "interrupted (terminated)"
-        except OSError as exc:
-            name = exc.filename or getattr(args, "config", "")
-            code, message = 2, f"error: {name}: {exc.strerror or exc}"
-        except MemoryError:
-            code, message = 2, "error: out of memory (reduce controller.horizon or the run length)"
-        except Exception as exc:  # numerical failures, overflows, parser errors: one line
-            text = " ".join(str(exc).split()) or type(exc).__name__
-            if len(text) > 300:
-                text = text[:290] + "..."
-            code, message = 2, f"error: {type(exc).__name__}: {text}"
-        finally:
-            if previous is not None:
-                signal.signal(signal.SIGTERM, previous)
+
+def _with_notes(text: str, exc: BaseException) -> str:
+    """`text` and, in brackets, what C libraries printed when `exc` was raised
+    (errors.folded_c_output's notes)."""
+    said = notes(exc)
+    return text + (f" ({'; '.join(said)})" if said else "")
+
+
+def _failure(exc: BaseException, args) -> tuple[int, str]:
+    """The exit code and the one line (without the "npgmv-robotics: " prefix) of an exception
+    that ended a command."""
+    if isinstance(exc, ConfigError):
+        return EXIT_BAD_INPUT, _with_notes(f"error: {exc}", exc)
+    if isinstance(exc, BadArgument):  # escaped the scenario layer's translation: still the input
+        return EXIT_BAD_INPUT, _with_notes(f"error: {exc}", exc)
+    if isinstance(exc, DependencyError):  # what the user's installation lacks, and how to fix it
+        return EXIT_BAD_INPUT, _with_notes(f"error: {exc}", exc)
+    if isinstance(exc, RunStopped):
+        return EXIT_RUN_STOPPED, _with_notes(f"run stopped: {exc}", exc)
+    if isinstance(exc, KeyboardInterrupt):
+        return EXIT_INTERRUPTED, "interrupted"
+    if isinstance(exc, _Terminated):
+        return EXIT_TERMINATED, "interrupted (terminated)"
+    if isinstance(exc, OSError):
+        name = exc.filename or getattr(args, "config", "")
+        return EXIT_BAD_INPUT, _with_notes(f"error: {name}: {exc.strerror or exc}", exc)
+    if isinstance(exc, MemoryError):
+        return EXIT_BAD_INPUT, "error: out of memory (reduce controller.horizon or the run length)"
+    text = one_line(exc)
+    if len(text) > MESSAGE_CHARS:
+        text = text[: MESSAGE_CHARS - 10] + "..."
+    hint = "" if args.debug else "run with --debug for the traceback; "
+    return EXIT_INTERNAL_ERROR, _with_notes(
+        f"internal error: {type(exc).__name__}: {text} ({hint}please report it)", exc
+    )
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "run": _run,
+    "compare": _compare,
+    "robots": _robots,
+    "bench": _bench,
+    "analyze": _analyze,
+}
+
+
+def _command(name: str) -> Callable[[argparse.Namespace], int]:
+    if name in ("sweep", "tune"):
+        from npgmv_robotics.app import sweep_commands
+
+        return sweep_commands.sweep_command if name == "sweep" else sweep_commands.tune_command
+    return COMMANDS[name]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The one exception boundary: every error becomes one line on stderr and an exit code:
+
+    - 0 done; 1 a run stopped (`RunStopped`); 2 bad input or a computation the input made
+      impossible (`ConfigError`, a `BadArgument` that escaped, a missing or broken optional
+      dependency (`DependencyError`), an unreadable or unwritable file, out of memory;
+      argparse's usage errors too);
+    - 70 (EX_SOFTWARE) an internal error: any other exception, a bug, reported as
+      "internal error: <Type>: <message>";
+    - 130 Ctrl-C, 143 SIGTERM.
+
+    ``--debug`` prints the traceback before that line. What a C library prints during the calls
+    wrapped in `errors.folded_c_output` is folded into the line (or into a notice). Warnings are
+    printed one line each while the command runs; the warning printer and the SIGTERM handler
+    are put back as they were when main returns."""
+    args = _parser().parse_args(argv)
+    code, message = EXIT_OK, None
+    with warnings.catch_warnings(), _sigterm_raises():
+        warnings.showwarning = _one_line_warning_printer()
+        try:
+            code = _command(args.command)(args)
+        except (Exception, KeyboardInterrupt) as exc:
+            if args.debug:
+                traceback.print_exc(file=sys.stderr)
+            code, message = _failure(exc, args)
     if message is not None:
-        if c_lines:
-            message += f" ({_summary(c_lines)})"
         print(f"npgmv-robotics: {message}", file=sys.stderr, flush=True)
-    elif c_lines:
-        print(
-            f"npgmv-robotics: warning: a library said: {_summary(c_lines)}",
-            file=sys.stderr,
-            flush=True,
-        )
     return code
 
 

@@ -45,9 +45,10 @@ def format_table(report: dict) -> str:
 def plot_margins(report: dict, path: str) -> None:
     """The closed-loop poles at each controller's worst pose in the unit circle, and the pole
     radius and delay margin at every pose analysed."""
-    from npgmv_robotics.app.report import plt  # the Agg backend, set up once
+    from npgmv_robotics.app.report import new_figure  # no pyplot, no backend switched
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    fig = new_figure(figsize=(15, 4.8))
+    axes = fig.subplots(1, 3)
     circle = np.linspace(0, 2 * np.pi, 400)
     axes[0].plot(np.cos(circle), np.sin(circle), "k-", lw=0.8)
     markers = ["o", "x", "+", "s"]
@@ -82,4 +83,3 @@ def plot_margins(report: dict, path: str) -> None:
     fig.suptitle(f"{report['robot']}: closed-loop margins (plant delay {report['plant_delay']})")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -15,14 +15,10 @@ __all__ = ["plot_formats", "check_output", "atomic_output", "say_wrote"]
 
 
 def plot_formats() -> tuple[str, ...]:
-    """The file suffixes matplotlib's Agg canvas can write (.png, .pdf, .svg, ...)."""
-    from npgmv_robotics.app.report import plt
+    """The file suffixes a figure of app/report.py can be saved as (.png, .pdf, .svg, ...)."""
+    from npgmv_robotics.app.report import new_figure
 
-    fig = plt.figure()
-    try:
-        return tuple(f".{s}" for s in fig.canvas.get_supported_filetypes())
-    finally:
-        plt.close(fig)
+    return tuple(f".{s}" for s in new_figure().canvas.get_supported_filetypes())
 
 
 def check_output(path: str | None, key: str, suffixes: Sequence[str]) -> None:

@@ -7,6 +7,10 @@ tracking error q_ref - q, which separates runs whose angle curves lie on top of 
 
 Errors are plain differences q_ref - q, so the arm must have nq == nv (no continuous joints stored
 as cos/sin pairs).
+
+matplotlib is imported only when a figure is made, and figures are made without pyplot
+(`new_figure`: a `matplotlib.figure.Figure` on the Agg canvas), so importing this module, or
+writing a plot, neither costs pyplot's import nor chooses or switches a user's backend.
 """
 
 from __future__ import annotations
@@ -14,19 +18,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import cast
+from typing import TYPE_CHECKING, Any, cast
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # headless: this module only ever writes files
+from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.loop.metrics import tracking_error
+from npgmv_robotics.loop.simulate import SimulationResult
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
-
-from npgmv_robotics.errors import ConfigError  # noqa: E402
-from npgmv_robotics.loop.metrics import tracking_error  # noqa: E402
-from npgmv_robotics.loop.simulate import SimulationResult  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.colors import Colormap, ListedColormap
+    from matplotlib.figure import Figure
 
 PD_COLOUR = "0.45"  # grey; the reference is dashed black
 #: How PD runs are drawn in plot_compare: grey, long dashes, on top of the NPGMV runs (N = 0 often
@@ -38,8 +40,29 @@ LEGEND_FONT_SIZES = (9.0, 8.5, 8.0, 7.5, 7.0, 6.5, 6.0)  # tried in turn to fit 
 DPI = 120
 
 
+def new_figure(**options: Any) -> Figure:
+    """A matplotlib Figure (``options``: Figure's, e.g. figsize, layout) drawn by the Agg canvas,
+    made without pyplot: no backend is chosen or switched, and the figure is not registered
+    with pyplot (nothing to close; it is freed with its last reference). `fig.savefig` writes
+    any format matplotlib knows."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(**options)
+    FigureCanvasAgg(fig)  # attaches itself as fig.canvas
+    return fig
+
+
+def colormap(name: str) -> Colormap:
+    """matplotlib's registered colormap `name` (e.g. "tab10"), without pyplot."""
+    import matplotlib
+
+    return matplotlib.colormaps[name]
+
+
 def _joint_colours(n: int) -> list:
-    return [plt.get_cmap("tab10")(j % 10) for j in range(n)]
+    tab10 = colormap("tab10")
+    return [tab10(j % 10) for j in range(n)]
 
 
 def plot_run(result: SimulationResult, path: str | Path, title: str = "") -> Path:
@@ -51,7 +74,8 @@ def plot_run(result: SimulationResult, path: str | Path, title: str = "") -> Pat
     t = np.asarray(result.t, float)
     nq, nv = err.shape[1], np.asarray(result.tau).shape[1]
     colours = _joint_colours(max(nq, nv))
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 8), layout="constrained")
+    fig = new_figure(figsize=(9, 8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
     ax_q, ax_e, ax_tau = axes
     for j in range(nq):
         ax_q.plot(t, result.q[:, j], color=colours[j], lw=1.8, label=f"$q_{{{j + 1}}}$")
@@ -82,7 +106,6 @@ def plot_run(result: SimulationResult, path: str | Path, title: str = "") -> Pat
     ax_tau.set_xlim(t[0], t[-1])
     fig.suptitle(title or f"{result.controller}: closed-loop run")
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
     return path
 
 
@@ -92,7 +115,7 @@ def _is_pd(label: str) -> bool:
 
 def _run_colours(labels: Sequence[str]) -> list:
     """Grey for PD-like labels; the other runs take tab10 colours (grey, index 7, skipped)."""
-    tab10 = cast(ListedColormap, plt.get_cmap("tab10"))  # its colors: 10 RGB tuples
+    tab10 = cast("ListedColormap", colormap("tab10"))  # its colors: 10 RGB tuples
     palette = [c for i, c in enumerate(cast(Sequence[tuple], tab10.colors)) if i != 7]
     colours: list[str | tuple] = []
     k = 0
@@ -127,8 +150,8 @@ def _one_row_legend(fig, handles, names):
     return fig.legend(handles, names, fontsize=LEGEND_FONT_SIZES[-1], **options)
 
 
-def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = ""):
-    """The figure of :func:`plot_compare` (left open: the caller saves and closes it)."""
+def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = "") -> Figure:
+    """The figure of :func:`plot_compare` (not saved: the caller saves it)."""
     if not results:
         raise ConfigError("results", "nothing to compare (empty list)")
     labels = [label for label, _ in results]
@@ -141,9 +164,8 @@ def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = ""
                 f"run {label!r} has {np.asarray(res.q).shape[1]} joints, the first has {nq}",
             )
     colours = _run_colours(labels)
-    fig, axes = plt.subplots(
-        3, nq, sharex=True, squeeze=False, figsize=(5.2 * nq + 1.0, 9.5), layout="constrained"
-    )
+    fig = new_figure(figsize=(5.2 * nq + 1.0, 9.5), layout="constrained")
+    axes = fig.subplots(3, nq, sharex=True, squeeze=False)
     t0 = np.asarray(first.t, float)
     errors = [tracking_error(res) for _, res in results]
     for j in range(nq):
@@ -164,7 +186,7 @@ def _compare_figure(results: list[tuple[str, SimulationResult]], title: str = ""
         ax_e.set_ylabel("error [rad]")
         ax_e.set_xlabel("time [s]")
         ax_e.set_xlim(t0[0], t0[-1])
-        # When one run's error dwarfs the others (PD against NPGMV, typically by 10-100x), a
+        # When one run's error dwarfs the others (PD against NPGMV, typically), a
         # linear axis flattens the small ones to a line: switch to symlog, linear below the
         # power of ten under the smallest run's peak error.
         peaks = [float(np.max(np.abs(err[:, j]))) for err in errors]
@@ -194,8 +216,5 @@ def plot_compare(
     below the grid, on one row. Returns the path written."""
     fig = _compare_figure(results, title)
     path = Path(path)
-    try:
-        fig.savefig(path, dpi=DPI)
-    finally:
-        plt.close(fig)
+    fig.savefig(path, dpi=DPI)
     return path

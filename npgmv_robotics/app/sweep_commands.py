@@ -166,12 +166,13 @@ def plot_heatmap(rows: list[dict], grid: dict, path: str, value: str = "rms_erro
     unstable points hatched grey), or against the one grid key."""
     from matplotlib.colors import LogNorm
 
-    from npgmv_robotics.app.report import plt
+    from npgmv_robotics.app.report import new_figure  # no pyplot, no backend switched
 
     keys = list(grid)
     if not keys:
         raise ConfigError("--plot", "needs at least one --grid key")
-    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    fig = new_figure(figsize=(7.5, 5.5))
+    ax = fig.subplots()
     if len(keys) == 1:
         xs = grid[keys[0]]
         ys = [
@@ -227,7 +228,6 @@ def plot_heatmap(rows: list[dict], grid: dict, path: str, value: str = "rms_erro
     ax.set_title(f"sweep: {value}" + (" (worst over the other keys)" if len(keys) > 2 else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _sweep_table(rows: list[dict], keys: list[str]) -> str:
