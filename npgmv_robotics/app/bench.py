@@ -43,7 +43,7 @@ from npgmv_robotics.app.side_by_side import (
     interleaved_times,
 )
 from npgmv_robotics.arm.controller import ArmNPGMVController
-from npgmv_robotics.errors import ConfigError, RunStopped, one_line
+from npgmv_robotics.errors import ConfigError, DependencyError, RunStopped, one_line
 from npgmv_robotics.loop.interfaces import Controller
 from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.loop.simulate import simulate
@@ -76,7 +76,7 @@ ROBOT_HORIZONS: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
     "chain24": ((10, 50), (10, 50)),
 }
 UNTUNED = ("chain24",)  # no tuned rows: TUNED_OVERRIDES were tuned on the two-link arm
-NMPC_ONE_ITERATION_ONLY = ("chain24",)  # 24 joints, 50 knots: FDDP to convergence takes minutes
+NMPC_ONE_ITERATION_ONLY = ("chain24",)  # 24 joints, 50 knots: FDDP to convergence is too slow
 # the targets' step times are measured side by side on this arm, on one recorded closed loop
 SIDE_BY_SIDE_ROBOT = "panda"
 SIDE_BY_SIDE_LABELS = ("NPGMV N=10", "NPGMV N=100", "NMPC N=10 1 it")
@@ -477,16 +477,15 @@ def run_bench(
                     lambda N=N: build_controller(tuned, robot, "npgmv", N),
                 )
             )
-        nmpc_ok = False
+        checked_nmpc = None  # the nmpc module, once crocoddyl passed its check on this arm
         if nmpc_module is not None:
             try:
                 nmpc_module.check_crocoddyl(robot)
-                nmpc_ok = True
-            except ConfigError as exc:
-                report["nmpc"]["skipped"][name] = exc.message
-                say(f"{name}: NMPC rows skipped: {exc.message}")
-        if nmpc_ok:
-            assert nmpc_module is not None  # nmpc_ok: it was imported
+                checked_nmpc = nmpc_module
+            except DependencyError as exc:
+                report["nmpc"]["skipped"][name] = str(exc)
+                say(f"{name}: NMPC rows skipped: {exc}")
+        if checked_nmpc is not None:
             report["nmpc"]["included"] = True
             weights = _nmpc_weights(name, robot)
             iteration_counts = (
@@ -501,7 +500,7 @@ def run_bench(
                             "nmpc",
                             N,
                             iters,
-                            lambda N=N, iters=iters: nmpc_module.CrocoddylNMPC(
+                            lambda N=N, iters=iters, nmpc=checked_nmpc: nmpc.CrocoddylNMPC(
                                 robot, ts, N, iters, check=False, **weights
                             ),
                         )

@@ -3,8 +3,8 @@ pinocchio.aba) is timed at every sample of one recorded closed loop, the entrant
 each sample, so that a slow stretch of a shared machine falls on all of them alike.
 
 A closed loop's rows time each controller in its own run, seconds or minutes apart; on a shared
-VM the speed of the machine can change by half between them, and a ratio of two such medians
-then says as much about the machine as about the controllers. Here the ratio of two medians is
+VM the speed of the machine can change markedly between them (docs/benchmarks.md), and a ratio of
+two such medians then says as much about the machine as about the controllers. Here the ratio of two medians is
 taken over the same moments.
 """
 
