@@ -4,26 +4,38 @@ sampler's calls are dispatched (do-mpc's sampling/ split).
 
 A point is a dict of dotted config keys to values (`plan_grid`, `plan_monte_carlo`). A task is
 the scenario as plain data: its flattened keys with the base overrides and the point applied,
-and the file it came from (`app.config.load_flat`), so a worker on another machine needs the
-package installed, not the client's files. Each task builds its Setup, holds BLAS to one thread
-and returns a plain dict row: results are identical to serial runs. The default dispatcher is a
-`dask.distributed.LocalCluster` of `workers` processes with one thread each; `scheduler` is the
-address of any running Dask scheduler.
+and the file it came from (`scenario.schema.load_flat`), so a worker on another machine needs
+the package installed, not the client's files. Each task builds its Setup, holds BLAS to one
+thread and returns a plain dict row: results are identical to serial runs.
+
+Sweeps and tuning share one dispatcher, `Dispatcher`: in this process (serial), on a
+`dask.distributed.LocalCluster` of `workers` processes with one thread each (the default), or on
+the running Dask scheduler at `scheduler`. Dask is an extra (``pip install
+'npgmv-robotics[sweep]'``): it is imported only when a cluster is asked for.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+import warnings
+from collections.abc import Callable, Generator, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from npgmv_robotics.errors import ConfigError, one_line
+from npgmv_robotics.analysis.closed_loop import analyze
+from npgmv_robotics.errors import ConfigError, RunStopped, one_line
+from npgmv_robotics.loop.metrics import metrics
+from npgmv_robotics.scenario.schema import apply_override, load_flat, parse_override, validate
+from npgmv_robotics.scenario.setup import Setup
 
 __all__ = [
+    "Dispatcher",
     "plan_grid",
     "plan_monte_carlo",
     "combine",
@@ -64,8 +76,6 @@ ROW_KEYS = (
 
 # ------------------------------------------------------------------ the planner
 def _literal(key: str, text: str) -> Any:
-    from npgmv_robotics.scenario.schema import parse_override
-
     return parse_override(f"{key}={text}")[1]
 
 
@@ -143,9 +153,6 @@ def make_tasks(spec: str, overrides: Sequence[str], points: list[dict]) -> list[
     """One task (plain data) per point, every one validated here, before anything runs: a bad key
     or value is refused naming the key, and the first point's Setup is built (robot, reference)
     so that such errors too come before the sweep."""
-    from npgmv_robotics.scenario.schema import apply_override, load_flat, validate
-    from npgmv_robotics.scenario.setup import Setup
-
     flat, source = load_flat(spec, overrides)
     tasks: list[dict[str, Any]] = []
     for i, point in enumerate(points):
@@ -165,16 +172,6 @@ def run_point(task: dict, margins: bool = True) -> dict:
     swept values, RMS per joint, max error, saturation, the margins of `analyze` for the
     scenario's controller, the step time, a status ("ok", "unstable" when the predicted pole
     radius is >= 1 or the run stopped, "error" with the message), never an exception."""
-    import warnings
-    from pathlib import Path
-
-    from threadpoolctl import threadpool_limits
-
-    from npgmv_robotics.errors import RunStopped
-    from npgmv_robotics.loop.metrics import metrics
-    from npgmv_robotics.scenario.schema import validate
-    from npgmv_robotics.scenario.setup import Setup
-
     row: dict[str, Any] = {"index": task["index"], **task["point"], "status": "ok", "error": None}
     t0 = time.perf_counter()
     with threadpool_limits(limits=1), warnings.catch_warnings():
@@ -185,8 +182,6 @@ def run_point(task: dict, margins: bool = True) -> dict:
             kind = config.get("controller.type")
             horizon = config.get("controller.horizon") if kind == "npgmv" else None
             if margins:
-                from npgmv_robotics.analysis.closed_loop import analyze
-
                 m = analyze(setup, (kind,))["controllers"][0]
                 interval = m["inertia_margin"] or [None, None]
                 row.update(
@@ -244,14 +239,86 @@ def open_dask(workers: int | None, scheduler: str | None):
         ) from None
 
 
+class Dispatcher:
+    """Where the sampler's calls run, for sweeps and tuning alike: in this process (`serial`),
+    on a LocalCluster of `workers` processes with one thread each (default 2), or on the running
+    Dask scheduler at `scheduler`. Each call is a pure function of plain data, so the results do
+    not depend on where it ran. Use it as a context manager (the cluster is closed after)."""
+
+    def __init__(
+        self, workers: int | None = None, scheduler: str | None = None, serial: bool = False
+    ) -> None:
+        self.client = self.cluster = None
+        if not serial:
+            self.client, self.cluster = open_dask(workers, scheduler)
+
+    def map(self, function: Callable[..., Any], tasks: Sequence[Any], **kwargs: Any) -> list:
+        """function(task, **kwargs) for every task, the results in the tasks' order."""
+        if self.client is None:
+            return [function(task, **kwargs) for task in tasks]
+        return self.client.gather(self.client.map(function, tasks, pure=False, **kwargs))
+
+    def as_completed(
+        self, function: Callable[..., Any], tasks: Sequence[Any], **kwargs: Any
+    ) -> Generator[Any, None, None]:
+        """function(task, **kwargs) for every task, each result as soon as it is ready (in the
+        tasks' order when serial); what has not finished is cancelled if the caller stops (an
+        exception, Ctrl-C)."""
+        if self.client is None:
+            for task in tasks:
+                yield function(task, **kwargs)
+            return
+        from dask.distributed import as_completed
+
+        futures = self.client.map(function, tasks, pure=False, **kwargs)
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BaseException:
+            self.client.cancel(futures)
+            raise
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+        self.client = self.cluster = None
+
+    def __enter__(self) -> Dispatcher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _collect(
+    dispatcher: Dispatcher,
+    tasks: list[dict],
+    margins: bool,
+    progress: Callable[[int, int], None] | None,
+) -> tuple[list[dict], bool]:
+    """(rows sorted by index, interrupted): Ctrl-C keeps the rows finished by then."""
+    rows: list[dict] = []
+    try:
+        with contextlib.closing(dispatcher.as_completed(run_point, tasks, margins=margins)) as done:
+            for row in done:
+                rows.append(row)
+                if progress:
+                    progress(len(rows), len(tasks))
+    except KeyboardInterrupt:
+        return sorted(rows, key=lambda r: r["index"]), True
+    return sorted(rows, key=lambda r: r["index"]), False
+
+
 def run_serial(
     tasks: list[dict], margins: bool = True, progress: Callable[[int, int], None] | None = None
 ) -> list[dict]:
-    rows = []
-    for i, task in enumerate(tasks):
-        rows.append(run_point(task, margins))
-        if progress:
-            progress(i + 1, len(tasks))
+    """Run the tasks one after the other in this process; the rows in the tasks' order."""
+    with Dispatcher(serial=True) as dispatcher:
+        rows, interrupted = _collect(dispatcher, tasks, margins, progress)
+    if interrupted:
+        raise KeyboardInterrupt
     return rows
 
 
@@ -265,25 +332,8 @@ def run_on_dask(
     """Run the tasks as Dask tasks: on a LocalCluster of `workers` processes (one thread each,
     default 2) or on the cluster at `scheduler`. Returns (rows sorted by index, interrupted):
     Ctrl-C cancels what has not finished and keeps the finished rows."""
-    from dask.distributed import as_completed
-
-    client, cluster = open_dask(workers, scheduler)
-    rows: list[dict] = []
-    interrupted = False
-    futures = client.map(run_point, tasks, margins=margins, pure=False)
-    try:
-        for future in as_completed(futures):
-            rows.append(future.result())
-            if progress:
-                progress(len(rows), len(tasks))
-    except KeyboardInterrupt:
-        interrupted = True
-        client.cancel(futures)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    return sorted(rows, key=lambda r: r["index"]), interrupted
+    with Dispatcher(workers, scheduler) as dispatcher:
+        return _collect(dispatcher, tasks, margins, progress)
 
 
 # ------------------------------------------------------------------ the data handler

@@ -1,5 +1,6 @@
 """Automatic tuning: Optuna searches the design, each trial is a pure function of plain data run
-as a Dask task (on the cluster of `analysis.sweep`), and the predicted margins are constraints.
+by the sweeps' dispatcher (`analysis.sweep.Dispatcher`: serial, a LocalCluster or a Dask
+scheduler), and the predicted margins are constraints.
 
 The paper's procedure is the starting point (start from the PD design, lower rho, raise N); the
 search covers, for NPGMV, rho, N, K_D, K_P / K_D, lambda, the derivative filter of P_c, the Kalman
@@ -12,21 +13,35 @@ worst over seeded model errors (mass scale 0.8-1.2, payload 0-1 kg, 0-1 sample o
 delay: the same draws for every trial). Infeasible trials score 1e3 plus the violation.
 
 Trials are asked and told in batches of `batch` (not as they finish), so with a seed the result
-is the same whatever the number of workers.
+is the same whatever the number of workers. Optuna is an extra (``pip install
+'npgmv-robotics[sweep]'``): it is imported by `tune` only.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
+from threadpoolctl import threadpool_limits
 
-from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.analysis.closed_loop import analyze
+from npgmv_robotics.analysis.sweep import Dispatcher
+from npgmv_robotics.errors import ConfigError, RunStopped, one_line
+from npgmv_robotics.loop.metrics import metrics
+from npgmv_robotics.scenario.schema import (
+    DATA_DIR,
+    PROJECT_ROOT,
+    apply_override,
+    load_flat,
+    validate,
+)
+from npgmv_robotics.scenario.setup import Setup
 
 __all__ = [
     "tune",
@@ -52,13 +67,9 @@ def suggest(trial, controller: str) -> dict[str, Any]:
 
     The Kalman filter's process noise `estimator.accel_noise_std` spans 1e-2 to 1e3 rad/s^2 (log):
     with the measurement noise it sets the filter's bandwidth, and a slower filter is the main
-    knob for delay margin once rho is small (paper-two-link, the margin-2 design found with a
-    floor of 1: 0.03, 0.1, 0.3, 1.1, 3 rad/s^2 give delay margins of 7, 4, 3, 2, 1 samples at
-    RMS 6.5e-5, 3.0e-5, 1.6e-5, 8.4e-6, 5.6e-6 rad; the tuned margin-1 and margin-2 designs sat
-    at the old floor of 1). The input-disturbance model's `estimator.disturbance_std` spans 1e-3
-    to 1e2 for the same reason: beside a slow filter only a small one keeps the margin (on the
-    shipped paper-two-link-tuned, 0.003-0.1 keep 1 sample and lower the RMS 1.3-11 times; 0.3
-    and above leave none).
+    knob for delay margin once rho is small (on paper-two-link a slower filter buys samples of
+    delay margin at some RMS). The input-disturbance model's `estimator.disturbance_std` spans
+    1e-3 to 1e2 for the same reason: beside a slow filter only a small one keeps the margin.
     """
     if controller == "computed_torque":
         return {
@@ -110,16 +121,6 @@ def robust_samples(samples: int, seed: int = 0) -> list[dict[str, Any]]:
 
 def evaluate_trial(task: dict) -> dict:
     """Score one design (plain data in, plain dict out; never raises)."""
-    import warnings
-
-    from threadpoolctl import threadpool_limits
-
-    from npgmv_robotics.analysis.closed_loop import analyze
-    from npgmv_robotics.errors import RunStopped
-    from npgmv_robotics.loop.metrics import metrics
-    from npgmv_robotics.scenario.schema import apply_override, validate
-    from npgmv_robotics.scenario.setup import Setup
-
     t0 = time.perf_counter()
     out: dict[str, Any] = {
         "number": task["number"],
@@ -196,35 +197,12 @@ def evaluate_trial(task: dict) -> dict:
         except RunStopped as exc:
             out["value"] = INFEASIBLE + 50.0
             out["why"] = "diverged"
-            out["error"] = " ".join(str(exc).split())
+            out["error"] = one_line(exc)
         except Exception as exc:  # a failed trial is a result, not a crashed study
-            out["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            out["error"] = f"{type(exc).__name__}: {one_line(exc)}"
         finally:
             out["wall_s"] = time.perf_counter() - t0
     return out
-
-
-class _Dispatcher:
-    """Evaluate batches of tasks in order: serially, on a LocalCluster, or on a scheduler."""
-
-    def __init__(self, workers: int | None, scheduler: str | None, serial: bool) -> None:
-        self.client = self.cluster = None
-        if serial:
-            return
-        from npgmv_robotics.analysis.sweep import open_dask
-
-        self.client, self.cluster = open_dask(workers, scheduler)
-
-    def map(self, tasks: list[dict]) -> list[dict]:
-        if self.client is None:
-            return [evaluate_trial(t) for t in tasks]
-        return self.client.gather(self.client.map(evaluate_trial, tasks, pure=False))
-
-    def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
 
 
 def tune(
@@ -248,9 +226,6 @@ def tune(
     feasible trial (None if none), every trial, and the trade-off front (best score for each
     delay margin reached)."""
     import optuna
-
-    from npgmv_robotics.scenario.schema import load_flat, validate
-    from npgmv_robotics.scenario.setup import Setup
 
     if controller not in ("npgmv", "computed_torque"):
         raise ConfigError("--controller", f"must be npgmv or computed_torque, got {controller!r}")
@@ -290,10 +265,9 @@ def tune(
                     "disturbance_model": False,
                 }
             )
-    dispatcher = _Dispatcher(workers, scheduler, serial)
     results: list[dict] = []
     t0 = time.perf_counter()
-    try:
+    with Dispatcher(workers, scheduler, serial) as dispatcher:
         while len(results) < trials:
             asked = [study.ask() for _ in range(min(batch, trials - len(results)))]
             tasks = [
@@ -311,13 +285,11 @@ def tune(
                 }
                 for t in asked
             ]
-            for trial, result in zip(asked, dispatcher.map(tasks)):
+            for trial, result in zip(asked, dispatcher.map(evaluate_trial, tasks)):
                 study.tell(trial, result["value"])
                 results.append(result)
             if progress:
                 progress(len(results), trials)
-    finally:
-        dispatcher.close()
     feasible = [r for r in results if r["feasible"]]
     best = min(feasible, key=lambda r: r["value"]) if feasible else None
     front = []
@@ -397,26 +369,19 @@ def format_result(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        return repr(float(value))
-    if isinstance(value, str):
-        return json.dumps(value)
+def _plain(value: Any) -> Any:
+    """A value as TOML can hold it: NumPy scalars as Python ones, tuples as lists."""
+    if isinstance(value, np.generic):
+        return value.item()
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise ConfigError("--out", f"cannot write {value!r} as TOML")
+        return [_plain(v) for v in value]
+    return value
 
 
 def write_scenario(result: dict, path: str, final_path: str | None = None) -> None:
     """The best design as a runnable scenario: the scenario's keys with the tuned values, file
     paths made absolute where they would not resolve from the new file's folder, and a comment
-    saying what the design achieved."""
-    from npgmv_robotics.scenario.schema import DATA_DIR, PROJECT_ROOT, apply_override
-
+    saying what the design achieved (written with tomli-w)."""
     best = result["best"]
     flat = dict(result["flat"])
     for key, value in best["params"].items():
@@ -454,14 +419,15 @@ def write_scenario(result: dict, path: str, final_path: str | None = None) -> No
             f"# worst over {len(result['robust_samples'])} model errors (mass scale "
             f"0.8-1.2, payload 0-1 kg, 0-1 sample of delay): {best['robust_worst']:.3e}"
         )
-    sections: dict[str, dict[str, Any]] = {}
-    for key, value in flat.items():
-        section, _, name = key.rpartition(".")
-        sections.setdefault(section, {})[name] = value
-    lines = [*header]
-    for name, value in sections.pop("", {}).items():
-        lines.append(f"{name} = {_toml_value(value)}")
-    for section, keys in sections.items():
-        lines += ["", f"[{section}]"]
-        lines += [f"{name} = {_toml_value(value)}" for name, value in keys.items()]
-    Path(path).write_text("\n".join(lines) + "\n")
+    document: dict[str, Any] = {}
+    for key, value in sorted(flat.items(), key=lambda item: "." in item[0]):
+        *sections, name = key.split(".")
+        table = document
+        for section in sections:  # the top-level keys first, then one table per section
+            table = table.setdefault(section, {})
+        table[name] = _plain(value)
+    try:
+        text = tomli_w.dumps(document)
+    except TypeError as exc:
+        raise ConfigError("--out", f"cannot write the scenario as TOML: {one_line(exc)}") from None
+    Path(path).write_text("\n".join(header) + "\n" + text)
