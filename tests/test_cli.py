@@ -42,6 +42,7 @@ def test_compare_json_and_plot(capsys, tmp_path):
     assert png.stat().st_size > 20_000
 
 
+@pytest.mark.slow  # a subprocess per case
 @pytest.mark.parametrize(
     "args, key",
     [

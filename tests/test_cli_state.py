@@ -34,6 +34,7 @@ def python(code: str) -> subprocess.CompletedProcess:
 
 
 # ----------------------------------------------------------------- matplotlib
+@pytest.mark.slow  # a subprocess run
 def test_a_run_without_plot_imports_no_pyplot():
     proc = python(
         """
@@ -49,6 +50,7 @@ def test_a_run_without_plot_imports_no_pyplot():
     assert proc.stdout.splitlines()[-2:] == ["code 0", "pyplot False"], proc.stdout
 
 
+@pytest.mark.slow  # a subprocess run with plots
 def test_plots_keep_the_users_backend(tmp_path):
     # the user chose a backend (svg: available headless) before the plots are written
     proc = python(

@@ -133,6 +133,7 @@ def simulated_delay_margin(arm: str, design, extra, max_delay: int = 12) -> int:
 LOW_BANDWIDTH = ("controller.kp=200.0", "controller.kd=30.0")
 
 
+@pytest.mark.slow  # closed-loop runs at growing delays
 @pytest.mark.parametrize(
     "arm, design, extra",
     [
