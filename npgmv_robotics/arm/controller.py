@@ -56,6 +56,47 @@ def arm_linear_model(
     )
 
 
+def _torque_limit(tau_limit, n: int) -> np.ndarray | None:
+    """The torque limit as (n,) values > 0 (inf: none on that joint; a scalar: every joint)."""
+    if tau_limit is None:
+        return None
+    try:
+        limit = np.array(tau_limit, dtype=float)
+    except (TypeError, ValueError):
+        raise BadArgument("tau_limit", f"must be numbers, got {tau_limit!r}") from None
+    if limit.ndim == 0:
+        limit = np.full(n, float(limit))
+    if limit.shape != (n,) or np.isnan(limit).any() or not (limit > 0).all():
+        raise BadArgument(
+            "tau_limit", f"must be {n} values > 0 (N·m or N; inf: none), got {tau_limit!r}"
+        )
+    return limit
+
+
+def _torque_scale(torque_scale, n: int) -> np.ndarray:
+    """S of F_ck = -rho S^-1: I for None; n positive values or a positive diagonal n x n matrix."""
+    if torque_scale is None:
+        return np.eye(n)
+    try:
+        S = np.array(torque_scale, dtype=float)
+    except (TypeError, ValueError):
+        raise BadArgument("torque_scale", f"must be numbers, got {torque_scale!r}") from None
+    if S.shape == (n,):
+        S = np.diag(S)
+    if (
+        S.shape != (n, n)
+        or not np.isfinite(S).all()
+        or np.any(S - np.diag(np.diag(S)))
+        or not (np.diag(S) > 0).all()
+    ):
+        raise BadArgument(
+            "torque_scale",
+            f"must be {n} finite values > 0 or a diagonal {n} x {n} matrix of them, "
+            f"got shape {S.shape}",
+        )
+    return S
+
+
 class ArmNPGMVController:
     """The NPGMV controller (Theorem 4.1) for a fixed-base serial arm, with the controller
     interface `reset()` / `step(q_measured, preview) -> tau`.
@@ -123,6 +164,7 @@ class ArmNPGMVController:
     ) -> None:
         n = robot.nv
         Kp, Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
+        tau_limit = _torque_limit(tau_limit, n)
         if not np.isfinite(rho) or rho <= 0:
             raise BadArgument("rho", f"must be > 0 (F_ck = -rho I), got {rho!r}")
         self.robot, self.ts, self.n = robot, ts, n
@@ -135,7 +177,7 @@ class ArmNPGMVController:
             )
         self.linear = arm_linear_model(n, ts, self.Pc, delay, accel_noise_std, disturbance_std)
         self._d_slice = slice(2 * n, 3 * n) if disturbance_std else None
-        S = np.eye(n) if torque_scale is None else np.asarray(torque_scale, float)
+        S = _torque_scale(torque_scale, n)
         self.law = NPGMV(
             self.linear,
             horizon,
