@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.analysis.closed_loop import analyze
-from npgmv_robotics.analysis.margins import PlantModel, closed_loop, poses_to_analyse
+from npgmv_robotics.analysis.margins import PlantModel, closed_loop, poses_to_analyze
 from npgmv_robotics.app.cli import main
 from npgmv_robotics.errors import RunStopped
 from npgmv_robotics.law import compiled
@@ -71,7 +71,7 @@ def design_config(arm: str, kind: str, N, rho, delay: int, mass: float, extra=()
 def predicted_radius(setup: Setup) -> float:
     """The worst pole radius over the poses along the reference (no limit corners: the run does
     not visit them)."""
-    poses = poses_to_analyse(setup.plant_robot, setup.reference, corners=0)
+    poses = poses_to_analyze(setup.plant_robot, setup.reference, corners=0)
     report = analyze(setup, (setup.config.get("controller.type"),), margins=False, poses=poses)
     return report["controllers"][0]["worst_radius"]
 
@@ -146,7 +146,7 @@ LOW_BANDWIDTH = ("controller.kp=200.0", "controller.kd=30.0")
 )
 def test_delay_margin_within_one_sample_of_simulation(arm, design, extra):
     setup = Setup.from_config(design_config(arm, *design, extra))
-    poses = poses_to_analyse(setup.plant_robot, setup.reference, corners=0)
+    poses = poses_to_analyze(setup.plant_robot, setup.reference, corners=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         row = analyze(setup, (design[0],), poses=poses)["controllers"][0]

@@ -163,7 +163,7 @@ def test_interface_and_warm_start(croc):
     c.step(q0, preview)
     assert len(c.iterations) == 2
     c.reset()
-    assert c.iterations == [] and c._xs is None
+    assert c.iterations == [] and c._warm is None
     np.testing.assert_allclose(c.step(q0, preview), tau1, rtol=1e-12, atol=1e-12)
     # solved to convergence, the first torque moves the arm towards the reference
     conv = CrocoddylNMPC(croc, 0.002, 5, max_iterations=50, check=False)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import warnings
 from typing import Any, cast
 
-from npgmv_robotics.analysis.margins import analyse_poses, poses_to_analyse
+from npgmv_robotics.analysis.margins import analyze_poses, poses_to_analyze
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.scenario.schema import Config
 from npgmv_robotics.scenario.setup import Setup, build_controller, plant_damping
@@ -25,7 +25,7 @@ def _unchecked(config: Config) -> Config:
 def _controller_margins(setup: Setup, kind: str, horizon: int | None, poses, margins: bool) -> dict:
     config = _unchecked(setup.config)
     controller = build_controller(config, setup.robot, kind, horizon)
-    results = analyse_poses(
+    results = analyze_poses(
         controller,
         setup.plant_robot,
         poses,
@@ -73,8 +73,8 @@ def analyze(
     setup: Setup, kinds=KINDS, horizon: int | None = None, margins: bool = True, poses=None
 ) -> dict:
     """The margins of each controller kind against the scenario's plant, worst over the poses
-    (default `poses_to_analyse`: along the reference, the reference pose, limit corners)."""
-    poses = poses_to_analyse(setup.plant_robot, setup.reference) if poses is None else poses
+    (default `poses_to_analyze`: along the reference, the reference pose, limit corners)."""
+    poses = poses_to_analyze(setup.plant_robot, setup.reference) if poses is None else poses
     horizon = setup.config.controller.horizon if horizon is None else horizon
     return {
         "robot": setup.robot.name,
@@ -88,7 +88,7 @@ def analyze(
 
 def check_closed_loop(setup: Setup, kind: str, horizon: int | None, mode: str) -> float | None:
     """The start-up check of a run: the closed loop linearised at the poses of
-    `poses_to_analyse` must have every pole inside the unit circle; mode "error" refuses a design
+    `poses_to_analyze` must have every pole inside the unit circle; mode "error" refuses a design
     that fails it (one line naming the pose and the joints of the unstable mode), "warn" warns,
     "off" skips. Returns the worst pole radius (None when skipped)."""
     if mode == "off":

@@ -41,8 +41,8 @@ __all__ = [
     "delay_margin",
     "inertia_margin",
     "PoseMargins",
-    "analyse_poses",
-    "poses_to_analyse",
+    "analyze_poses",
+    "poses_to_analyze",
     "unstable_mode_joints",
     "MAX_EXTRA_DELAY",
     "ALPHA_RANGE",
@@ -218,7 +218,7 @@ class PoseMargins:
     mode_joints: list[str] = field(default_factory=list)
 
 
-def poses_to_analyse(
+def poses_to_analyze(
     robot, reference, samples: int = 8, corners: int = 8, seed: int = 0
 ) -> list[tuple[str, np.ndarray]]:
     """(label, joint coordinates): `samples` poses evenly along the reference, the reference
@@ -247,7 +247,7 @@ def poses_to_analyse(
     return out
 
 
-def analyse_poses(
+def analyze_poses(
     controller,
     plant_robot,
     poses: list[tuple[str, np.ndarray]],

@@ -357,8 +357,8 @@ class CrocoddylNMPC:
 
     def reset(self) -> None:
         self._q_prev: np.ndarray | None = None
-        self._xs: list[np.ndarray] | None = None
-        self._us: list[np.ndarray] | None = None
+        # the last solution (states, controls), the next step's warm start
+        self._warm: tuple[list[np.ndarray], list[np.ndarray]] | None = None
         self.iterations = []
 
     def _configurations(self, coords: np.ndarray) -> np.ndarray:
@@ -388,15 +388,15 @@ class CrocoddylNMPC:
             residual.reference = ref
 
         self.problem.x0 = x0
-        if self._xs is None:
+        if self._warm is None:
             xs = [x0] * (N + 1)
             us = list(self.problem.quasiStatic([x0] * N))
         else:
-            xs = self._xs[1:] + [self._xs[-1]]
+            last_xs, last_us = self._warm
+            xs = last_xs[1:] + [last_xs[-1]]
             xs[0] = x0
-            assert self._us is not None  # set with self._xs
-            us = self._us[1:] + [self._us[-1]]
+            us = last_us[1:] + [last_us[-1]]
         self.solver.solve(xs, us, self.max_iterations, False)
-        self._xs, self._us = list(self.solver.xs), list(self.solver.us)
+        self._warm = (list(self.solver.xs), list(self.solver.us))
         self.iterations.append(min(int(self.solver.iter) + 1, self.max_iterations))
-        return np.array(self._us[0], dtype=float)
+        return np.array(self._warm[1][0], dtype=float)
