@@ -70,6 +70,7 @@ def _ends_with_exception(proc: subprocess.CompletedProcess, line: str) -> None:
 NOT_INITIALISED = "RuntimeError: ArmStep: not initialised (its __init__ did not run, or failed)"
 
 
+@pytest.mark.slow  # a subprocess per crash case
 @pytest.mark.parametrize(
     "call",
     [
@@ -84,6 +85,7 @@ def test_a_kernel_whose_init_never_ran_refuses_every_method(call):
     _ends_with_exception(_run(f"ArmStep.__new__(ArmStep).{call}"), NOT_INITIALISED)
 
 
+@pytest.mark.slow  # a subprocess per crash case
 @pytest.mark.parametrize(
     "change, error",
     [
@@ -126,6 +128,7 @@ def test_an_init_that_fails_leaves_no_half_built_object(change, error):
     _ends_with_exception(proc, "RuntimeError: ArmStep: already initialised")
 
 
+@pytest.mark.slow  # a subprocess per crash case
 @pytest.mark.parametrize(
     "resize, error",
     [
@@ -164,6 +167,7 @@ def test_the_memory_the_kernel_works_in_cannot_be_resized_under_it(resize, error
     _ends_with_exception(proc, error)
 
 
+@pytest.mark.slow  # a subprocess
 def test_a_kernel_outlives_everything_python_held():
     """The controller, the fused step and the arrays gone: the kernel still holds its memory
     (and its own copies of the design data), and runs."""
@@ -182,6 +186,7 @@ def test_a_kernel_outlives_everything_python_held():
     assert proc.stdout.split() == ["True", "(7,)", "(3,", "0)"]
 
 
+@pytest.mark.slow  # a subprocess per crash case
 @pytest.mark.parametrize(
     "call, error",
     [
@@ -202,6 +207,7 @@ def test_bad_arguments_are_refused(call, error):
     assert proc.stderr.strip().splitlines()[-1].startswith(error), proc.stderr[-2000:]
 
 
+@pytest.mark.slow  # a subprocess
 def test_outputs_that_overlap_the_product_are_refused():
     """BLAS would read what it writes: out may not share memory with M or s."""
     proc = _run(
@@ -222,6 +228,7 @@ def test_the_built_kernel_is_the_version_this_package_speaks():
     assert compiled.unavailable_reason() == ""
 
 
+@pytest.mark.slow  # a subprocess
 def test_a_stale_kernel_is_refused_with_a_clear_message():
     """A build whose ABI_VERSION is not the Python side's: a RuntimeWarning at import saying
     how to rebuild, `available()` False, the controller on the NumPy step, and the compiled

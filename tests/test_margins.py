@@ -179,6 +179,7 @@ def test_closed_loop_of_a_double_integrator_with_pd_matches_the_textbook():
     assert A.shape == (3, 3) or np.sort(np.abs(np.linalg.eigvals(A)))[0] < 1e-9
 
 
+@pytest.mark.slow  # margins of three designs
 def test_analyze_paper_two_link_json_reports_all_three_controllers(capsys, tmp_path):
     png = tmp_path / "margins.png"
     assert main(["analyze", "paper-two-link", "--json", "--plot", str(png)]) == 0

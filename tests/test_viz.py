@@ -267,6 +267,7 @@ def test_end_effector_frames():
     assert panda.frames[viz.end_effector_frame(panda)].name == "panda_hand_tcp"
 
 
+@pytest.mark.slow  # each arm's meshes parsed
 @pytest.mark.parametrize("name", ["ur5", "ur10", "ur3", "panda"])
 def test_fallback_table_agrees_with_the_detection_rule(name):
     robot = Robot.load(name)
@@ -283,6 +284,7 @@ def test_fallback_table_agrees_with_the_detection_rule(name):
     )
 
 
+@pytest.mark.slow  # a meshcat server
 def test_html_is_self_contained_and_leaves_no_server(two_link, tmp_path):
     robot, result = two_link
     before = meshcat_servers()
@@ -295,6 +297,7 @@ def test_html_is_self_contained_and_leaves_no_server(two_link, tmp_path):
     assert "http://" not in html.split("npgmv_commands", 1)[1]
 
 
+@pytest.mark.slow  # a meshcat server
 def test_live_viewer_returns_at_once_and_cleans_up(two_link, capsys):
     robot, result = two_link
     before = meshcat_servers()
