@@ -212,6 +212,11 @@ def test_locked_joints_are_honoured(arms):
     plant, _ = make(robot)
     assert plant.mj_model.nv == 4
     assert plant.model_check["mass_matrix"] <= 1e-9 and plant.model_check["bias"] <= 1e-9
+    # a locked mimic joint whose leader stays free is welded, not coupled to its leader
+    fingers = Robot.from_example_robot_data("panda", locked_joints=["panda_finger_joint2"])
+    plant, _ = make(fingers)
+    assert plant.mj_model.nv == 8 and plant.mj_model.neq == 0
+    assert plant.model_check["mass_matrix"] <= 1e-9 and plant.model_check["bias"] <= 1e-9
 
 
 # ------------------------------------------------------------------ 4: continuous joints
@@ -353,23 +358,25 @@ def test_compiler_warnings_become_one_notice(tmp_path, monkeypatch, capfd):
     are collected into one Notice, and MuJoCo's handler is restored."""
     import npgmv_robotics.plants.mujoco as module
 
-    original = module.mujoco_urdf
+    original = module.mujoco_spec
 
-    def with_empty_limit(robot, **options):  # an empty range makes MuJoCo's compiler warn
-        xml, inertias = original(robot, **options)
-        return xml.replace("<limit ", '<limit lower="0" upper="0" ', 1), inertias
+    def with_a_deprecated_attribute(robot, **options):  # MuJoCo's compiler warns on it
+        spec, inertias = original(robot, **options)
+        spec.compiler.settotalmass = 1.0  # the link's own mass: nothing changes
+        return spec, inertias
 
-    monkeypatch.setattr(module, "mujoco_urdf", with_empty_limit)
+    monkeypatch.setattr(module, "mujoco_spec", with_a_deprecated_attribute)
     monkeypatch.chdir(tmp_path)
     before = mujoco.get_mju_user_warning()
     plant, notices = make(one_link(tmp_path))
     assert any(
         n.startswith(
-            "mujoco plant: MuJoCo warned while compiling one_link: joint 'j' "
-            "has equal lower and upper limits"
+            "mujoco plant: MuJoCo warned while compiling one_link: compiler attribute "
+            "'settotalmass' is deprecated"
         )
         for n in notices
     )
+    assert plant.model_check["mass_matrix"] <= 1e-12
     assert mujoco.get_mju_user_warning() is before
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     assert "WARNING" not in "".join(capfd.readouterr())

@@ -4,19 +4,22 @@ coordinates through the `Plant` interface.
 What is modelled
 ----------------
 The rigid-body dynamics of eq. (47) as MuJoCo computes them, H(q) q̈ + C(q, q̇) q̇ + g(q) = τ − f,
-from the robot's URDF as the robot read it once (`robot.urdf`; a copy of its tree) rewritten in
-memory so that it is the model the controller's Pinocchio model describes:
+from the robot's URDF as the robot read it once (`robot.urdf`): MuJoCo's URDF importer reads its
+text into a `mujoco.MjSpec` (`mujoco_spec`), edited so that it is the model the controller's
+Pinocchio model describes:
 
-- geometry dropped: every <visual> and <collision> is removed (and <transmission>, <gazebo>, any
-  <mujoco> block), so a URDF whose meshes are missing runs; there are no contacts;
-- `<compiler fusestatic="false" discardvisual="true"/>`: fusing static bodies would drop the
+- geometry dropped: every geom, mesh, material and texture is deleted from the spec, so a URDF
+  whose meshes are missing runs; there are no contacts;
+- compiler fusestatic = false, discardvisual = true: fusing static bodies would drop the
   rotational inertia of massless intermediate links (Panda's H was far off with it);
-- the robot's locked joints (`robot.locked_joints`) become fixed joints whose origin is composed
+- the robot's locked joints (`robot.locked_joints`) are deleted, their body's placement composed
   with the joint's motion at its locked value (`robot.locked_configuration`);
-- the robot's model error (`robot.model_error`, from `Robot.with_model_error`): every <inertial>
-  mass and inertia scaled by mass_scale, and a payload link (mass payload_kg, inertia
-  1e-6·payload_kg·I) on a fixed joint at payload_offset_m in the child link of the model's last
-  joint, as Pinocchio's copy has it;
+- the robot's model error (`robot.model_error`, from `Robot.with_model_error`): every body's
+  mass and inertia scaled by mass_scale, and a payload body (mass payload_kg at its origin,
+  inertia 1e-6·payload_kg·I) at payload_offset_m in the body of the model's last joint, as
+  Pinocchio's copy has it;
+- position limits left out (limited = false) unless `joint_limits`, and always where the URDF's
+  range is empty (lower = upper: no limits; the importer's warning about it is not repeated);
 - fixed base (the URDF root is welded to the world, as in MuJoCo's importer), gravity
   `robot.model.gravity`, rotor inertia `robot.model.armature` (MuJoCo's dof_armature);
 - joint friction f = B_v q̇ + Coulomb: MuJoCo 4's URDF importer itself reads
@@ -61,8 +64,9 @@ Caveats
 - After an instability MuJoCo would reset itself and carry on; the plant disables that,
   checks MuJoCo's warnings and the state after every `apply` and raises `PlantStopped`.
 - MuJoCo prints its warnings and appends them to MUJOCO_LOG.TXT in the working directory; the
-  plant collects them instead: the compiler's into one Notice (its handler is swapped only while
-  building), the simulation's into the `PlantStopped` message (the warning counters start at 1,
+  plant collects them instead: the importer's and the compiler's into one Notice (its handler
+  is swapped only while building; the bindings issue the compiler's as Python warnings, handed to
+  that handler), the simulation's into the `PlantStopped` message (the warning counters start at 1,
   and MuJoCo prints only at 0).
 """
 
@@ -70,14 +74,13 @@ from __future__ import annotations
 
 import contextlib
 import math
-import xml.etree.ElementTree as ET
-from typing import cast
+import warnings
 
 import mujoco
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import BadArgument, folded_c_output, notify, one_line
+from npgmv_robotics.errors import BadArgument, Notice, folded_c_output, notify, one_line
 from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
 
 __all__ = ["MuJoCoPlant", "INTEGRATORS"]
@@ -87,106 +90,47 @@ _RK4_REAL_LIMIT = 2.785  # RK4's stability interval on the negative real axis: h
 _RK4_SAFETY = 2.5  # h·λ_max ≤ 2.785 / 2.5 ≈ 1.1
 _CHECK_STATES = 3  # random states in the start-up check, besides the reference pose
 _PAYLOAD = "npgmv_payload"
-_JOINT_CHILDREN_TO_DROP = ("axis", "limit", "dynamics", "mimic", "safety_controller", "calibration")
 
 
-def _vector(text: str | None, default: tuple[float, float, float]) -> np.ndarray:
-    return np.array([float(x) for x in text.split()] if text else default, dtype=float)
+# ------------------------------------------------------------------ MuJoCo's model of the URDF
 
 
-def _numbers(values) -> str:
-    return " ".join(f"{float(x):.17g}" for x in values)
-
-
-# ------------------------------------------------------------------ the URDF for MuJoCo
-
-
-def _lock(joint: ET.Element, name: str, values: np.ndarray) -> None:
-    """Turn `joint` into a fixed joint at configuration `values` (Pinocchio's nq values)."""
-    kind = joint.get("type", "")
-    origin = joint.find("origin")
-    if origin is None:
-        origin = ET.SubElement(joint, "origin")
-    placement = pin.SE3(
-        pin.rpy.rpyToMatrix(*_vector(origin.get("rpy"), (0.0, 0.0, 0.0))),
-        _vector(origin.get("xyz"), (0.0, 0.0, 0.0)),
-    )
-    axis_element = joint.find("axis")
-    axis = _vector(None if axis_element is None else axis_element.get("xyz"), (1.0, 0.0, 0.0))
-    norm = np.linalg.norm(axis)
-    if kind in ("revolute", "continuous", "prismatic") and not norm > 0:
-        raise BadArgument(f"joint {name!r}", "has a zero axis: it cannot be locked")
-    axis = axis / norm if norm > 0 else axis
+def _lock(spec, joint, values: np.ndarray) -> None:
+    """Weld `joint` (deleted from `spec`) at configuration `values` (Pinocchio's nq values): its
+    body's placement is composed with the joint's motion there."""
+    body, name = joint.parent, joint.name
+    kinds = mujoco.mjtJoint
+    axis = np.asarray(joint.axis, dtype=float)
+    norm = float(np.linalg.norm(axis))
     values = np.asarray(values, dtype=float)
-    if kind == "revolute":
-        motion = pin.SE3(pin.AngleAxis(float(values[0]), axis).matrix(), np.zeros(3))
-    elif kind == "continuous":
+    if joint.type in (kinds.mjJNT_HINGE, kinds.mjJNT_SLIDE) and not norm > 0:
+        raise BadArgument(f"joint {name!r}", "has a zero axis: it cannot be locked")
+    if joint.type == kinds.mjJNT_HINGE:  # revolute (1 value) or continuous (cos, sin)
         angle = math.atan2(values[1], values[0]) if values.size == 2 else float(values[0])
-        motion = pin.SE3(pin.AngleAxis(angle, axis).matrix(), np.zeros(3))
-    elif kind == "prismatic":
-        motion = pin.SE3(np.eye(3), float(values[0]) * axis)
-    elif kind == "floating" and values.size == 7:
+        motion = pin.SE3(pin.AngleAxis(angle, axis / norm).matrix(), np.zeros(3))
+    elif joint.type == kinds.mjJNT_SLIDE:
+        motion = pin.SE3(np.eye(3), float(values[0]) * axis / norm)
+    elif joint.type == kinds.mjJNT_FREE and values.size == 7:
         motion = pin.XYZQUATToSE3(values)
-    elif kind == "fixed":
-        return
     else:
         raise BadArgument(
             f"joint {name!r}",
-            f"cannot be locked in the MuJoCo plant: it is of type {kind!r} "
+            f"cannot be locked in the MuJoCo plant: it is a {kinds(joint.type).name} joint "
             "(revolute, continuous, prismatic, floating only)",
         )
-    placement = placement * motion
-    origin.set("xyz", _numbers(placement.translation))
-    origin.set("rpy", _numbers(pin.rpy.matrixToRpy(placement.rotation)))
-    joint.set("type", "fixed")
-    for tag in _JOINT_CHILDREN_TO_DROP:
-        for child in joint.findall(tag):
-            joint.remove(child)
+    w, x, y, z = np.asarray(body.quat, dtype=float)
+    here = pin.SE3(pin.Quaternion(w, x, y, z).normalized().matrix(), np.asarray(body.pos, float))
+    placement = here * motion
+    q = pin.Quaternion(placement.rotation)
+    body.pos = placement.translation
+    body.quat = [q.w, q.x, q.y, q.z]
+    spec.delete(joint)
 
 
-def _scale_inertials(root: ET.Element, scale: float) -> None:
-    for inertial in root.iter("inertial"):
-        mass = inertial.find("mass")
-        if mass is not None:
-            mass.set("value", f"{scale * float(mass.get('value', '0')):.17g}")
-        inertia = inertial.find("inertia")
-        if inertia is not None:
-            for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
-                inertia.set(key, f"{scale * float(inertia.get(key, '0')):.17g}")
-
-
-def _add_payload(root: ET.Element, link: str, mass: float, offset) -> None:
-    names = {e.get("name") for e in root if e.tag in ("link", "joint")}
-    name = _PAYLOAD
-    while name in names or f"{name}_joint" in names:
-        name += "_"
-    body = ET.SubElement(root, "link", name=name)
-    inertial = ET.SubElement(body, "inertial")
-    ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
-    ET.SubElement(inertial, "mass", value=f"{mass:.17g}")
-    i = 1e-6 * mass
-    ET.SubElement(
-        inertial,
-        "inertia",
-        ixx=f"{i:.17g}",
-        iyy=f"{i:.17g}",
-        izz=f"{i:.17g}",
-        ixy="0",
-        ixz="0",
-        iyz="0",
-    )
-    joint = ET.SubElement(root, "joint", name=f"{name}_joint", type="fixed")
-    ET.SubElement(joint, "parent", link=link)
-    ET.SubElement(joint, "child", link=name)
-    ET.SubElement(joint, "origin", xyz=_numbers(offset), rpy="0 0 0")
-
-
-def mujoco_urdf(
-    robot, balance_inertia: bool = False, joint_limits: bool = False
-) -> tuple[str, dict[str, np.ndarray]]:
-    """The robot's URDF rewritten for MuJoCo (module docstring), as a string, and each link's
-    inertia tensor as written (for naming the links MuJoCo had to balance). The tree rewritten is
-    a copy of the one the robot read (`robot.urdf`): the file is not read again."""
+def mujoco_spec(robot, joint_limits: bool = False) -> tuple[mujoco.MjSpec, dict[str, np.ndarray]]:
+    """MuJoCo's model of the robot's URDF, edited as the module docstring says: a `mujoco.MjSpec`
+    from MuJoCo's URDF importer (on the text the robot read once, `robot.urdf`), and each link's
+    inertia tensor as written (for naming the links MuJoCo had to balance)."""
     urdf = robot.urdf
     if urdf is None:
         raise BadArgument(
@@ -194,83 +138,91 @@ def mujoco_urdf(
             f"the MuJoCo plant builds {robot.name} from its URDF, "
             "and this robot has none (its urdf_path is empty)",
         )
-    path = urdf.path
-    root = urdf.copy_root()
-    for parent in root.iter():
-        for child in list(parent):
-            if child.tag in ("visual", "collision"):
-                parent.remove(child)
-    for child in list(root):
-        if child.tag in ("transmission", "gazebo", "mujoco"):
-            root.remove(child)
-
-    joints = {j.get("name"): j for j in root.findall("joint")}
+    outer = mujoco.get_mju_user_warning()
+    heard: list[str] = []
+    try:
+        with _mujoco_warnings(mujoco, heard):
+            spec = mujoco.MjSpec.from_string(urdf.text)
+    except ValueError as exc:
+        raise BadArgument(
+            "robot", f"MuJoCo cannot read {robot.name}'s URDF {urdf.path!r}: {one_line(exc)}"
+        ) from None
+    for line in heard:  # an empty range means "no limits", and is left out below: not news
+        if "has equal lower and upper limits" not in line:
+            if outer is not None:
+                outer(line)
+            else:
+                notify(f"mujoco plant: MuJoCo warned while reading {robot.name}: {line}")
+    spec.compiler.fusestatic = False
+    spec.compiler.discardvisual = True
+    for element in [*spec.geoms, *spec.meshes, *spec.materials, *spec.textures]:
+        spec.delete(element)  # no geometry: no contacts, and missing meshes do not matter
+    joints = {j.name: j for j in spec.joints}
+    # a mimic joint Pinocchio drives independently (or whose leader is locked or coupled) is
+    # independent here too, and a locked one is welded: MuJoCo's importer couples a mimic joint
+    # (name1) to its leader (name2) by a soft equality constraint
+    free, locked = set(robot.joint_names_v), set(robot.locked_joints)
+    for equality in list(spec.equalities):
+        if equality.type == mujoco.mjtEq.mjEQ_JOINT and (
+            equality.name1 in free or equality.name1 in locked or equality.name2 not in free
+        ):
+            spec.delete(equality)
     for name in robot.locked_joints:
         if name not in joints:
             raise BadArgument(
-                "robot", f"locks joint {name!r}, and its URDF {path!r} has no joint of that name"
+                "robot",
+                f"locks joint {name!r}, and its URDF {urdf.path!r} has no joint of that name",
             )
         if name not in robot.locked_configuration:
             raise BadArgument(
                 "robot",
                 f"locks joint {name!r} but does not say at which value (its locked_configuration)",
             )
-        _lock(joints[name], name, robot.locked_configuration[name])
+        _lock(spec, joints.pop(name), robot.locked_configuration[name])
     # position limits: left out unless asked for, and never when empty (MuJoCo warns on them)
     for joint in joints.values():
-        for limit in joint.findall("limit"):
-            lower, upper = limit.get("lower"), limit.get("upper")
-            if not joint_limits or (
-                lower is not None and upper is not None and float(lower) >= float(upper)
-            ):
-                limit.attrib.pop("lower", None)
-                limit.attrib.pop("upper", None)
-    # a mimic joint Pinocchio drives independently (or whose leader is locked) is independent
-    # here too: MuJoCo would couple it by a soft equality constraint
-    free = set(robot.joint_names_v)
-    for joint in joints.values():
-        for mimic in joint.findall("mimic"):
-            if joint.get("name") in free or mimic.get("joint") not in free:
-                joint.remove(mimic)
+        if not joint_limits or not joint.range[0] < joint.range[1]:
+            joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
 
     error = robot.model_error or {}
     scale = float(error.get("mass_scale", 1.0))
     if scale != 1.0:
-        _scale_inertials(root, scale)
+        for body in spec.bodies[1:]:
+            body.mass = scale * body.mass
+            body.fullinertia = scale * np.asarray(body.fullinertia)
+            body.inertia = scale * np.asarray(body.inertia)
     payload = float(error.get("payload_kg", 0.0))
     if payload:
         last = robot.model.names[robot.model.njoints - 1]
-        child_tag = joints[last].find("child") if last in joints else None
-        child_link = child_tag.get("link") if child_tag is not None else None
-        if not child_link:
+        if last not in joints:
             raise BadArgument(
                 "robot",
-                f"its model error's payload goes on the child link of joint "
-                f"{last!r}, which the URDF does not give",
+                f"its model error's payload goes on the child link of joint {last!r}, which "
+                "the URDF does not give",
             )
-        _add_payload(root, child_link, payload, error.get("payload_offset_m", [0, 0, 0]))
+        names = {b.name for b in spec.bodies}
+        name = _PAYLOAD
+        while name in names:
+            name += "_"
+        i = 1e-6 * payload
+        joints[last].parent.add_body(
+            name=name,
+            pos=np.asarray(error.get("payload_offset_m", [0, 0, 0]), dtype=float),
+            mass=payload,
+            ipos=[0.0, 0.0, 0.0],  # the point mass at the body's origin (the default is unset)
+            inertia=[i, i, i],
+            explicitinertial=True,
+        )
 
     inertias: dict[str, np.ndarray] = {}
-    for link in root.findall("link"):
-        inertia = link.find("inertial/inertia")
-        if inertia is not None:
-            g = {k: float(inertia.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
-            inertias[cast(str, link.get("name"))] = np.array(  # a URDF link has a name
-                [
-                    [g["ixx"], g["ixy"], g["ixz"]],
-                    [g["ixy"], g["iyy"], g["iyz"]],
-                    [g["ixz"], g["iyz"], g["izz"]],
-                ]
-            )
-    block = ET.SubElement(root, "mujoco")
-    ET.SubElement(
-        block,
-        "compiler",
-        fusestatic="false",
-        discardvisual="true",
-        balanceinertia="true" if balance_inertia else "false",
-    )
-    return ET.tostring(root, encoding="unicode"), inertias
+    for body in spec.bodies[1:]:
+        if body.explicitinertial:
+            xx, yy, zz, xy, xz, yz = np.asarray(body.fullinertia, dtype=float)
+            if np.all(np.isfinite(body.fullinertia)):
+                inertias[body.name] = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+            else:  # given as principal moments
+                inertias[body.name] = np.diag(np.asarray(body.inertia, dtype=float))
+    return spec, inertias
 
 
 # ------------------------------------------------------------------ the plant
@@ -392,22 +344,22 @@ class MuJoCoPlant:
     # ------------------------------------------------------------------ building
 
     def _compile(self, robot, joint_limits: bool):
+        """MuJoCo's model of `mujoco_spec`, compiled; where MuJoCo refuses an inertia (A + B < C)
+        compiled again with balanceinertia, and the links it changed named in a Notice."""
         mujoco = self._mujoco
         self.balanced_links: list[str] = []
-        xml, inertias = mujoco_urdf(robot, joint_limits=joint_limits)
+        spec, inertias = mujoco_spec(robot, joint_limits=joint_limits)
         try:
-            with folded_c_output("MuJoCo's compiler"):
-                return mujoco.MjModel.from_xml_string(xml)
+            return _compiled(spec)
         except ValueError as exc:
             message = one_line(exc)
             if "balanceinertia" not in message and "A + B" not in message:
                 raise BadArgument(
                     "robot", f"MuJoCo cannot compile {robot.name} ({robot.urdf_path}): {message}"
                 ) from None
-        xml, inertias = mujoco_urdf(robot, balance_inertia=True, joint_limits=joint_limits)
+        spec.compiler.balanceinertia = True
         try:
-            with folded_c_output("MuJoCo's compiler"):
-                m = mujoco.MjModel.from_xml_string(xml)
+            m = _compiled(spec)
         except ValueError as exc:
             raise BadArgument(
                 "robot",
@@ -620,6 +572,23 @@ class MuJoCoPlant:
     def _dof_name(self, dof: int) -> str | None:
         hits = np.flatnonzero(self.dof_address == dof)
         return self.robot.joint_names_v[int(hits[0])] if hits.size else None
+
+
+def _compiled(spec: mujoco.MjSpec) -> mujoco.MjModel:
+    """spec.compile(), MuJoCo's compiler warnings handed to MuJoCo's warning handler (the
+    bindings issue them as Python warnings, where the importer calls the handler): with
+    `_mujoco_warnings` around both, they land in one list."""
+    handler = mujoco.get_mju_user_warning()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with folded_c_output("MuJoCo's compiler"):
+            model = spec.compile()
+    for w in caught:
+        if handler is not None and not issubclass(w.category, Notice):
+            handler(str(w.message))
+        else:
+            warnings.warn(w.message, w.category, stacklevel=2)
+    return model
 
 
 @contextlib.contextmanager
