@@ -566,11 +566,9 @@ def _with_notes(text: str, exc: BaseException) -> str:
 def _failure(exc: BaseException, args) -> tuple[int, str]:
     """The exit code and the one line (without the "npgmv-robotics: " prefix) of an exception
     that ended a command."""
-    if isinstance(exc, ConfigError):
-        return EXIT_BAD_INPUT, _with_notes(f"error: {exc}", exc)
-    if isinstance(exc, BadArgument):  # escaped the scenario layer's translation: still the input
-        return EXIT_BAD_INPUT, _with_notes(f"error: {exc}", exc)
-    if isinstance(exc, DependencyError):  # what the user's installation lacks, and how to fix it
+    # a BadArgument here escaped the scenario layer's translation: still the input's fault; a
+    # DependencyError says what the user's installation lacks and how to fix it
+    if isinstance(exc, (ConfigError, BadArgument, DependencyError)):
         return EXIT_BAD_INPUT, _with_notes(f"error: {exc}", exc)
     if isinstance(exc, RunStopped):
         return EXIT_RUN_STOPPED, _with_notes(f"run stopped: {exc}", exc)
