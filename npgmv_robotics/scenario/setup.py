@@ -491,7 +491,7 @@ class Setup:
     def replace(self, **changes: Any) -> Setup:
         """A copy with some of its parts replaced (config, robot, reference, loop, plant,
         plant_robot), the others shared, e.g. setup.replace(reference=another)."""
-        parts = dict(
+        parts: dict[str, Any] = dict(
             config=self.config,
             robot=self.robot,
             reference=self.reference,
