@@ -142,7 +142,7 @@ def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str
     setup = Setup.from_config(config)  # panda's fingers are locked by Robot's defaults
     n = setup.reference.n_samples
     if n < min_steps:
-        settle = config.get("trajectory.settle_s") + (min_steps - n) * setup.reference.ts
+        settle = config.trajectory.settle_s + (min_steps - n) * setup.reference.ts
         config = load_config(scenario, [*overrides, f"trajectory.settle_s={settle!r}"])
         setup = _rebuild(config, setup.robot)
     if max_steps is not None and setup.reference.n_samples > max_steps:
@@ -162,7 +162,7 @@ def _setup(name: str, min_steps: int, max_steps: int | None) -> tuple[Setup, str
 def _tuned_config(name: str, config):
     """The bench config of arm `name` with TUNED_OVERRIDES on top (same reference and plant)."""
     scenario, overrides = BENCH_ROBOTS[name]
-    settle = f"trajectory.settle_s={config.get('trajectory.settle_s')!r}"
+    settle = f"trajectory.settle_s={config.trajectory.settle_s!r}"
     return load_config(scenario, [*overrides, settle, *TUNED_OVERRIDES])
 
 
@@ -318,8 +318,8 @@ def _plant_rows(name: str, setup, samples: int, aba_s: float, say) -> list[dict]
         row = {
             "robot": name,
             "engine": engine,
-            "substeps": setup.config.get("plant.substeps"),
-            "integrator": setup.config.get("plant.mujoco_integrator")
+            "substeps": setup.config.plant.substeps,
+            "integrator": setup.config.plant.mujoco_integrator
             if engine == "mujoco"
             else "rk4 (friction implicit)",
             "samples": samples,

@@ -306,15 +306,15 @@ def _run(args) -> int:
 
         require_meshes(plant_robot)
     _warn_overload(setup)
-    kind = config.get("controller.type")
-    horizon = config.get("controller.horizon") if kind == "npgmv" else None
+    kind = config.controller.type
+    horizon = config.controller.horizon if kind == "npgmv" else None
     warn_if_long(
         config,
         setup.robot.nv,
         setup.reference.n_samples,
         structured=npgmv_is_structured(config, setup.robot),
     )
-    check_closed_loop(setup, kind, horizon, config.get("controller.stability_check"))
+    check_closed_loop(setup, kind, horizon, config.controller.stability_check)
     timing = None
     try:
         if args.realtime:  # no progress bar: printing inside the loop is jitter
@@ -458,7 +458,7 @@ def _compare(args) -> int:
 
         require_meshes(plant_robot)
     _warn_overload(setup)
-    check = "off" if config.get("controller.stability_check") == "off" else "warn"
+    check = "off" if config.controller.stability_check == "off" else "warn"
     check_closed_loop(setup, "pd", None, check)
     runs = [("PD", None, setup.run("pd", progress=_progress(args, "PD")))]
     for n in args.horizons:
