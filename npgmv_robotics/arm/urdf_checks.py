@@ -5,14 +5,13 @@ that are not physical). Each refusal is one `BadArgument` naming the joint or li
 'j3'"``, ``"link 'l6'"``) or the argument that names the file, and says which argument fixes it.
 
 The file is read and parsed once, by `read_urdf`, into a `UrdfDocument` that the `Robot` keeps:
-Pinocchio builds the model and the geometry from its text, and the checks here, the mesh lookup
-and the MuJoCo plant read its tree. What Pinocchio's model already says (joint types, limits,
+Pinocchio builds the model and the geometry from its text, MuJoCo's importer reads the same text
+(the MuJoCo plant), and the checks here and the mesh lookup read its tree. What Pinocchio's model already says (joint types, limits,
 the inertias of the bodies it merged) is read from the model; the tree is read for what the model
 no longer has (mimic tags, each link's own <inertial>, child link names, mesh file names)."""
 
 from __future__ import annotations
 
-import copy
 import json
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -48,10 +47,10 @@ _TRIANGLE_RTOL = 1e-9
 class UrdfDocument:
     """A URDF file read and parsed once (`read_urdf`).
 
-    path: the file (absolute); text: its contents, from which Pinocchio builds the model and the
-    geometry (`pinocchio.buildModelFromXML`, `buildGeomFromUrdfString`); root: its XML tree, for
-    the checks, the mesh lookup and the MuJoCo plant. The tree is shared: read it, and rewrite
-    only the copy `copy_root` gives."""
+    path: the file, as given; text: its contents, from which Pinocchio builds the model and the
+    geometry (`pinocchio.buildModelFromXML`, `buildGeomFromUrdfString`) and MuJoCo its model;
+    root: its XML tree, for the checks and the mesh lookup. The tree is shared: read it, do not
+    change it."""
 
     path: str
     text: str
@@ -63,10 +62,6 @@ class UrdfDocument:
         object.__setattr__(
             self, "joints", {j.get("name", ""): j for j in self.root.findall("joint")}
         )
-
-    def copy_root(self) -> ET.Element:
-        """A deep copy of the tree, to rewrite (the MuJoCo plant's model)."""
-        return copy.deepcopy(self.root)
 
     def mesh_files(self) -> list[str]:
         """The filename of every <mesh>, in document order, each once."""
