@@ -214,7 +214,7 @@ def test_settings_that_would_do_nothing_are_refused(setting, key, capsys):
             ["controller.type=pd", "controller.kp=1e9", "controller.stability_check=warn"],
             {"diverged", "saturated"},
         ),
-        pytest.param(  # the whole run: it saturates without diverging
+        pytest.param(  # the delayed PD loop runs its whole reference (seconds)
             ["controller.type=pd", "plant.delay=50", "controller.stability_check=warn"],
             {"diverged", "saturated"},
             marks=pytest.mark.slow,
