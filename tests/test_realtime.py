@@ -18,6 +18,7 @@ import pytest
 
 from npgmv_robotics.errors import Notice
 from npgmv_robotics.loop import realtime
+from npgmv_robotics.loop import simulate as loop_simulate
 from npgmv_robotics.loop.realtime import TimingReport, run_realtime
 from npgmv_robotics.loop.reference import Reference
 from npgmv_robotics.loop.simulate import simulate
@@ -59,10 +60,11 @@ class FakeClock:
 
 @pytest.fixture
 def clock(monkeypatch):
-    """The runner's clock replaced by a FakeClock (the controller's own step timing in
-    ClosedLoop keeps the real one)."""
+    """The runner's clock, and the loop's (ClosedLoop times the controller's step), replaced by
+    one FakeClock."""
     fake = FakeClock()
     monkeypatch.setattr(realtime, "time", fake)
+    monkeypatch.setattr(loop_simulate, "time", fake)
     return fake
 
 
@@ -176,6 +178,11 @@ def test_a_slow_controller_misses_its_deadlines(setup, clock, overrun):
     )
     assert result.q.shape == (12, 2) and report.samples == 12
     assert report.misses == 12  # every sample takes 3 Ts
+    # the step's time is the controller's: 3 Ts, within the command, within the sample
+    assert report.step_us.min == pytest.approx(3 * ts * 1e6, abs=TOL * 1e6)
+    assert report.step_us.max == pytest.approx(3 * ts * 1e6, abs=TOL * 1e6)
+    assert np.all(report.step_s <= report.sample_s)
+    assert report.step_us.max <= report.command_us.min
     assert "deadline miss" in report.format()
     slots = report.starts_s / ts
     if overrun == "skip":  # each sample ends 2 Ts after its deadline, in the 4th slot of its own
