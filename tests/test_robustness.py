@@ -179,17 +179,34 @@ def test_a_non_finite_estimate_stops_the_controller_with_the_time(setup_of):
         )
 
 
+class Huge:
+    """A controller that asks for 1e300 N·m: the plant's state overflows within a sample."""
+
+    name, preview_samples = "huge", 0
+
+    def reset(self):
+        pass
+
+    def step(self, q, preview):
+        return np.full(2, 1e300)
+
+
 def test_a_diverging_plant_stops_the_run_at_the_first_non_finite_measurement(paper_setup):
     setup = paper_setup
-
-    class Huge:
-        name, preview_samples = "huge", 0
-
-        def reset(self):
-            pass
-
-        def step(self, q, preview):
-            return np.full(2, 1e300)
-
     with pytest.raises(RunStopped, match=r"non-finite state at t = 0\.\d+ s"):
         simulate(setup.plant, Huge(), setup.reference, LoopOptions(tau_limit=np.inf))
+
+
+def test_a_plant_that_diverged_runs_again_as_a_new_one(setup_of):
+    """The loop resets the plant and the controller before the first sample: a Setup shared
+    between tests (tests/conftest.py) runs as a fresh one, even after a run that overflowed."""
+    shared = setup_of("paper-two-link", "trajectory.settle_s=0.2")
+    assert setup_of("paper-two-link", "trajectory.settle_s=0.2") is shared
+    fresh = Setup.from_config(load_config("paper-two-link", ["trajectory.settle_s=0.2"]))
+    first = shared.run()
+    with pytest.raises(RunStopped, match="non-finite"):
+        simulate(shared.plant, Huge(), shared.reference, LoopOptions(tau_limit=np.inf))
+    again, new = shared.run(), fresh.run()
+    for result in (first, again):
+        np.testing.assert_array_equal(result.q, new.q)
+        np.testing.assert_array_equal(result.tau, new.tau)
