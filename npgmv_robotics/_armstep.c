@@ -18,6 +18,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <float.h>
+#include <limits.h>
 #include <math.h>
 #include <string.h>
 
@@ -220,10 +221,18 @@ static int init(ArmStep *self, PyObject *args, PyObject *kwds)
         PyErr_SetString(PyExc_ValueError, "ArmStep: d, Ys or channels have no valid size");
         return -1;
     }
+    if (m > 20000 || N1 > 20000) { /* the loops index with int: m^2, (N+1)^2 stay below it */
+        PyErr_SetString(PyExc_ValueError, "ArmStep: more than 20000 joints or blocks");
+        return -1;
+    }
     if (hold(self, B_S, o[B_S], -1, 1) < 0 || hold(self, B_OUT, o[B_OUT], -1, 1) < 0 ||
         hold(self, B_M, o[B_M], -1, 0) < 0)
         return -1;
     Py_ssize_t ns = length(self, B_S) / channels, rows = length(self, B_OUT) / channels;
+    if (length(self, B_M) > INT_MAX || length(self, B_S) > INT_MAX || length(self, B_OUT) > INT_MAX) {
+        PyErr_SetString(PyExc_ValueError, "ArmStep: M, s or out beyond the kernel's int sizes");
+        return -1;
+    }
     if (ns * channels != length(self, B_S) || rows * channels != length(self, B_OUT) ||
         rows * ns != length(self, B_M)) {
         PyErr_SetString(PyExc_ValueError, "ArmStep: M, s and out do not agree");
