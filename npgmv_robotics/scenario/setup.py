@@ -139,6 +139,7 @@ def _load_reference(
                 "amplitude": "trajectory.amplitude",
                 "velocity_scale": "trajectory.velocity_scale",
                 "dwell_s": "trajectory.dwell_s",
+                "robot": "trajectory",  # a joint range too small for the default reference
             },
         ):
             spec = default_trajectory(robot, tr.amplitude, tr.velocity_scale, tr.dwell_s)
@@ -419,6 +420,7 @@ PLANT_KEYS = {
     "payload_offset": "plant.payload_offset_m",
     "mass_scale": "plant.mass_scale",
     "locked_joints": "robot.locked_joints",
+    "robot": "plant.engine",  # the simulator cannot take this arm (MuJoCo's compiler refused it)
 }
 
 
