@@ -179,8 +179,8 @@ def run_point(task: dict, margins: bool = True) -> dict:
         try:
             config = validate(task["flat"], Path(task["source"]))
             setup = Setup.from_config(config)
-            kind = config.get("controller.type")
-            horizon = config.get("controller.horizon") if kind == "npgmv" else None
+            kind = config.controller.type
+            horizon = config.controller.horizon if kind == "npgmv" else None
             if margins:
                 m = analyze(setup, (kind,))["controllers"][0]
                 interval = m["inertia_margin"] or [None, None]

@@ -37,6 +37,7 @@ from npgmv_robotics.loop.metrics import metrics
 from npgmv_robotics.scenario.schema import (
     DATA_DIR,
     PROJECT_ROOT,
+    Config,
     apply_override,
     load_flat,
     validate,
@@ -245,21 +246,68 @@ def tune(
     base_config = validate(flat, source)
     Setup.from_config(base_config)  # a bad scenario is refused before any trial
     samples = robust_samples(robust, seed)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # restored on return
+    try:
+        return _search(
+            spec,
+            overrides,
+            controller,
+            trials,
+            objective,
+            samples,
+            min_delay_margin,
+            min_inertia_margin,
+            seed,
+            batch,
+            workers,
+            scheduler,
+            serial,
+            say,
+            progress,
+            flat,
+            source,
+            base_config,
+        )
+    finally:
+        optuna.logging.set_verbosity(verbosity)
+
+
+def _search(
+    spec: str,
+    overrides: Sequence[str],
+    controller: str,
+    trials: int,
+    objective: str,
+    samples: list[dict[str, Any]],
+    min_delay_margin: int,
+    min_inertia_margin: float,
+    seed: int,
+    batch: int,
+    workers: int | None,
+    scheduler: str | None,
+    serial: bool,
+    say: Callable[[str], None] | None,
+    progress: Callable[[int, int], None] | None,
+    flat: dict[str, Any],
+    source: Path,
+    base_config: Config,
+) -> dict:
+    import optuna
+
     sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(16, max(4, trials // 5)))
     study = optuna.create_study(direction="minimize", sampler=sampler)
     if controller == "npgmv":  # the scenario's own design is the first trial
-        c = validate(flat, source).sections["controller"]
-        kd = float(np.max(c["kd"])) if isinstance(c["kd"], list) else float(c["kd"])
-        kp = float(np.max(c["kp"])) if isinstance(c["kp"], list) else float(c["kp"])
-        if c["bandwidth_rad_s"] is None and 2.0 <= kd <= 500 and 1.0 <= kp / kd <= 500:
+        c = base_config.controller
+        kd, kp = float(np.max(c.kd)), float(np.max(c.kp))
+        if c.bandwidth_rad_s is None and 2.0 <= kd <= 500 and 1.0 <= kp / kd <= 500:
             study.enqueue_trial(
                 {
                     "controller.kd": kd,
                     "kp_over_kd": kp / kd,
-                    "controller.rho": min(max(c["rho"], 1e-4), 10.0),
-                    "controller.horizon": min(c["horizon"], 20),
-                    "controller.lam": min(c["lam"], 0.5),
+                    "controller.rho": min(max(c.rho, 1e-4), 10.0),
+                    "controller.horizon": min(c.horizon, 20),
+                    "controller.lam": min(c.lam, 0.5),
                     "estimator.accel_noise_std": 10.0,
                     "filtered_derivative": False,
                     "disturbance_model": False,

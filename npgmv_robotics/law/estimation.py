@@ -48,7 +48,9 @@ def _steady_state_gain(linear: LinearSubsystem, std: np.ndarray) -> tuple[np.nda
     try:
         P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise BadArgument("linear", f"no steady-state Kalman gain for this model ({exc})") from None
+        raise BadArgument(  # the model and its noise (D, and std) together: no single argument
+            "noise_model", f"no steady-state Kalman gain for this model ({exc})"
+        ) from None
     S = C @ P @ C.T + R
     return scipy.linalg.solve(S, C @ P, assume_a="pos").T, P
 

@@ -294,6 +294,8 @@ CONTROLLER_KEYS = {
     "Dw": "weighting.D",
     "derivative_filter_s": "controller.derivative_filter_s",
     "time_constant": "controller.derivative_filter_s",
+    "noise_model": "estimator",  # no steady-state Kalman gain for the model and its noise
+    "design": "controller",  # the design fails Theorem 4.1's condition
 }
 
 
