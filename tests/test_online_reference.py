@@ -152,9 +152,7 @@ def test_a_moving_target_is_passed_at_its_velocity_then_the_reference_brakes_ins
 
 def test_a_scheduled_target_whose_motion_leaves_the_limits_is_refused_when_built():
     # passing 1.0 at 3 rad/s, joint2 cannot brake before its limit at 1.1
-    with pytest.raises(
-        BadArgument, match=r"targets\[1\]: refused.*joint joint2"
-    ) as err:
+    with pytest.raises(BadArgument, match=r"targets\[1\]: refused.*joint joint2") as err:
         timed_targets_reference(
             Q0,
             [(0.0, [0.0, 1.09]), (0.3, [0.0, 1.0], [0.0, 3.0])],
