@@ -461,3 +461,75 @@ def test_bad_inputs_are_refused_in_one_line(arms):
     plant.reset(np.zeros(2), np.zeros(2))
     with pytest.raises(PlantStopped, match="unstable at t = 0.0020 s"):
         plant.apply([1e200, 0.0], TS)
+
+
+# ------------------------------------------------------------------ 7: the work a plant chooses
+
+
+def test_the_substeps_the_plant_chooses_are_known_before_any_step(tmp_path):
+    I, b = 1e-4, 1.0
+    plant, _ = make(one_link(tmp_path, inertia=(I, I, I), damping=b))
+    assert plant.substeps_for(TS) == 18  # ceil(2 ms / h_max), said before the first apply
+    assert plant.substeps_for(TS / 100) == 2  # short samples need no raise
+    with pytest.warns(Notice, match="18 substeps"):
+        plant.apply([0.0], TS)
+    assert plant._n == plant.substeps_for(TS)
+
+
+def test_absurd_substeps_are_refused_by_the_plant_itself(tmp_path):
+    from npgmv_robotics.plants.base import MAX_SUBSTEPS
+
+    robot = one_link(tmp_path)
+    for value in (10**9, MAX_SUBSTEPS + 1):
+        with pytest.raises(
+            BadArgument,
+            match=rf"^substeps: {value} integration steps.*"
+            rf"limit is {MAX_SUBSTEPS}$",
+        ):
+            MuJoCoPlant(robot, substeps=value)
+    # damping whose RK4 step would need millions of substeps: refused before a step, naming
+    # implicitfast; implicitfast takes it (unconditionally stable in the damping)
+    stiff, _ = make(one_link(tmp_path, inertia=(1e-4,) * 3, damping=1e9))
+    with pytest.raises(
+        BadArgument,
+        match=r"^substeps: .* 17953321365 steps per 2 ms.*limit is 100000.*implicitfast",
+    ):
+        stiff.substeps_for(TS)
+    stiff.reset([0.0], [1.0])
+    with pytest.raises(BadArgument, match="implicitfast"):
+        stiff.apply([0.0], TS)
+    assert stiff.t == 0.0
+    implicit, _ = make(
+        one_link(tmp_path, inertia=(1e-4,) * 3, damping=1e9), integrator="implicitfast"
+    )
+    assert implicit.substeps_for(TS) == 2
+    # (from rest: MuJoCo flags an acceleration b v / I beyond 1e10 as unstable, whatever the
+    # integrator)
+    out = run(implicit, [0.0], [0.0], np.full((50, 1), 5.0))
+    assert np.all(np.isfinite(out))
+    assert implicit.state()[1][0] == pytest.approx(5.0 / 1e9, rel=1e-6)  # terminal speed tau/b
+
+
+def test_a_long_sample_runs_as_several_mujoco_calls(tmp_path, monkeypatch):
+    """Python runs signal handlers between bytecodes only: no mj_step call runs more than
+    STEP_CHUNK steps, so Ctrl-C and SIGTERM are handled within one chunk."""
+    from npgmv_robotics.plants import mujoco as module
+
+    I, b = 1e-4, 1.0
+    robot = one_link(tmp_path, inertia=(I, I, I), damping=b)
+    plant, _ = make(robot, substeps=2500)
+    reference, _ = make(robot, substeps=2500)
+    calls: list[int] = []
+
+    def step(m, d, nstep=1):
+        calls.append(nstep)
+        mujoco.mj_step(m, d, nstep)
+
+    plant._step = step
+    plant.reset([0.0], [1.0])
+    reference.reset([0.0], [1.0])
+    plant.apply([0.3], TS)
+    reference.apply([0.3], TS)
+    assert calls == [module.STEP_CHUNK, module.STEP_CHUNK, 500]
+    np.testing.assert_array_equal(plant.state()[0], reference.state()[0])  # the same steps
+    np.testing.assert_array_equal(plant.state()[1], reference.state()[1])

@@ -251,3 +251,16 @@ def test_sampled_data_w1k_predicts_the_velocity_after_one_sample():
     assert np.abs(v + TS * continuous - v_next).max() > 0.5 * np.abs(v_next - v).max()
     H_d, bias = W.inverse_affine_at(np.concatenate([theta, v]))
     np.testing.assert_allclose(H_d @ (G @ tau + w) + bias, tau, atol=1e-10)
+
+
+def test_absurd_substeps_are_refused_by_the_rk4_plant_itself():
+    """RK4Plant(substeps=10**9).apply would run for days: the plant refuses it at construction
+    (the scenario's budget is not the only bound)."""
+    from npgmv_robotics.plants.base import MAX_SUBSTEPS
+
+    robot = Robot.from_urdf(DAMPED_ARM)
+    for value in (10**9, MAX_SUBSTEPS + 1):
+        with pytest.raises(BadArgument, match=rf"^substeps: {value} .*limit is {MAX_SUBSTEPS}$"):
+            RK4Plant(robot, substeps=value)
+    plant = RK4Plant(robot, substeps=MAX_SUBSTEPS)
+    assert plant.substeps_for(TS) == MAX_SUBSTEPS

@@ -16,7 +16,31 @@ import numpy as np
 from npgmv_robotics.errors import BadArgument, RunStopped
 from npgmv_robotics.loop.interfaces import Plant
 
-__all__ = ["Plant", "PlantStopped", "checked_vector", "per_joint_friction"]
+__all__ = [
+    "MAX_SUBSTEPS",
+    "Plant",
+    "PlantStopped",
+    "checked_substeps",
+    "checked_vector",
+    "per_joint_friction",
+]
+
+#: The most integration steps a plant takes per `apply`, whether asked for (`substeps`) or chosen
+#: by the plant itself (the MuJoCo plant's RK4 on stiff damping): beyond it one sample is
+#: minutes of work, and a plant refuses rather than runs it.
+MAX_SUBSTEPS = 100_000
+
+
+def checked_substeps(value) -> int:
+    """`value` as a substep count in [1, MAX_SUBSTEPS]; one BadArgument naming substeps
+    otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise BadArgument("substeps", f"must be an integer >= 1, got {value!r}")
+    if value > MAX_SUBSTEPS:
+        raise BadArgument(
+            "substeps", f"{value} integration steps per sample; the limit is {MAX_SUBSTEPS}"
+        )
+    return int(value)
 
 
 def per_joint_friction(name: str, value, nv: int) -> np.ndarray:

@@ -41,7 +41,10 @@ each `apply(tau, duration)` runs `substeps` steps of duration / substeps. RK4 is
 damping: a stiff joint (large b/I) would blow up at a plain step, so the plant works out the
 largest stable step h_max from the generalised eigenvalues of (B, H) at the reference pose and a
 few random ones (h·λ_max ≤ 2.785/2.5, a factor 2.5 inside RK4's stability limit on the real axis)
-and takes ceil(duration / h_max) substeps when that is more than `substeps`, saying so once.
+and takes ceil(duration / h_max) substeps when that is more than `substeps`, saying so once
+(`substeps_for(duration)` says it before any step; beyond `MAX_SUBSTEPS` it is refused, naming
+"implicitfast", which takes damping implicitly and is stable at any damping). A sample of more
+than `STEP_CHUNK` steps runs as several mj_step calls, so that a signal is handled between them.
 joint_limits: MuJoCo enforces the URDF position limits as soft constraints when True; False
 (the default) leaves them out, as the Pinocchio plant does.
 
@@ -81,7 +84,13 @@ import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.errors import BadArgument, Notice, folded_c_output, notify, one_line
-from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
+from npgmv_robotics.plants.base import (
+    MAX_SUBSTEPS,
+    PlantStopped,
+    checked_substeps,
+    checked_vector,
+    per_joint_friction,
+)
 
 __all__ = ["MuJoCoPlant", "INTEGRATORS"]
 
@@ -90,6 +99,9 @@ _RK4_REAL_LIMIT = 2.785  # RK4's stability interval on the negative real axis: h
 _RK4_SAFETY = 2.5  # h·λ_max ≤ 2.785 / 2.5 ≈ 1.1
 _CHECK_STATES = 3  # random states in the start-up check, besides the reference pose
 _PAYLOAD = "npgmv_payload"
+# the most MuJoCo steps one mj_step call runs: a long sample is several calls, and between them
+# Python runs its signal handlers (Ctrl-C, SIGTERM), which it cannot inside a C call
+STEP_CHUNK = 1000
 
 
 # ------------------------------------------------------------------ MuJoCo's model of the URDF
@@ -255,12 +267,7 @@ class MuJoCoPlant:
         joint_limits: bool = False,
     ) -> None:
         self._mujoco = mujoco
-        if (
-            isinstance(substeps, bool)
-            or not isinstance(substeps, (int, np.integer))
-            or substeps < 1
-        ):
-            raise BadArgument("substeps", f"must be an integer >= 1, got {substeps!r}")
+        substeps = checked_substeps(substeps)
         if integrator not in INTEGRATORS:
             raise BadArgument(
                 "integrator",
@@ -501,7 +508,13 @@ class MuJoCoPlant:
         if duration != self._duration:
             self._set_duration(duration)
         self._qfrc[self._v_index] = tau
-        self._step(self.mj_model, self.mj_data, self._n)
+        n = self._n
+        if n <= STEP_CHUNK:
+            self._step(self.mj_model, self.mj_data, n)
+        else:  # in chunks: signal handlers run between them
+            while n > 0:
+                self._step(self.mj_model, self.mj_data, min(n, STEP_CHUNK))
+                n -= STEP_CHUNK
         qpos, qvel = self._qpos, self._qvel
         if self._warnings.tobytes() != self._quiet or not math.isfinite(qvel.sum() + qpos.sum()):
             self._stop(tau, duration)
@@ -512,18 +525,34 @@ class MuJoCoPlant:
     def _checked(self, name: str, x) -> np.ndarray:
         return checked_vector(name, x, self.nv)
 
-    def _set_duration(self, duration) -> None:
-        try:
-            duration = float(duration)
-        except (TypeError, ValueError):
-            raise BadArgument(
-                "duration", f"must be a number of seconds > 0, got {duration!r}"
-            ) from None
-        if not (duration > 0 and math.isfinite(duration)):
-            raise BadArgument("duration", f"must be > 0 s and finite, got {duration!r}")
+    def substeps_for(self, duration: float) -> int:
+        """The MuJoCo steps `apply(tau, duration)` takes: `substeps`, raised for RK4 on stiff
+        damping to ceil(duration / h_max) (the module docstring); known before any step, for the
+        scenario's budget. One BadArgument naming substeps when that is beyond MAX_SUBSTEPS."""
+        duration = _checked_duration(duration)
         n = self.substeps
         if duration > n * self.h_max:
             n = math.ceil(duration / self.h_max)
+        if n > MAX_SUBSTEPS:
+            raise BadArgument(
+                "substeps",
+                f"integrator rk4 is explicit in joint damping and {self._stiffest}: it would "
+                f"take {n} steps per {duration * 1e3:.4g} ms sample (steps <= "
+                f"{self.h_max:.3g} s); the limit is {MAX_SUBSTEPS}: use integrator "
+                '"implicitfast" (damping implicit, stable at any damping) or less damping',
+            )
+        return n
+
+    @property
+    def work_per_substep(self) -> float:
+        """Roughly what one MuJoCo step costs, in `pinocchio.aba` calls (for the scenario's time
+        budget): RK4 four stages, Euler and implicitfast one."""
+        return 3.0 if self.integrator == "rk4" else 1.0
+
+    def _set_duration(self, duration) -> None:
+        duration = _checked_duration(duration)
+        n = self.substeps_for(duration)
+        if n > self.substeps:
             if not self._told_substeps:
                 self._told_substeps = True
                 notify(
@@ -572,6 +601,19 @@ class MuJoCoPlant:
     def _dof_name(self, dof: int) -> str | None:
         hits = np.flatnonzero(self.dof_address == dof)
         return self.robot.joint_names_v[int(hits[0])] if hits.size else None
+
+
+def _checked_duration(duration) -> float:
+    """`duration` as a float number of seconds, > 0 and finite; one BadArgument otherwise."""
+    try:
+        duration = float(duration)
+    except (TypeError, ValueError):
+        raise BadArgument(
+            "duration", f"must be a number of seconds > 0, got {duration!r}"
+        ) from None
+    if not (duration > 0 and math.isfinite(duration)):
+        raise BadArgument("duration", f"must be > 0 s and finite, got {duration!r}")
+    return duration
 
 
 def _compiled(spec: mujoco.MjSpec) -> mujoco.MjModel:

@@ -27,11 +27,18 @@ import numpy as np
 import pinocchio as pin
 
 from npgmv_robotics.errors import BadArgument
-from npgmv_robotics.plants.base import PlantStopped, checked_vector, per_joint_friction
+from npgmv_robotics.plants.base import (
+    PlantStopped,
+    checked_substeps,
+    checked_vector,
+    per_joint_friction,
+)
 
 __all__ = ["RK4Plant", "COULOMB_SMOOTHING"]
 
 COULOMB_SMOOTHING = 1e-3  # rad/s (m/s): Coulomb friction is F_c tanh(v / this)
+# the Coulomb velocity's Newton iterations per substep, each with at most 27 halvings of its step
+# (alpha > 1e-8): the implicit friction's work is bounded whatever the state
 _NEWTON_ITERATIONS = 60
 MILD_DAMPING = 0.1  # h * lambda_max(H^-1 B_v) below which viscous damping is left explicit
 
@@ -60,13 +67,7 @@ class RK4Plant:
         viscous_friction: np.ndarray | float = 0.0,
         coulomb_friction: np.ndarray | float = 0.0,
     ) -> None:
-        if (
-            isinstance(substeps, bool)
-            or not isinstance(substeps, (int, np.integer))
-            or substeps < 1
-        ):
-            raise BadArgument("substeps", f"must be an integer >= 1, got {substeps!r}")
-        self.robot, self.substeps, self.nv = robot, int(substeps), robot.nv
+        self.robot, self.substeps, self.nv = robot, checked_substeps(substeps), robot.nv
         nv = robot.nv
         self.viscous = per_joint_friction("viscous_friction", viscous_friction, nv)
         self.coulomb = per_joint_friction("coulomb_friction", coulomb_friction, nv)
@@ -86,6 +87,19 @@ class RK4Plant:
         self._euclidean = robot.is_euclidean
         self.t = 0.0
         self.reset(np.array(robot.coordinates(robot.reference_pose()), float), np.zeros(nv))
+
+    def substeps_for(self, duration: float) -> int:
+        """The RK4 steps `apply(tau, duration)` takes: `substeps`, whatever the duration."""
+        return self.substeps
+
+    @property
+    def work_per_substep(self) -> float:
+        """Roughly what one substep costs, in `pinocchio.aba` calls (for the scenario's time
+        budget): four calls and Python's overhead; with implicit friction a mass matrix, the
+        bias forces and a solve besides, and with Coulomb friction a few Newton steps."""
+        if self._has_coulomb:
+            return 80.0
+        return 20.0 if self._has_viscous else 12.0
 
     # ------------------------------------------------------------------ Plant interface
 

@@ -11,7 +11,10 @@ The estimates are deliberately simple, and generous to the user:
   4 (N+1)³ flops to build and its step about 2 m (N+1)² flops;
 - the predictor holds k blocks n_x × m; the closed-loop analysis eigen-solves matrices of size
   2m + d_p m + n_x + k m at each pose;
-- a run holds about 10 arrays of T × nv samples and costs T (4 substeps aba + a step).
+- a run holds about 10 arrays of T × nv samples and costs T (a step + the plant's sample): the
+  plant's sample is the substeps it takes (`substeps_for(ts)`: the MuJoCo plant raises its own for
+  RK4 on stiff damping) times its work per substep (`work_per_substep`, in pinocchio.aba calls);
+  without a plant, plant.substeps RK4 steps of 4 aba calls.
 
 A size beyond the budget is refused in one line giving the estimate and the limit; a run
 estimated to take more than `WARN_RUN_S` is warned about.
@@ -19,10 +22,13 @@ estimated to take more than `WARN_RUN_S` is warned about.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from npgmv_robotics.errors import ConfigError, notify
+import numpy as np
+
+from npgmv_robotics.errors import BadArgument, ConfigError, notify
 from npgmv_robotics.law.npgmv import MAX_STACKED_SIZE
+from npgmv_robotics.plants.base import MAX_SUBSTEPS
 
 if TYPE_CHECKING:
     from npgmv_robotics.scenario.schema import Config
@@ -32,6 +38,8 @@ __all__ = [
     "TIME_LIMIT_S",
     "WARN_RUN_S",
     "check_design_sizes",
+    "check_plant_work",
+    "plant_substeps",
     "max_reference_samples",
     "estimate_run_s",
     "warn_if_long",
@@ -111,10 +119,72 @@ def check_design_sizes(
             f"{analysis} states to analyse; the limit is {_MAX_ANALYSIS_SIZE}: "
             f"choose {advice}",
         )
-    if p.substeps > 100_000:
+    if p.substeps > MAX_SUBSTEPS:
         raise ConfigError(
-            "plant.substeps", f"{p.substeps} integration steps per sample; the limit is 100000"
+            "plant.substeps",
+            f"{p.substeps} integration steps per sample; the limit is {MAX_SUBSTEPS}",
         )
+
+
+def plant_substeps(config: Config, plant: Any = None) -> int:
+    """The integration steps per sample the plant will take: what it says it chooses for the
+    sample time (`plant.substeps_for(controller.ts)`), else plant.substeps (a plant without
+    `substeps_for`, e.g. a robot driver, is counted as plant.substeps)."""
+    substeps_for = getattr(plant, "substeps_for", None)
+    if substeps_for is None:
+        return config.plant.substeps
+    return int(substeps_for(config.controller.ts))
+
+
+def _damping_key(config: Config) -> str:
+    """The key that gave the plant its damping: plant.viscous_friction when set, else the URDF's
+    <dynamics damping> (robot.urdf, or robot.model for an example-robot-data arm)."""
+    if np.any(np.asarray(config.plant.viscous_friction, dtype=float) > 0):
+        return "plant.viscous_friction"
+    return "robot.urdf" if config.robot.urdf is not None else "robot.model"
+
+
+def check_plant_work(
+    config: Config, plant: Any, nv: int, n_samples: int, structured: bool = False
+) -> int:
+    """Refuse, before the run, a plant that would choose more than MAX_SUBSTEPS integration steps
+    per sample, or whose run would take beyond TIME_LIMIT_S at the substeps it chooses (the
+    MuJoCo plant's RK4 raises them on stiff damping: 1e6 N·m·s/rad on a light link is millions);
+    one ConfigError naming the damping's key and suggesting implicitfast. Returns the substeps."""
+    damping = _damping_key(config)
+    advice = (
+        'set plant.mujoco_integrator = "implicitfast" (damping implicit: stable at any '
+        "damping) or lower the damping"
+    )
+    try:
+        n = plant_substeps(config, plant)
+    except BadArgument as exc:
+        if exc.argument != "substeps":
+            raise
+        raise ConfigError(
+            damping,
+            exc.message.replace(
+                'use integrator "implicitfast" (damping implicit, stable at any damping) '
+                "or less damping",
+                advice,
+            ),
+        ) from None
+    seconds = n_samples * _sample_cost_s(config, nv, structured, plant)
+    if seconds > TIME_LIMIT_S:
+        raised = n > config.plant.substeps
+        key = damping if raised else "plant.substeps"
+        why = (
+            f"the plant takes {n} integration steps per sample (raised from plant.substeps = "
+            f"{config.plant.substeps} for its stiff damping)"
+            if raised
+            else f"{n} integration steps per sample"
+        )
+        raise ConfigError(
+            key,
+            f"{why}: {n_samples} samples would take about {_duration(seconds)}; the limit is "
+            f"{_duration(TIME_LIMIT_S)}" + (f": {advice}" if raised else ""),
+        )
+    return n
 
 
 def _build_s(nv: int, N: int, structured: bool = False) -> float:
@@ -146,36 +216,52 @@ def max_horizon(nv: int, structured: bool = False) -> int:
     return min(lo, cap)
 
 
-def _sample_cost_s(config: Config, nv: int, structured: bool = False) -> float:
+def _sample_cost_s(config: Config, nv: int, structured: bool = False, plant: Any = None) -> float:
+    """Seconds per sample: the controller's step and the plant's substeps (`plant_substeps`)
+    times its work per substep (`work_per_substep` aba calls; 4 without a plant)."""
     N1 = config.controller.horizon + 1
     flops = 2 * nv * N1**2 if structured else 4 * (nv * N1) ** 2
     step = 40e-6 + flops / _FLOPS
-    plant = config.plant.substeps * 4 * _ABA_S * max(1.0, nv / 7)
-    return step + plant
+    work = float(getattr(plant, "work_per_substep", 4.0))
+    plant_s = plant_substeps(config, plant) * work * _ABA_S * max(1.0, nv / 7)
+    return step + plant_s
 
 
-def max_reference_samples(config: Config, nv: int, structured: bool = False) -> int:
+def max_reference_samples(
+    config: Config, nv: int, structured: bool = False, plant: Any = None
+) -> int:
     """The most reference samples a run may have: its arrays within the memory limit and its
-    estimated time within the time limit."""
+    estimated time within the time limit (with the plant's own substeps when it is given)."""
     by_memory = MEMORY_LIMIT_BYTES / (10 * 8 * max(nv, 1))
-    by_time = TIME_LIMIT_S / _sample_cost_s(config, nv, structured)
+    by_time = TIME_LIMIT_S / _sample_cost_s(config, nv, structured, plant)
     return int(min(by_memory, by_time))
 
 
-def estimate_run_s(config: Config, nv: int, n_samples: int, structured: bool = False) -> float:
-    """Seconds for one run: the design and the samples."""
+def estimate_run_s(
+    config: Config, nv: int, n_samples: int, structured: bool = False, plant: Any = None
+) -> float:
+    """Seconds for one run: the design and the samples (each at the substeps and work the plant
+    says it takes, when `plant` is given: `Setup.estimate_run_s` passes its own)."""
     N = config.controller.horizon
-    return _build_s(nv, N, structured) + n_samples * _sample_cost_s(config, nv, structured)
+    return _build_s(nv, N, structured) + n_samples * _sample_cost_s(config, nv, structured, plant)
 
 
 def warn_if_long(
-    config: Config, nv: int, n_samples: int, runs: int = 1, structured: bool = False
+    config: Config,
+    nv: int,
+    n_samples: int,
+    runs: int = 1,
+    structured: bool = False,
+    plant: Any = None,
 ) -> float:
-    """Notify when the runs are estimated to take more than WARN_RUN_S; returns the estimate."""
-    estimate = runs * estimate_run_s(config, nv, n_samples, structured)
+    """Notify when the runs are estimated to take more than WARN_RUN_S; returns the estimate.
+    n_samples: the reference's own count (`Setup.reference.n_samples`, after it is planned);
+    plant: the plant that will run, whose own substeps the estimate then uses
+    (`Setup.warn_if_long` passes both)."""
+    estimate = runs * estimate_run_s(config, nv, n_samples, structured, plant)
     if estimate > WARN_RUN_S:
         notify(
             f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "
-            f"{n_samples} samples, {config.plant.substeps} substeps each)"
+            f"{n_samples} samples, {plant_substeps(config, plant)} substeps each)"
         )
     return estimate

@@ -37,7 +37,13 @@ from npgmv_robotics.loop.reference import (
 from npgmv_robotics.loop.simulate import LoopOptions, SimulationResult, simulate
 from npgmv_robotics.plants.base import Plant
 from npgmv_robotics.plants.rk4 import RK4Plant
-from npgmv_robotics.scenario.budget import check_design_sizes, max_reference_samples
+from npgmv_robotics.scenario.budget import (
+    check_design_sizes,
+    check_plant_work,
+    estimate_run_s,
+    max_reference_samples,
+    warn_if_long,
+)
 from npgmv_robotics.scenario.schema import Config
 from npgmv_robotics.scenario.settings import TrajectorySettings
 
@@ -109,10 +115,12 @@ def load_robot(config: Config) -> Robot:
 
 
 def load_reference(
-    config: Config, robot: Robot, max_samples: int | None = None
+    config: Config, robot: Robot, max_samples: int | None = None, plant: Plant | None = None
 ) -> Reference | OnlineReference:
     """The trajectory file's reference, or the default one; in joint coordinates (nv), checked
-    against the position limits by sampling (ruckig does not enforce them)."""
+    against the position limits by sampling (ruckig does not enforce them). Its length is
+    bounded by `max_samples`, default the budget's (`max_reference_samples`, at the substeps
+    `plant` takes when it is given)."""
     tr, ts = config.trajectory, config.controller.ts
     # the trajectory file's own keys ([trajectory] waypoints, max_velocity, ...) as the user wrote
     # them; the reference's other arguments under the scenario's keys
@@ -126,11 +134,16 @@ def load_reference(
     }
     under = _under_key("trajectory", keys, prefix="trajectory.")
     with under:
-        return _load_reference(config, robot, tr, ts, max_samples)
+        return _load_reference(config, robot, tr, ts, max_samples, plant)
 
 
 def _load_reference(
-    config: Config, robot: Robot, tr: TrajectorySettings, ts: float, max_samples: int | None
+    config: Config,
+    robot: Robot,
+    tr: TrajectorySettings,
+    ts: float,
+    max_samples: int | None,
+    plant: Plant | None = None,
 ) -> Reference | OnlineReference:
     if tr.file is None:
         with _under_key(
@@ -153,7 +166,7 @@ def _load_reference(
             )
     if max_samples is None:
         max_samples = max_reference_samples(
-            config, robot.nv, structured=npgmv_is_structured(config, robot)
+            config, robot.nv, structured=npgmv_is_structured(config, robot), plant=plant
         )
     if tr.targets is not None:
         limits, names = robot.coordinate_limits(), robot.joint_names_v
@@ -491,6 +504,14 @@ class Setup:
         self.loop = loop
         self.plant_robot: Robot = robot if plant_robot is None else plant_robot
         self.plant: Plant = build_plant(config, self.plant_robot) if plant is None else plant
+        # the substeps the plant chooses for itself, within the budget before any work
+        check_plant_work(
+            config,
+            self.plant,
+            robot.nv,
+            reference.n_samples,
+            structured=npgmv_is_structured(config, robot),
+        )
 
     def replace(self, **changes: Any) -> Setup:
         """A copy with some of its parts replaced (config, robot, reference, loop, plant,
@@ -515,13 +536,40 @@ class Setup:
         checked against the budget first."""
         robot = load_robot(config)
         # before anything is allocated for them
-        check_design_sizes(config, robot.nv, structured=npgmv_is_structured(config, robot))
+        structured = npgmv_is_structured(config, robot)
+        check_design_sizes(config, robot.nv, structured=structured)
+        plant_arm = plant_robot(config, robot)
+        plant = build_plant(config, plant_arm)
+        # the substeps the plant chooses for itself before the reference is planned
+        check_plant_work(config, plant, robot.nv, 1, structured=structured)
         return cls(
             config,
             robot,
-            load_reference(config, robot),
+            load_reference(config, robot, plant=plant),
             loop_options(config, robot),
-            plant_robot=plant_robot(config, robot),
+            plant=plant,
+            plant_robot=plant_arm,
+        )
+
+    def estimate_run_s(self, runs: int = 1, horizon: int | None = None) -> float:
+        """Seconds for `runs` runs of this setup: its reference's own sample count and the
+        substeps its plant chooses (`budget.estimate_run_s`), horizon overridable."""
+        structured = npgmv_is_structured(self.config, self.robot, horizon)
+        return runs * estimate_run_s(
+            self.config, self.robot.nv, self.reference.n_samples, structured, self.plant
+        )
+
+    def warn_if_long(self, runs: int = 1) -> float:
+        """One notice when `runs` runs of this setup are estimated beyond budget.WARN_RUN_S
+        (its reference's sample count, its plant's own substeps); returns the estimate. What a
+        command calls before its runs."""
+        return warn_if_long(
+            self.config,
+            self.robot.nv,
+            self.reference.n_samples,
+            runs=runs,
+            structured=npgmv_is_structured(self.config, self.robot),
+            plant=self.plant,
         )
 
     def run(

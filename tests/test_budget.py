@@ -1,0 +1,73 @@
+"""The budget sees the work a run really does (issue 26, "Work without a bound"): the substeps a
+plant chooses for itself (the MuJoCo plant's RK4 on stiff damping) are refused before the run
+when beyond the limit, naming the key that gave the damping and implicitfast, and the run's
+estimate counts them and the reference's own sample count."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import pytest
+
+from npgmv_robotics.errors import ConfigError, Notice
+from npgmv_robotics.scenario import budget
+from npgmv_robotics.scenario.schema import load_config
+from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
+
+pytest.importorskip("mujoco")
+
+REPO = Path(__file__).resolve().parents[1]
+DAMPED_ARM = REPO / "urdf" / "damped_arm.urdf"
+
+
+def _setup(spec: str, *overrides: str) -> Setup:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Notice)
+        return Setup.from_config(load_config(spec, list(overrides)))
+
+
+def test_millions_of_substeps_chosen_by_the_plant_are_refused_before_the_run():
+    with pytest.raises(ConfigError) as caught:
+        _setup(str(DAMPED_ARM), "plant.engine=mujoco", "plant.viscous_friction=1e6")
+    text = str(caught.value)
+    assert text.startswith("plant.viscous_friction: ") and "\n" not in text
+    assert "18311117 steps per 2 ms sample" in text and "the limit is 100000" in text
+    assert 'plant.mujoco_integrator = "implicitfast"' in text
+
+
+def test_urdf_damping_is_named_as_the_urdf(tmp_path):
+    urdf = tmp_path / "damped.urdf"
+    urdf.write_text(DAMPED_ARM.read_text().replace('damping="1.0"', 'damping="1e9"'))
+    with pytest.raises(ConfigError, match=r'^robot\.urdf: .*implicitfast"'):
+        _setup(str(urdf), "plant.engine=mujoco")
+    # implicitfast takes it
+    setup = _setup(str(urdf), "plant.engine=mujoco", "plant.mujoco_integrator=implicitfast")
+    assert budget.plant_substeps(setup.config, setup.plant) == 2
+
+
+def test_the_estimate_counts_the_substeps_the_plant_chooses(capsys):
+    rk4 = _setup(str(DAMPED_ARM), "plant.engine=mujoco")
+    implicit = _setup(str(DAMPED_ARM), "plant.engine=mujoco", "plant.mujoco_integrator=euler")
+    assert budget.plant_substeps(rk4.config, rk4.plant) == 19  # b/I = 1.02e4 1/s at 2 ms
+    assert budget.plant_substeps(implicit.config, implicit.plant) == 2
+    config, nv, T = rk4.config, rk4.robot.nv, rk4.reference.n_samples
+    structured = npgmv_is_structured(config, rk4.robot)
+    blind = budget.estimate_run_s(config, nv, T, structured)  # plant.substeps = 2, 4 aba each
+    seen = rk4.estimate_run_s()
+    per_sample = (seen - blind) / T
+    # 19 MuJoCo RK4 steps of 3 aba calls instead of 2 RK4 steps of 4
+    assert per_sample == pytest.approx((19 * 3 - 2 * 4) * budget._ABA_S, rel=1e-9)
+    # announced with the real count: 1000 runs of it are long
+    with pytest.warns(Notice, match=r"1000 runs of 1451 samples, 19 substeps each"):
+        rk4.warn_if_long(runs=1000)
+
+
+def test_the_time_budget_sees_the_plant_substeps(monkeypatch):
+    setup = _setup(str(DAMPED_ARM), "plant.engine=mujoco")
+    monkeypatch.setattr(budget, "TIME_LIMIT_S", 0.2)  # between the blind and seen estimates
+    with pytest.raises(ConfigError) as caught:
+        setup.replace()  # a Setup checks its plant's work against its reference
+    text = str(caught.value)
+    assert text.startswith("robot.urdf: the plant takes 19 integration steps per sample")
+    assert "raised from plant.substeps = 2" in text and "implicitfast" in text
