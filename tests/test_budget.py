@@ -13,7 +13,7 @@ import pytest
 from npgmv_robotics.errors import ConfigError, Notice
 from npgmv_robotics.scenario import budget
 from npgmv_robotics.scenario.schema import load_config
-from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
+from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured, npgmv_solve
 
 pytest.importorskip("mujoco")
 
@@ -56,8 +56,11 @@ def test_the_estimate_counts_the_substeps_the_plant_chooses(capsys):
     blind = budget.estimate_run_s(config, nv, T, structured)  # plant.substeps = 2, 4 aba each
     seen = rk4.estimate_run_s()
     per_sample = (seen - blind) / T
-    # 19 MuJoCo RK4 steps of 3 aba calls instead of 2 RK4 steps of 4
-    assert per_sample == pytest.approx((19 * 3 - 2 * 4) * budget._ABA_S, rel=1e-9)
+    # 19 MuJoCo RK4 steps of 3 aba calls instead of 2 RK4 steps of 4, and the coupled step's
+    # Pinocchio calls at each of the N + 1 = 11 predicted states
+    assert npgmv_solve(config, rk4.robot) == "coupled"
+    expected = (19 * 3 - 2 * 4) * budget._ABA_S + 11 * budget._COUPLED_BLOCK_S
+    assert per_sample == pytest.approx(expected, rel=1e-9)
     # announced with the real count: 1000 runs of it are long
     with pytest.warns(Notice, match=r"1000 runs of 1451 samples, 19 substeps each"):
         rk4.warn_if_long(runs=1000)

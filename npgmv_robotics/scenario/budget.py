@@ -51,6 +51,7 @@ WARN_RUN_S = 60.0
 MAX_BUILD_S = 60.0  # the controller's offline design
 _FLOPS = 1e9  # a conservative dense-algebra rate on one core
 _ABA_S = 3e-6  # one pinocchio.aba call on a 7-DOF arm, Python included
+_COUPLED_BLOCK_S = 10e-6  # one predicted state of the coupled step: Pinocchio calls and Python
 _MAX_ANALYSIS_SIZE = 2000  # closed-loop matrices the margins analysis eigen-solves
 
 
@@ -216,12 +217,16 @@ def max_horizon(nv: int, structured: bool = False) -> int:
     return min(lo, cap)
 
 
-def _sample_cost_s(config: Config, nv: int, structured: bool = False, plant: Any = None) -> float:
-    """Seconds per sample: the controller's step and the plant's substeps (`plant_substeps`)
-    times its work per substep (`work_per_substep` aba calls; 4 without a plant)."""
+def _sample_cost_s(
+    config: Config, nv: int, structured: bool = False, plant: Any = None, coupled: bool = False
+) -> float:
+    """Seconds per sample: the controller's step (coupled: W_1k,N evaluated by Pinocchio at
+    each of the N+1 predicted states, `_COUPLED_BLOCK_S` each) and the plant's substeps
+    (`plant_substeps`) times its work per substep (`work_per_substep` aba calls; 4 without a
+    plant)."""
     N1 = config.controller.horizon + 1
     flops = 2 * nv * N1**2 if structured else 4 * (nv * N1) ** 2
-    step = 40e-6 + flops / _FLOPS
+    step = 40e-6 + flops / _FLOPS + (N1 * _COUPLED_BLOCK_S if coupled else 0.0)
     work = float(getattr(plant, "work_per_substep", 4.0))
     plant_s = plant_substeps(config, plant) * work * _ABA_S * max(1.0, nv / 7)
     return step + plant_s
@@ -238,12 +243,19 @@ def max_reference_samples(
 
 
 def estimate_run_s(
-    config: Config, nv: int, n_samples: int, structured: bool = False, plant: Any = None
+    config: Config,
+    nv: int,
+    n_samples: int,
+    structured: bool = False,
+    plant: Any = None,
+    coupled: bool = False,
 ) -> float:
     """Seconds for one run: the design and the samples (each at the substeps and work the plant
-    says it takes, when `plant` is given: `Setup.estimate_run_s` passes its own)."""
+    says it takes, when `plant` is given, and with the coupled step's Pinocchio calls when
+    `coupled`: `Setup.estimate_run_s` passes both)."""
     N = config.controller.horizon
-    return _build_s(nv, N, structured) + n_samples * _sample_cost_s(config, nv, structured, plant)
+    per_sample = _sample_cost_s(config, nv, structured, plant, coupled)
+    return _build_s(nv, N, structured) + n_samples * per_sample
 
 
 def warn_if_long(
@@ -253,12 +265,13 @@ def warn_if_long(
     runs: int = 1,
     structured: bool = False,
     plant: Any = None,
+    coupled: bool = False,
 ) -> float:
     """Notify when the runs are estimated to take more than WARN_RUN_S; returns the estimate.
     n_samples: the reference's own count (`Setup.reference.n_samples`, after it is planned);
-    plant: the plant that will run, whose own substeps the estimate then uses
-    (`Setup.warn_if_long` passes both)."""
-    estimate = runs * estimate_run_s(config, nv, n_samples, structured, plant)
+    plant: the plant that will run, whose own substeps the estimate then uses; coupled: the
+    NPGMV step takes the coupled solve (`Setup.warn_if_long` passes all three)."""
+    estimate = runs * estimate_run_s(config, nv, n_samples, structured, plant, coupled)
     if estimate > WARN_RUN_S:
         notify(
             f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "

@@ -222,12 +222,18 @@ def pd_gains(config: Config, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def npgmv_is_structured(config: Config, robot: Robot, horizon: int | None = None) -> bool:
-    """Whether the scenario's NPGMV design takes the structured solve (law/structured.py: no
-    matrix of size (m(N+1))^2), predicted from the config before anything is built, for the
+    """Whether the scenario's NPGMV design takes the structured solve (`npgmv_solve`)."""
+    return npgmv_solve(config, robot, horizon) == "structured"
+
+
+def npgmv_solve(config: Config, robot: Robot, horizon: int | None = None) -> str:
+    """How the scenario's NPGMV design solves condition (40): "structured" (law/structured.py:
+    no matrix of size (m(N+1))^2), "coupled" (W_1k,N at every predicted state) or "general",
+    predicted from the config before anything is built, for the
     budget. The step plan decides it (law/step_plan.py, as for the built law) from the facts
     the config gives: the same PD gains on every joint and no user weighting (identical
     channels), F_ck = -rho S^-1 (negative diagonal), a saturation-aware weighting, damping
-    propagated over the horizon. False when in doubt (the dense estimate is the larger)."""
+    propagated over the horizon. "general" when in doubt (the dense estimate is the larger)."""
     from npgmv_robotics.law.step_plan import StepFacts, plan_step
 
     c = config.controller
@@ -244,7 +250,7 @@ def npgmv_is_structured(config: Config, robot: Robot, horizon: int | None = None
         saturation_aware=bool(c.antiwindup_gain and c.knows_tau_limit),
         coupled_input=damping_is_coupled(robot, damping, c.ts, N),
     )
-    return plan_step(facts).structured
+    return plan_step(facts).solve
 
 
 def torque_scale(config: Config, robot: Robot) -> np.ndarray:
@@ -554,22 +560,29 @@ class Setup:
     def estimate_run_s(self, runs: int = 1, horizon: int | None = None) -> float:
         """Seconds for `runs` runs of this setup: its reference's own sample count and the
         substeps its plant chooses (`budget.estimate_run_s`), horizon overridable."""
-        structured = npgmv_is_structured(self.config, self.robot, horizon)
+        solve = npgmv_solve(self.config, self.robot, horizon)
         return runs * estimate_run_s(
-            self.config, self.robot.nv, self.reference.n_samples, structured, self.plant
+            self.config,
+            self.robot.nv,
+            self.reference.n_samples,
+            solve == "structured",
+            self.plant,
+            coupled=solve == "coupled",
         )
 
     def warn_if_long(self, runs: int = 1) -> float:
         """One notice when `runs` runs of this setup are estimated beyond budget.WARN_RUN_S
         (its reference's sample count, its plant's own substeps); returns the estimate. What a
         command calls before its runs."""
+        solve = npgmv_solve(self.config, self.robot)
         return warn_if_long(
             self.config,
             self.robot.nv,
             self.reference.n_samples,
             runs=runs,
-            structured=npgmv_is_structured(self.config, self.robot),
+            structured=solve == "structured",
             plant=self.plant,
+            coupled=solve == "coupled",
         )
 
     def run(
