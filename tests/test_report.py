@@ -220,3 +220,33 @@ def test_plot_compare_draws_pd_apart_and_the_legend_on_one_row(horizons):
     assert frame.x0 >= 0 and frame.x1 <= fig.bbox.width, (frame, fig.bbox)
     # the legend lies below every panel (it hides no curve)
     assert frame.y1 <= min(ax.get_window_extent(renderer).y0 for ax in data_axes) + 1.0
+
+
+@pytest.mark.parametrize(
+    ("signal", "row", "joint"), [("q", 123, 1), ("v", 40, 0), ("tau", 7, 1), ("tau_cmd", 0, 0)]
+)
+def test_a_non_finite_signal_is_a_diverged_run_not_ok(run, signal, row, joint):
+    """A plant whose state() returns NaN (or a NaN torque in the record) was status ok with
+    RMS [nan, nan]: the run is diverged, its cause names the signal, and no number is NaN."""
+    res, _ = run
+    values = np.array(getattr(res, signal), dtype=float)
+    values[row:, joint] = np.nan
+    record = metrics(dataclasses.replace(res, **{signal: values}), TAU_LIMIT)
+    assert record["status"] == "diverged"
+    assert record["cause"] == f"non-finite {signal} at t = {row * TS:.4f} s (joint {joint + 1})"
+    json.dumps(record, allow_nan=False)  # no NaN anywhere
+    if row:  # the numbers of the samples before it
+        before = metrics(
+            dataclasses.replace(res, **{f.name: getattr(res, f.name)[:row] for f in _SIGNALS}),
+            TAU_LIMIT,
+        )
+        assert record["rms_error_rad"] == before["rms_error_rad"]
+    else:
+        assert record["rms_error_rad"] is None and record["max_error_rad"] is None
+
+
+_SIGNALS = [
+    f
+    for f in dataclasses.fields(SimulationResult)
+    if f.name in ("t", "q", "v", "q_ref", "tau", "tau_cmd", "step_time_s")
+]

@@ -91,6 +91,25 @@ def verdict(
     return "ok", None
 
 
+def _first_non_finite(
+    result: SimulationResult, err: np.ndarray, tau: np.ndarray, tau_cmd: np.ndarray
+) -> tuple[int, str] | None:
+    """(row, cause) of the first sample with a non-finite q, v, q_ref, tau or tau_cmd, else None."""
+    v = np.asarray(result.v, float)
+    signals = [("q", result.q), ("q_ref", result.q_ref), ("tau", tau), ("tau_cmd", tau_cmd)]
+    if v.shape == err.shape:
+        signals.insert(1, ("v", v))
+    first: tuple[int, str] | None = None
+    for name, values in signals:
+        bad = ~np.isfinite(np.asarray(values, float))
+        if bad.any():
+            i, j = (int(x) for x in np.argwhere(bad)[0])
+            if first is None or i < first[0]:
+                t = float(result.t[i]) if i < len(result.t) else math.nan
+                first = (i, f"non-finite {name} at t = {t:.4f} s (joint {j + 1})")
+    return first
+
+
 def metrics(
     result: SimulationResult,
     tau_limit: np.ndarray | float,
@@ -107,7 +126,10 @@ def metrics(
       saturated_fraction (fraction of samples where any joint's |tau_cmd| >= tau_limit (1 - 1e-9));
       step_time_us_median, step_time_us_p99 (controller step wall time, µs); sim_wall_s;
       duration_s (t[-1]); real_time_factor (duration_s / sim_wall_s; None if sim_wall_s <= 0);
-      status and cause (`verdict`, with the joints' position_limits when given).
+      status and cause (`verdict`, with the joints' position_limits when given). A non-finite
+      q, v, q_ref, tau or tau_cmd makes the run "diverged", its cause naming the signal, the
+      sample time and the joint; the numbers are then those of the samples before it (None
+      when there are none).
 
     tau_limit: scalar or (nv,) symmetric torque limit (N·m or N), as in LoopOptions.
     """
@@ -125,6 +147,12 @@ def metrics(
             f"tau_cmd {tau_cmd.shape}, step_time_s {steps.shape}",
         )
     nv = tau.shape[1]
+    # a non-finite signal ends what can be measured: the numbers are those of the samples before
+    # it (None where there are none), and the run has diverged
+    broken = _first_non_finite(result, err, tau, tau_cmd)
+    if broken is not None:
+        T = broken[0]
+        err, tau, tau_cmd, steps = err[:T], tau[:T], tau_cmd[:T], steps[:T]
     limit = np.asarray(tau_limit, float)
     if limit.shape not in ((), (nv,)) or np.any(~(limit > 0)):
         raise BadArgument(
@@ -134,20 +162,24 @@ def metrics(
     saturated = np.any(np.abs(tau_cmd) >= limit * (1.0 - SAT_RTOL), axis=1)
     duration = float(result.t[-1])
     wall = float(result.wall_s)
+    measured = T > 0
     out = {
         "controller": str(result.controller),
         "horizon": None if horizon is None else int(horizon),
-        "rms_error_rad": np.sqrt(np.mean(err**2, axis=0)).tolist(),
-        "max_error_rad": float(np.max(np.abs(err))),
-        "peak_torque_Nm": np.max(np.abs(tau), axis=0).tolist(),
-        "saturated_fraction": float(np.count_nonzero(saturated)) / T,
-        "step_time_us_median": float(np.median(steps)) * 1e6,
-        "step_time_us_p99": float(np.percentile(steps, 99)) * 1e6,
+        "rms_error_rad": np.sqrt(np.mean(err**2, axis=0)).tolist() if measured else None,
+        "max_error_rad": float(np.max(np.abs(err))) if measured else None,
+        "peak_torque_Nm": np.max(np.abs(tau), axis=0).tolist() if measured else None,
+        "saturated_fraction": float(np.count_nonzero(saturated)) / T if measured else None,
+        "step_time_us_median": float(np.median(steps)) * 1e6 if measured else None,
+        "step_time_us_p99": float(np.percentile(steps, 99)) * 1e6 if measured else None,
         "sim_wall_s": wall,
         "duration_s": duration,
         "real_time_factor": duration / wall if wall > 0 and math.isfinite(wall) else None,
     }
-    out["status"], out["cause"] = verdict(out, result, position_limits)
+    if broken is not None:
+        out["status"], out["cause"] = "diverged", broken[1]
+    else:
+        out["status"], out["cause"] = verdict(out, result, position_limits)
     if extra:
         clash = sorted(set(extra) & set(METRIC_KEYS))
         if clash:

@@ -10,6 +10,7 @@ measurement noise are the loop's, so every plant, simulated or real, gets them t
 from __future__ import annotations
 
 import collections
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -39,6 +40,58 @@ class LoopOptions:
     actuation_delay: int = 0
     meas_noise_std: float = 0.0
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        """Each field checked once, here (one BadArgument naming it): tau_limit > 0 or inf
+        (a scalar or a 1-D array, kept as a read-only float copy), actuation_delay an integer
+        >= 0, meas_noise_std finite and >= 0, seed an integer >= 0."""
+        limit = _real_array("tau_limit", self.tau_limit)
+        if limit.ndim > 1 or limit.size == 0:
+            raise BadArgument(
+                "tau_limit", f"must be a scalar or one value per joint, got shape {limit.shape}"
+            )
+        if not np.all(limit > 0):  # NaN fails it too
+            raise BadArgument(
+                "tau_limit", f"must be > 0 (inf: no saturation), got {_shown(self.tau_limit)}"
+            )
+        if limit.ndim == 0:
+            object.__setattr__(self, "tau_limit", float(limit))
+        else:
+            limit = limit.copy()
+            limit.flags.writeable = False
+            object.__setattr__(self, "tau_limit", limit)
+        object.__setattr__(self, "actuation_delay", _count("actuation_delay", self.actuation_delay))
+        object.__setattr__(self, "seed", _count("seed", self.seed))
+        noise = self.meas_noise_std
+        if isinstance(noise, bool) or not isinstance(noise, (int, float, np.integer, np.floating)):
+            raise BadArgument("meas_noise_std", f"must be a number >= 0, got {_shown(noise)}")
+        if not (math.isfinite(noise) and noise >= 0):
+            raise BadArgument("meas_noise_std", f"must be finite and >= 0, got {noise!r}")
+        object.__setattr__(self, "meas_noise_std", float(noise))
+
+
+def _shown(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _real_array(name: str, value: object) -> np.ndarray:
+    """`value` as a float array when it is real numbers (not bool, complex, strings, objects);
+    one BadArgument naming `name` otherwise."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raw = np.asarray(None, dtype=object)
+    if raw.dtype.kind not in "iuf":
+        raise BadArgument(name, f"must be real numbers, got {_shown(value)}")
+    return np.asarray(raw, dtype=float)
+
+
+def _count(name: str, value: object) -> int:
+    """`value` as an integer >= 0 (bool refused); one BadArgument naming `name` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise BadArgument(name, f"must be an integer >= 0, got {_shown(value)}")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -79,14 +132,19 @@ class ClosedLoop:
     ) -> None:
         ts, T = reference.ts, reference.n_samples
         nv = reference.q.shape[1]
+        if not isinstance(options, LoopOptions):
+            raise BadArgument("options", f"must be a LoopOptions, got {_shown(options)}")
         delay = options.actuation_delay
-        if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-            raise BadArgument("actuation_delay", f"must be an integer >= 0, got {delay!r}")
         self.plant, self.controller, self.reference = plant, controller, reference
         self.ts, self.nv = ts, nv
         self.rng = np.random.default_rng(options.seed)
         plant.reset(np.array(reference.q[0] if q0 is None else q0, dtype=float), np.zeros(nv))
-        self.limit = np.broadcast_to(np.asarray(options.tau_limit, float), (nv,))
+        limit = np.asarray(options.tau_limit, float)
+        if limit.shape not in ((), (nv,)):
+            raise BadArgument(
+                "tau_limit", f"has {limit.size} values, the reference has {nv} joint coordinates"
+            )
+        self.limit = np.broadcast_to(limit, (nv,))
         # the commands still in the actuator, oldest first (a fixed-length FIFO)
         self.pending = collections.deque([np.zeros(nv)] * delay, maxlen=delay + 1)
         self.noise = options.meas_noise_std
@@ -127,8 +185,15 @@ class ClosedLoop:
         if self.pending:
             self.pending.append(tau)
             tau = self.pending.popleft()
-        self.q[i], self.v[i] = plant.state()
+        q, v = plant.state()
+        self.q[i], self.v[i] = q, v
         self.tau[i], self.cmd[i] = tau, tau_cmd
+        if not (np.all(np.isfinite(self.q[i])) and np.all(np.isfinite(self.v[i]))):
+            what = "joint coordinates" if not np.all(np.isfinite(self.q[i])) else "velocities"
+            raise SimulationError(
+                f"the plant's state (its {what}) is non-finite at t = {i * ts:.4f} s; "
+                "the run was stopped"
+            )
         return tau
 
     def result(self, n: int, wall_s: float) -> SimulationResult:

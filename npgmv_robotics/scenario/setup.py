@@ -44,7 +44,7 @@ from npgmv_robotics.scenario.budget import (
     max_reference_samples,
     warn_if_long,
 )
-from npgmv_robotics.scenario.schema import Config
+from npgmv_robotics.scenario.schema import CONTROLLER_TYPES, SCHEMA, Config
 from npgmv_robotics.scenario.settings import TrajectorySettings
 
 _NAMED = re.compile(r"[A-Za-z_]\w*(\[\d+\])*(\.\w+)*$")
@@ -318,10 +318,96 @@ CONTROLLER_KEYS = {
 }
 
 
+def controller_kind(config: Config, kind: str | None) -> str:
+    """`kind`, or controller.type when None: one of CONTROLLER_TYPES, else one ConfigError
+    naming controller.type and listing them."""
+    chosen = config.controller.type if kind is None else kind
+    if not isinstance(chosen, str) or chosen not in CONTROLLER_TYPES:
+        raise ConfigError(
+            "controller.type",
+            f"must be one of {', '.join(CONTROLLER_TYPES)}, got {chosen!r}",
+        )
+    return chosen
+
+
+#: per controller type, the settings it does not read, and why (`say_what_is_ignored`); the
+#: other keys either act on every type (controller.ts, the plant's, the trajectory's, the
+#: robot's, controller.stability_check: the closed-loop check of every type) or are refused when
+#: they would do nothing (controller.damping without controller.bandwidth_rad_s: the schema)
+_NPGMV_ONLY = (
+    "controller.horizon",
+    "controller.rho",
+    "controller.lam",
+    "controller.derivative_filter_s",
+    "controller.antiwindup_gain",
+    "controller.knows_tau_limit",
+    "controller.delay",
+    "weighting.A",
+    "weighting.B",
+    "weighting.C",
+    "weighting.D",
+    "estimator.meas_noise_std",
+    "estimator.accel_noise_std",
+    "estimator.disturbance_std",
+)
+IGNORED_SETTINGS: dict[str, tuple[str, ...]] = {
+    # tau = S C_PD e: no model, no prediction, no filter, no gravity term
+    "pd": (*_NPGMV_ONLY, "controller.gravity_offset", "controller.model_friction"),
+    # tau = H (q_dd_d + K_D e_dot + K_P e) + C q_dot + g (+ B_v q_dot): gains as accelerations,
+    # its own gravity term
+    "computed_torque": (*_NPGMV_ONLY, "controller.fc_scaling", "controller.gravity_offset"),
+    "npgmv": (),
+}
+
+
+def _is_set(config: Config, key: str) -> bool:
+    """Whether `key` differs from its default (a key at its default does nothing either way)."""
+    section, _, name = key.rpartition(".")
+    value = config.get(key)
+    default = SCHEMA[section][name][1]
+    return value is not None and value != default
+
+
+def say_what_is_ignored(config: Config, kind: str | None = None) -> list[str]:
+    """One Notice naming the settings the controller `kind` (default controller.type) does not
+    read (`IGNORED_SETTINGS`; for NPGMV, the PD weighting's gains and its derivative filter when
+    the weighting is given, and controller.antiwindup_gain when controller.knows_tau_limit is
+    false); returns the keys."""
+    kind = controller_kind(config, kind)
+    ignored = [key for key in IGNORED_SETTINGS[kind] if _is_set(config, key)]
+    reasons = [f"controller.type = {kind!r} does not use {', '.join(ignored)}"] if ignored else []
+    if kind == "npgmv":
+        pd_keys = ("controller.kp", "controller.kd", "controller.bandwidth_rad_s")
+        replaced = [
+            key
+            for key in (*pd_keys, "controller.derivative_filter_s")
+            if config.weighting.given and _is_set(config, key)
+        ]
+        if replaced:
+            reasons.append(f"the weighting given (weighting.D) replaces {', '.join(replaced)}")
+        if not config.controller.knows_tau_limit and _is_set(config, "controller.antiwindup_gain"):
+            replaced.append("controller.antiwindup_gain")
+            reasons.append(
+                "controller.antiwindup_gain needs the torque limit, and controller.knows_tau_limit"
+                " = false hides it"
+            )
+        ignored += replaced
+    if reasons:
+        notify(
+            "; ".join(reasons)
+            + ": "
+            + ("they do" if len(ignored) > 1 else "it does")
+            + " nothing in this run"
+        )
+    return ignored
+
+
 def build_controller(
     config: Config, robot: Robot, kind: str | None = None, horizon: int | None = None
 ) -> Controller:
-    """The controller named by controller.type (or `kind`), horizon overridable for compare."""
+    """The controller named by controller.type (or `kind`, one of CONTROLLER_TYPES), horizon
+    overridable for compare."""
+    kind = controller_kind(config, kind)
     # the linear subsystem is the arm's model and the weighting: a user's weighting is what
     # makes it unusable, when one is given
     keys = {**CONTROLLER_KEYS, "linear": "weighting" if config.weighting.given else "controller"}
@@ -544,6 +630,7 @@ class Setup:
         # before anything is allocated for them
         structured = npgmv_is_structured(config, robot)
         check_design_sizes(config, robot.nv, structured=structured)
+        say_what_is_ignored(config)
         plant_arm = plant_robot(config, robot)
         plant = build_plant(config, plant_arm)
         # the substeps the plant chooses for itself before the reference is planned
@@ -588,7 +675,8 @@ class Setup:
     def run(
         self, kind: str | None = None, horizon: int | None = None, progress=None
     ) -> SimulationResult:
-        """One closed-loop run of the controller `kind` (default controller.type), horizon
-        overridable, against this setup's plant."""
+        """One closed-loop run of the controller `kind` (default controller.type; one of
+        CONTROLLER_TYPES, else a ConfigError naming controller.type), horizon overridable,
+        against this setup's plant."""
         controller = build_controller(self.config, self.robot, kind, horizon)
         return simulate(self.plant, controller, self.reference, self.loop, progress=progress)
