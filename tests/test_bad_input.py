@@ -101,13 +101,21 @@ BAD = {  # case -> (scenario, overrides, text the error line must contain); {f:.
         ["trajectory.file={f:far.toml:waypoints = [[0.0, 0.0], [4.0, 0.0]]\n" + REF + "}"],
         "trajectory: reference leaves the position limits of joint joint1",
     ),
-    "ruckig error": (
+    "limits beyond ruckig's": (
         "paper-two-link",
         [
             "trajectory.file={f:rk.toml:waypoints = [[0.0, 0.0], [1.0, 0.5]]\nmax_velocity = 1e300\n"
             "max_acceleration = 1e300\nmax_jerk = 1e300\n}"
         ],
-        "trajectory: ruckig",
+        "trajectory.max_velocity: limits must be <= 1e+12",
+    ),
+    "a segment longer than ruckig plans": (
+        "paper-two-link",
+        [
+            "trajectory.file={f:rk.toml:waypoints = [[0.0, 0.0], [1.0, 0.5]]\nmax_velocity = 1\n"
+            "max_acceleration = 1e-9\nmax_jerk = 1\n}"
+        ],
+        "trajectory.waypoints: segment 0 -> 1 moves joint 0",
     ),
     "missing trajectory file": (
         "paper-two-link",

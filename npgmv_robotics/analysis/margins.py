@@ -235,7 +235,9 @@ def poses_to_analyze(
     lo, hi = robot.coordinate_limits()
     bounded = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
     if corners and bounded.size:
-        inner_lo, inner_hi = lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo)
+        span = np.zeros_like(lo)  # 0 where a limit is infinite (inf - inf is no range)
+        span[bounded] = hi[bounded] - lo[bounded]
+        inner_lo, inner_hi = lo + 0.05 * span, hi - 0.05 * span
         count = 2**bounded.size
         rng = np.random.default_rng(seed)
         picks = range(count) if count <= corners else rng.choice(count, corners, replace=False)

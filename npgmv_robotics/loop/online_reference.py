@@ -58,8 +58,16 @@ from typing import Any, NamedTuple
 import numpy as np
 import ruckig
 
-from npgmv_robotics.errors import BadArgument, RunStopped, one_line, show
-from npgmv_robotics.loop.reference import TrajectorySpec
+from npgmv_robotics.errors import BadArgument, show
+from npgmv_robotics.loop.reference import (
+    MAX_KINEMATIC_LIMIT,
+    RUCKIG_MAX_DURATION_S,
+    TrajectorySpec,
+    ruckig_calculate,
+    ruckig_error_text,
+    ruckig_result_text,
+    slowest_joint,
+)
 
 __all__ = [
     "OnlineReference",
@@ -74,6 +82,7 @@ _MAX_SAMPLES = 50_000_000  # as generate_reference
 _MAX_TARGETS = 100_000
 _TARGET_KEYS = ("t_s", "q", "v")
 _SHOWN = 60
+_UPDATE_OK = (int(ruckig.Result.Working), int(ruckig.Result.Finished))
 
 
 def _steps(t: float, ts: float) -> int:
@@ -129,7 +138,13 @@ def _limit_vector(key: str, value: Any, n: int) -> np.ndarray:
     if arr.shape != (n,):
         raise BadArgument(key, f"has {arr.size} values, expected {n} (one per joint)")
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise BadArgument(key, f"limits must be finite and > 0, got {arr.tolist()}")
+        raise BadArgument(key, f"limits must be finite and > 0, got {show(arr.tolist())}")
+    if np.any(arr > MAX_KINEMATIC_LIMIT):
+        raise BadArgument(
+            key,
+            f"limits must be <= {MAX_KINEMATIC_LIMIT:g} (beyond it ruckig's calculation fails), "
+            f"got {show(arr.tolist())}",
+        )
     arr.setflags(write=False)
     return arr
 
@@ -207,10 +222,11 @@ def parse_targets(
     Anything else raises BadArgument in one line naming ``key[index]`` (and the joint).
     """
     if isinstance(value, (str, bytes, dict)) or not isinstance(value, (list, tuple)):
+        one = " (one target is a list of one: [{t_s = ..., q = [...]}])" * isinstance(value, dict)
         raise BadArgument(
             key,
             "must be a list of targets, each {t_s = ..., q = [...]} or [t_s, [q...]]; "
-            f"got {show(value)}",
+            f"got {show(value)}{one}",
         )
     if not value:
         raise BadArgument(key, "is empty: give at least one target {t_s = ..., q = [...]}")
@@ -566,6 +582,7 @@ class OnlineReference:
         inp.target_acceleration = zeros
         self._braking = False
         self._plan = self._calculate(start, None, "q_start")  # hold the start
+        self._plan_field = "q_start"
         self._target = (start, np.zeros(n))
         self._win_valid = False
         self._apply_due_targets()
@@ -605,9 +622,19 @@ class OnlineReference:
             inp.target_velocity = self._zeros
             inp.target_acceleration = self._zeros
             self._braking = True
-        result = self._otg.update(inp, out)
-        if result != ruckig.Result.Working and result != ruckig.Result.Finished:
-            raise RunStopped(f"ruckig update failed at t = {self.t:.4f} s: {result.name}")
+        failure: str | None
+        try:
+            result = int(self._otg.update(inp, out))
+        except (ruckig.RuckigError, ValueError) as exc:  # a code its Result enum lacks (-101)
+            failure = ruckig_error_text(exc)
+        else:
+            failure = None if result in _UPDATE_OK else ruckig_result_text(result)
+        if failure is not None:  # not expected: the same input was planned by `_calculate`
+            raise BadArgument(
+                self._plan_field,
+                f"ruckig's per-cycle update failed at t = {self.t:.4f} s on the way to this "
+                f"target: {failure}",
+            )
         out.pass_to_input(inp)
         k = self._step + 1
         self._q[k] = out.new_position
@@ -654,6 +681,22 @@ class OnlineReference:
         cand.current_acceleration = self._a[k].tolist()
         cand.target_position = q.tolist()
         cand.target_velocity = self._zeros if v is None else v.tolist()
+        at_rest = v is None and not (np.any(self._v[k]) or np.any(self._a[k]))
+        j, t_min = (  # a lower bound of the motion's duration: rest to rest, or at v_max
+            slowest_joint(q - self._q[k], self.max_velocity, self.max_acceleration, self.max_jerk)
+            if at_rest
+            else slowest_joint(q - self._q[k], self.max_velocity)
+        )
+        if t_min > RUCKIG_MAX_DURATION_S:
+            raise BadArgument(
+                field,
+                f"the motion at t = {k * ts:.4f} s to this target moves joint "
+                f"{self.joint_names[j]} by {q[j] - self._q[k, j]:.6g} under max_velocity "
+                f"{self.max_velocity[j]:.6g}, max_acceleration {self.max_acceleration[j]:.6g}, "
+                f"max_jerk {self.max_jerk[j]:.6g}: at least {t_min:.4g} s, beyond ruckig's "
+                f"limit of {RUCKIG_MAX_DURATION_S:g} s for one motion; bring the target closer "
+                "or raise the limits",
+            )
         main = ruckig.Trajectory(self._n)
         self._solve(cand, main, field, "the target")
         brake = None
@@ -674,16 +717,9 @@ class OnlineReference:
     def _solve(
         self, inp: ruckig.InputParameter, traj: ruckig.Trajectory, field: str, what: str
     ) -> None:
-        try:
-            result = self._planner.calculate(inp, traj)
-        except ruckig.RuckigError as exc:
-            raise BadArgument(
-                field, f"ruckig refused {what} at t = {self.t:.4f} s: {one_line(exc)}"
-            ) from None
-        if result != ruckig.Result.Working or not math.isfinite(traj.duration):
-            raise BadArgument(
-                field, f"ruckig failed on {what} at t = {self.t:.4f} s: {result.name}"
-            )
+        failure = ruckig_calculate(self._planner, inp, traj)
+        if failure is not None:
+            raise BadArgument(field, f"ruckig cannot plan {what} at t = {self.t:.4f} s: {failure}")
 
     def _check_plan(self, plan: _Plan, field: str) -> None:
         """Sample the plan on the control grid until it is at rest; refuse it if it leaves the limits."""
@@ -722,6 +758,7 @@ class OnlineReference:
         self._otg.reset()  # the next update re-plans from this state, even for an unchanged target
         self._braking = False
         self._plan = plan
+        self._plan_field = field
         self._target = (q, np.zeros(self._n) if v is None else v)
         self._win_valid = False
 

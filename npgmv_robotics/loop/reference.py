@@ -21,6 +21,7 @@ How the trajectory is built (ruckig community edition, which has no intermediate
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import KW_ONLY, dataclass
 from pathlib import Path
@@ -29,7 +30,7 @@ from typing import Any, Mapping, Sequence, cast
 import numpy as np
 import ruckig
 
-from npgmv_robotics.errors import BadArgument, one_line
+from npgmv_robotics.errors import BadArgument, one_line, show
 from npgmv_robotics.loop.interfaces import ReferenceLike
 
 __all__ = [
@@ -44,6 +45,10 @@ _LIMIT_FIELDS = ("max_velocity", "max_acceleration", "max_jerk")
 _TOML_KEYS = ("waypoints", "dwell_s", *_LIMIT_FIELDS)
 _REQUIRED_TOML_KEYS = ("waypoints", *_LIMIT_FIELDS)
 _MAX_SAMPLES = 50_000_000  # refuse references that would not fit in memory comfortably
+# the largest velocity, acceleration or jerk limit: ruckig plans reliably up to 1e15 and fails
+# ("error in step 1") from about 1e20; the URDF's limits (<= 1e6 rad/s) and the default
+# reference's (acceleration and jerk 5 and 50 times the velocity) stay far below it
+MAX_KINEMATIC_LIMIT = 1e12
 
 
 def _float_array(value: Any, field: str) -> np.ndarray:
@@ -133,6 +138,12 @@ class TrajectorySpec:
                 )
             if not np.all(np.isfinite(lim)) or np.any(lim <= 0.0):
                 raise BadArgument(field, f"limits must be finite and > 0, got {lim.tolist()}")
+            if np.any(lim > MAX_KINEMATIC_LIMIT):
+                raise BadArgument(
+                    field,
+                    f"limits must be <= {MAX_KINEMATIC_LIMIT:g} (beyond it ruckig's "
+                    f"calculation fails), got {show(lim.tolist())}",
+                )
             limits[key] = lim
 
         if not isinstance(self.name, str):
@@ -288,11 +299,97 @@ class Reference:
         return self.q[j], self.v[j], self.a[j]
 
 
+# ruckig's result codes (ruckig/result.hpp) in words. Its Python module's `Result` lacks some of
+# them (-101 in ruckig 0.19) and raises "ValueError: -101 is not a valid Result." for them.
+_RUCKIG_RESULTS = {
+    -1: "an unclassified error",
+    -100: "it refused the input",
+    -101: "the motion would last longer than ruckig's limit of 7600 s",
+    -102: "the motion leaves the position limits",
+    -103: "the joints cannot be phase-synchronised",
+    -104: "a limit is zero",
+    -110: "its extremal-time calculation (step 1) failed",
+    -111: "its time synchronisation (step 2) failed",
+}
+RUCKIG_MAX_DURATION_S = 7.6e3  # ruckig's longest motion (result -101 beyond it, for n >= 2)
+_RESULT_CODE = re.compile(r"(-?\d+) is not a valid Result")
+
+
+def ruckig_result_text(code: int) -> str:
+    """A ruckig result code in words (the code kept, for a search)."""
+    return f"{_RUCKIG_RESULTS.get(int(code), 'an unknown failure')} (ruckig result {int(code)})"
+
+
+def ruckig_error_text(exc: BaseException) -> str:
+    """What ruckig raised, in one short line: a `RuckigError`'s first line (its input dump cut),
+    or the result code hidden in a ValueError about ruckig's `Result` enum."""
+    if isinstance(exc, ValueError) and not isinstance(exc, ruckig.RuckigError):
+        found = _RESULT_CODE.search(str(exc))
+        if found:
+            return ruckig_result_text(int(found.group(1)))
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    first = lines[0] if lines else type(exc).__name__
+    first = first.removeprefix("[ruckig]").strip()
+    return one_line(first.split(" input:")[0].rstrip(":, "))
+
+
+def ruckig_calculate(
+    planner: ruckig.Ruckig, inp: ruckig.InputParameter, traj: ruckig.Trajectory
+) -> str | None:
+    """``planner.calculate(inp, traj)``: None when it planned a trajectory of finite duration,
+    else why not, in words (ruckig's exceptions, its result codes, including those its Python
+    enum does not know, and a non-finite duration). Never raises for ruckig's failures."""
+    try:
+        result = planner.calculate(inp, traj)
+    except (ruckig.RuckigError, ValueError) as exc:
+        return ruckig_error_text(exc)
+    if int(result) != int(ruckig.Result.Working):
+        return ruckig_result_text(int(result))
+    if not math.isfinite(traj.duration):
+        return "ruckig returned a non-finite duration"
+    return None
+
+
+def slowest_joint(
+    distance: np.ndarray,
+    max_velocity: np.ndarray,
+    max_acceleration: np.ndarray | None = None,
+    max_jerk: np.ndarray | None = None,
+) -> tuple[int, float]:
+    """(joint, seconds): the joint whose move of ``distance`` (n,) takes longest, and that time,
+    a lower bound of the motion's duration under the limits: |d| / v_max for any motion within
+    the velocity limit; from rest to rest, also 2 sqrt(|d| / a_max) (bang-bang acceleration)
+    and (32 |d| / j_max)^(1/3) (bang-bang jerk) when those limits are given."""
+    d = np.abs(distance)
+    times = d / max_velocity
+    if max_acceleration is not None:
+        times = np.maximum(times, 2.0 * np.sqrt(d / max_acceleration))
+    if max_jerk is not None:
+        times = np.maximum(times, np.cbrt(32.0 * d / max_jerk))
+    j = int(np.argmax(times))
+    return j, float(times[j])
+
+
 def _ruckig_segment(
     q0: np.ndarray, q1: np.ndarray, spec: TrajectorySpec, k: int
 ) -> ruckig.Trajectory:
-    """One rest-to-rest, time-synchronised ruckig trajectory from q0 to q1."""
+    """One rest-to-rest, time-synchronised ruckig trajectory from q0 to q1. A segment that
+    cannot last under RUCKIG_MAX_DURATION_S at the velocity limit is refused before ruckig is
+    asked (BadArgument on ``waypoints``); any failure of ruckig is BadArgument("spec") naming
+    the segment."""
     n = spec.n_joints
+    # (n,) arrays after TrajectorySpec.__post_init__
+    vmax, amax = cast(np.ndarray, spec.max_velocity), cast(np.ndarray, spec.max_acceleration)
+    jmax = cast(np.ndarray, spec.max_jerk)
+    j, t_min = slowest_joint(q1 - q0, vmax, amax, jmax)
+    if t_min > RUCKIG_MAX_DURATION_S:
+        raise BadArgument(
+            "waypoints",
+            f"segment {k} -> {k + 1} moves joint {j} by {q1[j] - q0[j]:.6g} under max_velocity "
+            f"{vmax[j]:.6g}, max_acceleration {amax[j]:.6g}, max_jerk {jmax[j]:.6g}: at least "
+            f"{t_min:.4g} s, beyond ruckig's limit of {RUCKIG_MAX_DURATION_S:g} s for one "
+            "motion; add waypoints between them or raise the limits",
+        )
     inp = ruckig.InputParameter(n)
     inp.current_position = q0.tolist()
     inp.current_velocity = [0.0] * n
@@ -300,22 +397,14 @@ def _ruckig_segment(
     inp.target_position = q1.tolist()
     inp.target_velocity = [0.0] * n
     inp.target_acceleration = [0.0] * n
-    # after TrajectorySpec.__post_init__ the limits are (n,) arrays
-    inp.max_velocity = cast(np.ndarray, spec.max_velocity).tolist()
-    inp.max_acceleration = cast(np.ndarray, spec.max_acceleration).tolist()
-    inp.max_jerk = cast(np.ndarray, spec.max_jerk).tolist()
+    inp.max_velocity = vmax.tolist()
+    inp.max_acceleration = amax.tolist()
+    inp.max_jerk = jmax.tolist()
     traj = ruckig.Trajectory(n)
-    try:
-        result = ruckig.Ruckig(n).calculate(inp, traj)
-    except ruckig.RuckigError as exc:
+    failure = ruckig_calculate(ruckig.Ruckig(n), inp, traj)
+    if failure is not None:
         raise BadArgument(
-            "spec", f"ruckig refused segment {k} -> {k + 1}: {one_line(exc)}"
-        ) from None
-    if result != ruckig.Result.Working:
-        raise BadArgument("spec", f"ruckig failed on segment {k} -> {k + 1}: {result.name}")
-    if not math.isfinite(traj.duration):
-        raise BadArgument(
-            "spec", f"ruckig returned a non-finite duration on segment {k} -> {k + 1}"
+            "spec", f"ruckig cannot plan segment {k} -> {k + 1} (waypoints {k}, {k + 1}): {failure}"
         )
     return traj
 

@@ -392,17 +392,20 @@ def parse_override(item: str) -> tuple[str, Any]:
 
 
 def _flatten(data: dict[str, Any]) -> dict[str, Any]:
+    """A parsed scenario's tables as dotted keys. A table is a section only at the top level; a
+    table (or a list of tables) as the value of a key is that key's value, handed to its checker
+    whole (``targets = [{t_s = 0.5, q = [...]}]``, ``[[trajectory.targets]]``, or an inline
+    table where a list was meant), and a table under an unknown key is that unknown key."""
     flat: dict[str, Any] = {}
     for key, value in data.items():
-        if isinstance(value, dict):
-            if key not in SCHEMA or not key:
-                raise ConfigError(
-                    key, f"unknown section; known: {', '.join(s for s in SCHEMA if s)}"
-                )
+        if isinstance(value, dict) and (key in SCHEMA and key):
             for sub, v in value.items():
-                if isinstance(v, dict):
-                    raise ConfigError(f"{key}.{sub}", "unknown section")
                 flat[f"{key}.{sub}"] = v
+        elif isinstance(value, dict) and key not in SCHEMA[""]:
+            raise ConfigError(
+                show(key) if len(key) > MAX_SHOWN else key,
+                f"unknown section; known: {', '.join(s for s in SCHEMA if s)}",
+            )
         else:
             flat[key] = value
     return flat
@@ -416,9 +419,19 @@ def validate(flat: dict[str, Any], source: Path) -> Config:
     for dotted, value in flat.items():
         section, _, key = dotted.rpartition(".")
         if section not in SCHEMA or key not in SCHEMA[section]:
-            known = ", ".join(SCHEMA[section]) if section in SCHEMA else "a known section"
             shown = dotted if len(dotted) <= MAX_SHOWN else show(dotted)
-            raise ConfigError(shown, f"unknown key (expected one of: {known})")
+            if section in SCHEMA:
+                known = ", ".join(SCHEMA[section])
+                raise ConfigError(shown, f"unknown key (expected one of: {known})")
+            outer, _, inner = section.rpartition(".")
+            if outer in SCHEMA and inner in SCHEMA[outer]:  # trajectory.targets.t_s
+                raise ConfigError(
+                    shown,
+                    f"{section} is a key, not a section: give its whole value "
+                    f"(e.g. --set '{section}=...')",
+                )
+            known = ", ".join(s for s in SCHEMA if s)
+            raise ConfigError(shown, f"unknown section {show(section)}; known: {known}")
         checker, _ = SCHEMA[section][key]
         sections[section][key] = checker(dotted, value)
     robot = sections["robot"]
@@ -488,7 +501,12 @@ def _is_model_name(spec: str) -> bool:
 
 
 def apply_override(flat: dict[str, Any], key: str, value: Any) -> None:
-    """Set one dotted key; choosing one robot source drops the other."""
+    """Set one dotted key; choosing one robot source drops the other. A section given a table
+    (``--set 'trajectory={settle_s = 1}'``) sets each of its keys."""
+    if key and key in SCHEMA and isinstance(value, dict):
+        for sub, v in value.items():
+            apply_override(flat, f"{key}.{sub}", v)
+        return
     if key in ("robot.urdf", "robot.model"):
         flat.pop("robot.model" if key == "robot.urdf" else "robot.urdf", None)
     flat[key] = value
