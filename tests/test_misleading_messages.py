@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.app.cli import main
-from npgmv_robotics.errors import BadArgument
+from npgmv_robotics.errors import BadArgument, ConfigError
 from npgmv_robotics.loop.online_reference import OnlineReference, timed_targets_reference
 from npgmv_robotics.loop.reference import (
     RUCKIG_MAX_DURATION_S,
@@ -178,3 +178,107 @@ def test_continuous_joints_raise_no_numpy_warning(arm, capsys):
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "RuntimeWarning" not in captured.err
+
+
+# ----------------------------------------------------------------- a URDF's numbers
+TWO_LINK = (REPO / "urdf" / "two_link_planar.urdf").read_text()
+INERTIA2 = 'ixx="0.001" ixy="0" ixz="0" iyy="0.25" iyz="0" izz="0.25"'
+INERTIAL2 = '<origin xyz="0.6 0 0" rpy="0 0 0"/>\n      <mass value="2.0"/>'
+JOINT2 = '<origin xyz="1.0 0 0" rpy="0 0 0"/>'
+LIMIT2 = '<limit lower="-3.14159" upper="3.14159" effort="10000" velocity="10"/>\n  </joint>\n\n  <link name="link2">'
+URDF_NUMBERS = {
+    # (old, new) in two_link_planar.urdf -> the start of the message after "robot.urdf: "
+    "inertia 1e20": (
+        (INERTIA2, 'ixx="1e20" ixy="0" ixz="0" iyy="1e20" iyz="0" izz="1e20"'),
+        "link 'link2': <inertial> <inertia ixx> = '1e20': 1e+20 is beyond the bound",
+    ),
+    "mass 1e20": (('<mass value="2.0"/>', '<mass value="1e20"/>'), "link 'link2': <inertial>"),
+    "origin 1e6 m": ((JOINT2, '<origin xyz="1e6 0 0" rpy="0 0 0"/>'), "joint 'joint2': <origin"),
+    "origin nan": ((JOINT2, '<origin xyz="nan 0 0" rpy="0 0 0"/>'), "joint 'joint2': <origin"),
+    "inertial origin nan (was: mass 0)": (
+        (INERTIAL2, INERTIAL2.replace('xyz="0.6 0 0"', 'xyz="nan 0 0"')),
+        "link 'link2': <inertial> <origin xyz> = 'nan 0 0' is not finite",
+    ),
+    "visual origin nan (was: ran, a 'printed' notice)": (
+        (
+            '<origin xyz="0.6 0 0" rpy="0 1.5707963267948966 0"/>',
+            '<origin xyz="nan 0 0" rpy="0 1.5707963267948966 0"/>',
+        ),
+        "link 'link2': <visual> <origin xyz> = 'nan 0 0' is not finite",
+    ),
+    "rpy 1e20": (
+        (JOINT2, '<origin xyz="1.0 0 0" rpy="1e20 0 0"/>'),
+        "joint 'joint2': <origin rpy>",
+    ),
+    "rpy of 2 numbers": ((JOINT2, '<origin xyz="1.0 0 0" rpy="0 0"/>'), "joint 'joint2': <origin"),
+    "axis 0 0 0 (was: H(q) has a diagonal entry 0)": (
+        ('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>'),
+        "joint 'joint1': <axis xyz> = '0 0 0' has norm 0",
+    ),
+    "limit upper 1e20": (('upper="3.14159"', 'upper="1e20"'), "joint 'joint1': <limit upper>"),
+    "velocity 1e300": (('velocity="10"', 'velocity="1e300"'), "joint 'joint1': <limit velocity>"),
+    "effort -1": (('effort="10000"', 'effort="-1"'), "joint 'joint1': <limit effort> = '-1'"),
+    "damping 1e20": (
+        (LIMIT2, LIMIT2.replace("\n  </joint>", '\n    <dynamics damping="1e20"/>\n  </joint>')),
+        "joint 'joint2': <dynamics damping> = '1e20'",
+    ),
+    "friction not a number": (
+        (LIMIT2, LIMIT2.replace("\n  </joint>", '\n    <dynamics friction="lots"/>\n  </joint>')),
+        "joint 'joint2': <dynamics friction> = 'lots' is not a number",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(URDF_NUMBERS))
+def test_absurd_urdf_numbers_are_refused_in_one_line_naming_the_element(case, capsys, tmp_path):
+    """Was `zero-size array to reduction operation maximum` (exit 70), a misleading message
+    (Theorem 4.1's pole radius inf, mass 0, H(q)'s zero diagonal) or a run."""
+    (old, new), expected = URDF_NUMBERS[case]
+    assert TWO_LINK.count(old) >= 1
+    path = tmp_path / "arm.urdf"
+    path.write_text(TWO_LINK.replace(old, new, 1))
+    code, line = error_line(capsys, "run", str(path))
+    assert code == 2
+    assert line.startswith(f"npgmv-robotics: error: robot.urdf: {expected}"), line
+
+
+def test_pinocchio_and_mujoco_never_see_an_absurd_number(tmp_path, monkeypatch):
+    from npgmv_robotics.arm import robot as robot_module
+
+    monkeypatch.setattr(
+        robot_module.pin, "buildModelFromXML", lambda *a: pytest.fail("Pinocchio read it")
+    )
+    path = tmp_path / "arm.urdf"
+    path.write_text(TWO_LINK.replace(JOINT2, '<origin xyz="0 0 inf" rpy="0 0 0"/>'))
+    with pytest.raises(BadArgument, match=r"^joint 'joint2': <origin xyz> = '0 0 inf' is not"):
+        robot_module.Robot.from_urdf(path)
+
+
+def test_the_bounds_themselves_run_cleanly(tmp_path, capsys):
+    """At the bounds (origins 1e3 m, masses 1e6 kg, inertias 1e6 kg m^2 together) the run ends
+    with a verdict, not an exception: the numerics hold there."""
+    text = re.sub(r'<mass value="[^"]*"', '<mass value="1e6"', TWO_LINK)
+    text = re.sub(r'i(xx|yy|zz)="[^"]*"', lambda m: f'i{m.group(1)}="1e6"', text)
+    text = text.replace(JOINT2, '<origin xyz="1e3 0 0" rpy="1e3 0 0"/>')
+    path = tmp_path / "arm.urdf"
+    path.write_text(text)
+    code = main(["run", str(path), "--set", "trajectory.dwell_s=0.1", "--json", "--quiet"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "internal error" not in captured.err
+
+
+def test_an_empty_reachable_subspace_is_said_not_reduced(paper_setup):
+    """Theorem 4.1's check on a model whose H(q)^-1 vanishes (an inertia of 1e20, set on the
+    Pinocchio model directly, past the URDF's checks): one line saying what is empty."""
+    import pinocchio as pin
+
+    from npgmv_robotics.arm.robot import Robot
+    from npgmv_robotics.scenario.setup import build_controller
+
+    model = pin.Model(paper_setup.robot.model)
+    for j in (1, 2):
+        inertia = model.inertias[j]
+        model.inertias[j] = pin.Inertia(inertia.mass, inertia.lever, 1e20 * np.eye(3))
+    with pytest.raises(ConfigError, match="^controller: .* has no state to check"):
+        build_controller(paper_setup.config, Robot(model), "npgmv", 10)

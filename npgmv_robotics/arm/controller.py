@@ -229,7 +229,16 @@ class ArmNPGMVController:
         x_ref[: self.n] = self.robot.coordinates(self.robot.reference_pose())
         plant_input = cast(ManipulatorInput, self.law.plant_input)  # built in __init__
         W0, _ = plant_input.affine_at(x_ref)  # H(q_ref)^-1, damping included
-        radius = float(np.abs(self.law.inverse_operator_poles(W0)).max())
+        poles = self.law.inverse_operator_poles(W0)
+        if poles.size == 0:  # B W0 below the rank tolerance: H(q_ref) absurdly large
+            raise BadArgument(
+                "design",
+                "the stability condition of Theorem 4.1 has no state to check: no state of "
+                "the linear subsystem is reachable through W_1k = H(q_ref)^-1 at the reference "
+                f"pose (its largest entry is {float(np.abs(W0).max()):.3g}): the arm's "
+                "inertia is too large for its torque to move it",
+            )
+        radius = float(np.abs(poles).max())
         if radius >= 1.0:
             message = (
                 f"the design fails the stability condition of Theorem 4.1 at the reference "

@@ -13,6 +13,7 @@ no longer has (mimic tags, each link's own <inertial>, child link names, mesh fi
 from __future__ import annotations
 
 import json
+import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ __all__ = [
     "check_limits",
     "check_inertias",
     "check_bodies",
+    "check_numbers",
     "GRIPPER_WORDS",
     "TINY_PRISMATIC_RANGE_M",
 ]
@@ -41,6 +43,73 @@ GRIPPER_WORDS: tuple[str, ...] = ("finger", "gripper", "knuckle")
 TINY_PRISMATIC_RANGE_M = 0.1
 # Relative tolerance of the triangle inequality on principal moments (x the trace).
 _TRIANGLE_RTOL = 1e-9
+
+# The bounds of a URDF's numbers (`check_numbers`), three orders of magnitude or more beyond any
+# arm (the largest industrial arms reach a few metres, weigh about 1e3 kg, and have link inertias
+# below 1e3 kg m^2 and joint torques below 1e5 N m), and where the numerics hold: H(q)'s terms
+# m |r|^2 + I stay below about 1e12 kg m^2, its inverse (W_1k, the law's gain, Theorem 4.1)
+# and the design's matrices far from overflow and from a zero that the stability check cannot
+# see (an inertia of 1e20 made H(q)^-1 B vanish: no reachable state left), and the references
+# within what ruckig plans (velocity limits <= 1e6 rad/s, so the default reference's
+# acceleration and jerk limits <= 5e6 and 5e7).
+MAX_LENGTH_M = 1e3  # |x|, |y|, |z| of an <origin>, a box's size, a cylinder's or sphere's
+MAX_ANGLE_RAD = 1e3  # |roll|, |pitch|, |yaw| of an <origin> (doubles there are 1.1e-13 apart)
+MAX_MASS_KG = 1e6  # <mass value>
+MAX_INERTIA_KG_M2 = 1e6  # |ixx| ... |izz| of an <inertia>
+MAX_POSITION_LIMIT = 1e3  # |lower|, |upper| of a <limit>, rad or m (continuous: unbounded)
+MAX_EFFORT = 1e12  # <limit effort>, N m or N (as plant.tau_limit)
+MAX_VELOCITY = 1e6  # <limit velocity>, rad/s or m/s
+MAX_FRICTION = 1e6  # <dynamics friction> (N m or N), as plant.coulomb_friction
+# <dynamics damping> (N m s/rad or N s/m): stiff damping is the plants' to integrate (they budget
+# their substeps and refuse, naming implicitfast, what the budget cannot hold); up to 1e9 the
+# design and both plants run or refuse in one line (the two-link arm), at 1e20 the design's
+# stability check saw an infinite pole radius
+MAX_DAMPING = 1e9
+MAX_MIMIC = 1e3  # |multiplier|, |offset| of a <mimic>
+AXIS_NORM = (1e-6, 1e6)  # the norm of an <axis xyz> (a direction, normalised by Pinocchio)
+
+# (element path under <link> or <joint>, attribute) -> (how many numbers, low, high, unit); a
+# bound None is only "finite". Attributes not listed (vendors' own, as panda's dynamics K) are
+# not read.
+_NUMBERS: dict[tuple[str, str], tuple[int, float | None, float | None, str]] = {
+    ("origin", "xyz"): (3, -MAX_LENGTH_M, MAX_LENGTH_M, "m"),
+    ("origin", "rpy"): (3, -MAX_ANGLE_RAD, MAX_ANGLE_RAD, "rad"),
+    ("axis", "xyz"): (3, None, None, ""),
+    ("limit", "lower"): (1, -MAX_POSITION_LIMIT, MAX_POSITION_LIMIT, "rad or m"),
+    ("limit", "upper"): (1, -MAX_POSITION_LIMIT, MAX_POSITION_LIMIT, "rad or m"),
+    ("limit", "effort"): (1, 0.0, MAX_EFFORT, "N m or N"),
+    ("limit", "velocity"): (1, 0.0, MAX_VELOCITY, "rad/s or m/s"),
+    ("dynamics", "damping"): (1, 0.0, MAX_DAMPING, "N m s/rad or N s/m"),
+    ("dynamics", "friction"): (1, 0.0, MAX_FRICTION, "N m or N"),
+    ("mimic", "multiplier"): (1, -MAX_MIMIC, MAX_MIMIC, ""),
+    ("mimic", "offset"): (1, -MAX_MIMIC, MAX_MIMIC, "rad or m"),
+    ("safety_controller", "soft_lower_limit"): (1, None, None, ""),
+    ("safety_controller", "soft_upper_limit"): (1, None, None, ""),
+    ("safety_controller", "k_position"): (1, None, None, ""),
+    ("safety_controller", "k_velocity"): (1, None, None, ""),
+    ("calibration", "rising"): (1, None, None, ""),
+    ("calibration", "falling"): (1, None, None, ""),
+    ("inertial/origin", "xyz"): (3, -MAX_LENGTH_M, MAX_LENGTH_M, "m"),
+    ("inertial/origin", "rpy"): (3, -MAX_ANGLE_RAD, MAX_ANGLE_RAD, "rad"),
+    ("inertial/mass", "value"): (1, -MAX_MASS_KG, MAX_MASS_KG, "kg"),  # its sign: check_inertias
+    **{
+        ("inertial/inertia", i): (1, -MAX_INERTIA_KG_M2, MAX_INERTIA_KG_M2, "kg m^2")
+        for i in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+    },
+    **{
+        (f"{part}/{path}", attribute): bound
+        for part in ("visual", "collision")
+        for path, attribute, bound in (
+            ("origin", "xyz", (3, -MAX_LENGTH_M, MAX_LENGTH_M, "m")),
+            ("origin", "rpy", (3, -MAX_ANGLE_RAD, MAX_ANGLE_RAD, "rad")),
+            ("geometry/box", "size", (3, 0.0, MAX_LENGTH_M, "m")),
+            ("geometry/cylinder", "radius", (1, 0.0, MAX_LENGTH_M, "m")),
+            ("geometry/cylinder", "length", (1, 0.0, MAX_LENGTH_M, "m")),
+            ("geometry/sphere", "radius", (1, 0.0, MAX_LENGTH_M, "m")),
+            ("geometry/mesh", "scale", (3, -MAX_LENGTH_M, MAX_LENGTH_M, "")),
+        )
+    },
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,7 +155,81 @@ def read_urdf(path: str, argument: str = "urdf") -> UrdfDocument:
         raise BadArgument(
             argument, f"{path!r} is not a URDF (root element <{root.tag}>, expected <robot>)"
         )
-    return UrdfDocument(path, data.decode("utf-8", errors="replace"), root)
+    document = UrdfDocument(path, data.decode("utf-8", errors="replace"), root)
+    check_numbers(document)
+    return document
+
+
+def _shown(text: str) -> str:
+    return repr(text) if len(text) <= 40 else repr(text[:37] + "...")
+
+
+def check_numbers(urdf: UrdfDocument) -> None:
+    """Refuse a number in the URDF that is not one, is not finite, or is beyond its bound
+    (`_NUMBERS`: origins' xyz and rpy, axes, limits, dynamics, mimic, masses, inertias and the
+    sizes of shapes, under each <link> and <joint>), before Pinocchio or MuJoCo read the text:
+    one BadArgument naming the link or joint, the element and the bound. urdfdom would print a
+    parse error and drop a visual's origin, or turn a NaN inertial origin into a zero mass; a
+    1e20 inertia or a 1e6 m origin would reach the design as a matrix that has lost its small
+    terms. A continuous joint's <limit> (effort and velocity only) is read the same way."""
+    for kind in ("link", "joint"):
+        for element in urdf.root.findall(kind):
+            owner = f"{kind} {element.get('name', '')!r}"
+            moves = kind == "joint" and element.get("type") not in ("fixed", "floating")
+            for (path, attribute), bound in _NUMBERS.items():
+                for child in element.findall(path):
+                    text = child.get(attribute)
+                    if text is not None:
+                        _check_number(owner, path, attribute, text, bound, moves)
+
+
+def _check_number(
+    owner: str,
+    path: str,
+    attribute: str,
+    text: str,
+    bound: tuple[int, float | None, float | None, str],
+    moves: bool = True,
+) -> None:
+    """One attribute against its bound; an axis's norm only on a joint that moves along it
+    (vendors give fixed joints an axis 0 0 0)."""
+    count, low, high, unit = bound
+    where = " ".join(f"<{tag}>" for tag in path.split("/")[:-1])
+    where = f"{where} <{path.split('/')[-1]} {attribute}>".strip()
+    try:
+        values = [float(x) for x in text.split()]
+    except ValueError:
+        values = []
+    if len(values) != count:
+        what = "a number" if count == 1 else f"{count} numbers"
+        raise BadArgument(owner, f"{where} = {_shown(text)} is not {what}; fix the URDF")
+    for x in values:
+        if not math.isfinite(x):
+            raise BadArgument(owner, f"{where} = {_shown(text)} is not finite; fix the URDF")
+    if path == "axis":
+        if not moves:
+            return
+        norm = math.hypot(*values)
+        if not AXIS_NORM[0] <= norm <= AXIS_NORM[1]:
+            raise BadArgument(
+                owner,
+                f"{where} = {_shown(text)} has norm {norm:.3g}, outside "
+                f"[{AXIS_NORM[0]:g}, {AXIS_NORM[1]:g}]: an axis is a direction, as 0 0 1; "
+                "fix the URDF",
+            )
+        return
+    units = f" {unit}" if unit else ""
+    for x in values:
+        if (low is not None and x < low) or (high is not None and x > high):
+            if low is not None and high is not None and low == -high:
+                allowed = f"|value| <= {high:g}{units}"
+            else:
+                allowed = f"in [{low:g}, {high:g}]{units}"
+            raise BadArgument(
+                owner,
+                f"{where} = {_shown(text)}: {x:g} is beyond the bound ({allowed}, where the "
+                "numerics hold: docs/robustness.md); fix the URDF",
+            )
 
 
 def _urdf_joints(urdf: UrdfDocument | None) -> dict[str, ET.Element]:
