@@ -19,6 +19,9 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
+import os
+import signal
+import threading
 import time
 import warnings
 from collections.abc import Callable, Generator, Mapping, Sequence
@@ -31,8 +34,9 @@ from threadpoolctl import threadpool_limits
 from npgmv_robotics.analysis.closed_loop import analyze
 from npgmv_robotics.errors import ConfigError, RunStopped, one_line
 from npgmv_robotics.loop.metrics import metrics
+from npgmv_robotics.scenario.budget import estimate_run_s
 from npgmv_robotics.scenario.schema import apply_override, load_flat, parse_override, validate
-from npgmv_robotics.scenario.setup import Setup
+from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
 
 __all__ = [
     "Dispatcher",
@@ -44,11 +48,101 @@ __all__ = [
     "make_tasks",
     "run_point",
     "run_serial",
+    "run_here",
     "run_on_dask",
     "write_rows",
     "ROW_KEYS",
     "INTEGER_KEYS",
+    "MAX_RUNS",
+    "MAX_SWEEP_S",
+    "MAX_SEED",
+    "check_runs",
+    "check_seed",
+    "check_workers",
+    "check_sweep_time",
+    "run_estimate_s",
+    "check_scheduler",
+    "count_points",
+    "signals_deferred",
 ]
+
+# ------------------------------------------------------------------ the budget of a sweep
+MAX_RUNS = 100_000  # closed-loop runs of one sweep or tune (each task is held in memory)
+MAX_SWEEP_S = 24 * 3600.0  # what a sweep or a tune may take, estimated with scenario.budget
+MAX_SEED = 2**32 - 1  # NumPy's legacy RandomState (Optuna's samplers) takes 32-bit seeds
+WORKERS_PER_CPU = 4  # local worker processes per CPU (each a Python with NumPy and Pinocchio)
+CONNECT_TIMEOUT_S = 10.0  # to reach a Dask scheduler and hear it answer
+
+
+def _duration(s: float) -> str:
+    return f"{s:.3g} s" if s < 120 else f"{s / 60:.3g} min" if s < 7200 else f"{s / 3600:.3g} h"
+
+
+def check_seed(seed: object, key: str = "--seed") -> int:
+    """A seed is an integer in 0..MAX_SEED (what every generator used here takes)."""
+    if (
+        isinstance(seed, bool)
+        or not isinstance(seed, (int, np.integer))
+        or not (0 <= seed <= MAX_SEED)
+    ):
+        raise ConfigError(key, f"must be an integer in 0..{MAX_SEED}, got {seed!r}")
+    return int(seed)
+
+
+def count_points(grid: Mapping[str, Sequence], vary: Mapping, samples: int) -> int:
+    """How many runs a sweep plans (the grid's product times the Monte Carlo samples), without
+    planning them."""
+    n = math.prod(len(v) for v in grid.values())
+    return n * (samples if vary else 1)
+
+
+def check_runs(runs: int, key: str, what: str) -> None:
+    """Refuse, before anything is planned, more than MAX_RUNS closed-loop runs (`what` says
+    where the count comes from)."""
+    if runs > MAX_RUNS:
+        raise ConfigError(key, f"{what} make {runs} runs; the limit is {MAX_RUNS}")
+
+
+def run_estimate_s(setup: Setup, config=None) -> float:
+    """Seconds for one run of `config` (default: the setup's) on the setup's arm and reference
+    (scenario.budget.estimate_run_s)."""
+    config = setup.config if config is None else config
+    return estimate_run_s(
+        config,
+        setup.robot.nv,
+        setup.reference.n_samples,
+        structured=npgmv_is_structured(config, setup.robot),
+    )
+
+
+def check_sweep_time(total_s: float, runs: int, workers: int, key: str, what: str) -> float:
+    """Refuse `runs` runs estimated to take `total_s` seconds on one core, shared among
+    `workers`, when that is more than MAX_SWEEP_S; returns the estimate in seconds."""
+    wall = total_s / max(1, workers)
+    if wall > MAX_SWEEP_S:
+        raise ConfigError(
+            key,
+            f"{what} make {runs} runs of about {_duration(total_s / max(runs, 1))} each: "
+            f"about {_duration(wall)} on {workers} worker{'s' * (workers != 1)}; the limit "
+            f"is {_duration(MAX_SWEEP_S)}",
+        )
+    return wall
+
+
+def check_workers(workers: object) -> None:
+    """At least 1 local worker process, at most WORKERS_PER_CPU per CPU."""
+    if workers is None:
+        return
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ConfigError("--workers", f"must be >= 1, got {workers}")
+    cpus = os.cpu_count() or 1
+    if workers > WORKERS_PER_CPU * cpus:
+        raise ConfigError(
+            "--workers",
+            f"{workers} processes on {cpus} CPU{'s' * (cpus != 1)}; the limit is "
+            f"{WORKERS_PER_CPU * cpus} ({WORKERS_PER_CPU} per CPU)",
+        )
+
 
 # keys whose values are integers (a Monte Carlo draw is rounded)
 INTEGER_KEYS = (
@@ -120,6 +214,8 @@ def plan_grid(grid: Mapping[str, Sequence]) -> list[dict]:
     """Every combination of the grid's values (the first key varies slowest)."""
     if not grid:
         return [{}]
+    n = math.prod(len(v) for v in grid.values())
+    check_runs(n, "--grid", " x ".join(str(len(v)) for v in grid.values()) + " points")
     keys = list(grid)
     return [dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys))]
 
@@ -131,9 +227,10 @@ def plan_monte_carlo(
     INTEGER_KEYS)."""
     if not vary:
         return [{}]
-    if samples < 1:
-        raise ConfigError("--samples", f"must be >= 1, got {samples}")
-    rng = np.random.default_rng(seed)
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise ConfigError("--samples", f"must be an integer >= 1, got {samples!r}")
+    check_runs(samples, "--samples", f"{samples} Monte Carlo samples")
+    rng = np.random.default_rng(check_seed(seed))
     points = []
     for _ in range(samples):
         point = {}
@@ -146,23 +243,40 @@ def plan_monte_carlo(
 
 def combine(grid_points: list[dict], mc_points: list[dict]) -> list[dict]:
     """The grid crossed with the Monte Carlo samples (each grid point at every sample)."""
+    if len(grid_points) > 1 and len(mc_points) > 1:
+        check_runs(
+            len(grid_points) * len(mc_points),
+            "--samples",
+            f"{len(grid_points)} grid points x {len(mc_points)} samples",
+        )
     return [{**g, **m} for g in grid_points for m in mc_points]
 
 
-def make_tasks(spec: str, overrides: Sequence[str], points: list[dict]) -> list[dict]:
+def make_tasks(
+    spec: str,
+    overrides: Sequence[str],
+    points: list[dict],
+    workers: int = 1,
+    key: str = "--grid",
+) -> list[dict]:
     """One task (plain data) per point, every one validated here, before anything runs: a bad key
     or value is refused naming the key, and the first point's Setup is built (robot, reference)
-    so that such errors too come before the sweep."""
+    so that such errors too come before the sweep, and the sweep's time is estimated from it
+    (on `workers` processes) and refused beyond MAX_SWEEP_S (naming `key`)."""
+    check_runs(len(points), key, f"{len(points)} points")
     flat, source = load_flat(spec, overrides)
     tasks: list[dict[str, Any]] = []
+    total_s, setup = 0.0, None
     for i, point in enumerate(points):
         task_flat = dict(flat)
-        for key, value in point.items():
-            apply_override(task_flat, key, value)
-        validate(task_flat, source)
+        for name, value in point.items():
+            apply_override(task_flat, name, value)
+        config = validate(task_flat, source)
+        if setup is None:
+            setup = Setup.from_config(config)
+        total_s += run_estimate_s(setup, config)  # each point's own substeps, horizon, ...
         tasks.append({"index": i, "point": dict(point), "flat": task_flat, "source": str(source)})
-    if tasks:
-        Setup.from_config(validate(tasks[0]["flat"], source))
+    check_sweep_time(total_s, len(points), workers, key, f"{len(points)} points")
     return tasks
 
 
@@ -214,36 +328,202 @@ def run_point(task: dict, margins: bool = True) -> dict:
 
 
 # ------------------------------------------------------------------ dispatch
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_deferred(ignore_sigint: bool = False) -> Generator[list[int], None, None]:
+    """SIGINT and SIGTERM noted inside the block and delivered when it ends (the previous
+    handler called, or the signal raised again under the default one): for what must not be
+    cut in the middle, a Dask cluster starting or closing (a Ctrl-C in its start-up leaves
+    workers half-started, and an AssertionError at exit). ignore_sigint: SIGINT is ignored
+    instead, which the processes started in the block inherit (Dask's workers: a Ctrl-C at the
+    terminal reaches the whole process group, and this process closes them). Outside the main
+    thread the block runs as it is. Yields the list of the signals noted so far."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+    previous: dict[int, Any] = {s: signal.getsignal(s) for s in _SIGNALS}
+
+    def note(signum, frame) -> None:
+        caught.append(signum)
+
+    for signum in _SIGNALS:
+        signal.signal(signum, note)
+    if ignore_sigint:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield caught
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+    if caught:
+        signum = caught[0]
+        handler = previous[signum]
+        if callable(handler):
+            handler(signum, None)
+        elif handler != signal.SIG_IGN:
+            os.kill(os.getpid(), signum)
+
+
+def check_scheduler(address: object) -> str:
+    """A Dask scheduler's address as `tcp://HOST:PORT` (or HOST:PORT): anything else is refused
+    in one line naming --scheduler before any connection (TLS needs certificates this command
+    does not take; an in-process address names no scheduler a new process can reach; a web
+    address is the dashboard's, not the scheduler's)."""
+    example = "tcp://HOST:PORT, e.g. tcp://10.0.0.5:8786"
+    if not isinstance(address, str) or not address.strip():
+        raise ConfigError("--scheduler", f"is empty: give the scheduler's address ({example})")
+    text = address.strip()
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "tcp", text
+    scheme = scheme.lower()
+    if scheme in ("http", "https"):
+        raise ConfigError(
+            "--scheduler",
+            f"{address!r} is a web address (the dashboard's?): give the scheduler's own "
+            f"address ({example}; port 8786 by default)",
+        )
+    if scheme == "tls":
+        raise ConfigError(
+            "--scheduler",
+            f"{address!r}: TLS needs certificates, which this command does not take: use a "
+            "tcp:// address, or call analysis.sweep from Python with a dask Client of your own",
+        )
+    if scheme == "inproc":
+        raise ConfigError(
+            "--scheduler",
+            f"{address!r} is an in-process address: no scheduler runs in a new process; give "
+            f"{example}, or leave --scheduler out for a local cluster",
+        )
+    if scheme != "tcp":
+        raise ConfigError("--scheduler", f"{address!r}: only tcp:// is supported ({example})")
+    host, colon, port = rest.rstrip("/").rpartition(":")
+    host = host.strip("[]")
+    if not colon or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ConfigError("--scheduler", f"expected {example}, got {address!r}")
+    return f"tcp://{rest.rstrip('/')}"
+
+
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Connect to `address`, hear it answer Dask's handshake and identify itself as a
+    scheduler, all within `timeout` seconds (Dask's own connect timeout does not cover the
+    handshake: a server that accepts and never answers would hang the client). Whatever
+    answers otherwise (garbage, an HTTP server, a worker) is one ConfigError."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    connected = [False]
+
+    async def ask() -> dict:
+        comm = await connect(address, timeout=timeout)
+        connected[0] = True
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            with contextlib.suppress(Exception):
+                await comm.close()
+
+    async def bounded() -> dict:  # connect's own timeout first, then the answer's
+        return await asyncio.wait_for(ask(), 2 * timeout)
+
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:  # no loop runs in this thread: the usual case, the CLI's
+        pass
+    else:  # called from a running event loop (a notebook): Dask's client alone decides
+        return
+    where = f"the Dask scheduler at {address!r}"
+    try:
+        answer = asyncio.run(bounded())
+    except (TimeoutError, asyncio.TimeoutError):
+        if not connected[0]:
+            raise ConfigError(
+                "--scheduler", f"cannot reach {where} (no connection within {timeout:g} s)"
+            ) from None
+        raise ConfigError(
+            "--scheduler",
+            f"{where} did not answer within {timeout:g} s (a server that accepts "
+            "connections but does not speak Dask's protocol?)",
+        ) from None
+    except OSError as exc:
+        raise ConfigError("--scheduler", f"cannot reach {where} ({one_line(exc)})") from None
+    except Exception as exc:  # garbage read as a frame: MemoryError, ValueError, ...
+        raise ConfigError(
+            "--scheduler",
+            f"{address!r} answered, but not as a Dask scheduler ({type(exc).__name__})",
+        ) from None
+    kind = answer.get("type") if isinstance(answer, dict) else None
+    if kind != "Scheduler":
+        raise ConfigError(
+            "--scheduler",
+            f"{address!r} is a Dask {kind}, not a scheduler"
+            if isinstance(kind, str)
+            else f"{address!r} answered, but not as a Dask scheduler",
+        )
+
+
 def open_dask(workers: int | None, scheduler: str | None):
     """(client, cluster): a LocalCluster of `workers` processes with one thread each (default
-    2; cluster is then to be closed after the client), or a client of the running cluster at
-    `scheduler` (cluster None). A bad count or an unreachable scheduler is one ConfigError."""
+    2, at most WORKERS_PER_CPU per CPU; cluster is then to be closed after the client), or a
+    client of the running cluster at `scheduler` (cluster None), reached and heard within
+    CONNECT_TIMEOUT_S. A bad count, a bad address or a peer that is not a Dask scheduler is one
+    ConfigError. Signals are deferred while the cluster starts, and its workers ignore SIGINT
+    (this process closes them)."""
     from dask.distributed import Client, LocalCluster
 
-    if workers is not None and workers < 1:
-        raise ConfigError("--workers", f"must be >= 1, got {workers}")
+    check_workers(workers)
     if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers or 2,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=50,
-        )
-        return Client(cluster), cluster
-    try:
-        return Client(scheduler, timeout=10), None
-    except (OSError, TimeoutError) as exc:
-        raise ConfigError(
-            "--scheduler", f"cannot reach the Dask scheduler at {scheduler!r} ({one_line(exc)})"
-        ) from None
+        failed: Exception | None = None
+        with signals_deferred(ignore_sigint=True) as caught:
+            try:
+                cluster = LocalCluster(
+                    n_workers=workers or 2,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=50,
+                )
+                try:
+                    client = Client(cluster)
+                except BaseException:
+                    cluster.close()
+                    raise
+            except Exception as exc:
+                if not caught:  # a failure of its own, not of workers killed by the signal
+                    raise
+                failed = exc
+        if failed is not None:  # the signal was delivered and did not raise (ignored)
+            raise RunStopped(f"the local Dask cluster did not start ({one_line(failed)})")
+        return client, cluster
+    address = check_scheduler(scheduler)
+    with signals_deferred():
+        _probe_scheduler(address, CONNECT_TIMEOUT_S)
+        try:
+            return Client(address, timeout=CONNECT_TIMEOUT_S), None
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(
+                "--scheduler", f"cannot reach the Dask scheduler at {address!r} ({one_line(exc)})"
+            ) from None
+
+
+def _lost(exc: BaseException, dispatcher: Dispatcher) -> RunStopped:
+    """A connection to the cluster lost while it ran (a worker or the scheduler gone)."""
+    where = "the local Dask cluster" if dispatcher.cluster is not None else "the Dask scheduler"
+    return RunStopped(f"lost the connection to {where} ({type(exc).__name__}: {one_line(exc)})")
 
 
 class Dispatcher:
     """Where the sampler's calls run, for sweeps and tuning alike: in this process (`serial`),
     on a LocalCluster of `workers` processes with one thread each (default 2), or on the running
     Dask scheduler at `scheduler`. Each call is a pure function of plain data, so the results do
-    not depend on where it ran. Use it as a context manager (the cluster is closed after)."""
+    not depend on where it ran. Use it as a context manager (the cluster is closed after, with
+    signals deferred). An interruption (KeyboardInterrupt, or a subclass for SIGTERM) cancels
+    what has not finished and is raised again; a lost connection is a RunStopped."""
 
     def __init__(
         self, workers: int | None = None, scheduler: str | None = None, serial: bool = False
@@ -252,11 +532,24 @@ class Dispatcher:
         if not serial:
             self.client, self.cluster = open_dask(workers, scheduler)
 
+    def _cancel(self, futures: list) -> None:
+        if self.client is not None:
+            with signals_deferred(), contextlib.suppress(Exception):
+                self.client.cancel(futures)
+
     def map(self, function: Callable[..., Any], tasks: Sequence[Any], **kwargs: Any) -> list:
         """function(task, **kwargs) for every task, the results in the tasks' order."""
         if self.client is None:
             return [function(task, **kwargs) for task in tasks]
-        return self.client.gather(self.client.map(function, tasks, pure=False, **kwargs))
+        futures = self.client.map(function, tasks, pure=False, **kwargs)
+        try:
+            return self.client.gather(futures)
+        except KeyboardInterrupt:
+            self._cancel(futures)
+            raise
+        except OSError as exc:  # distributed's CommClosedError is one
+            self._cancel(futures)
+            raise _lost(exc, self) from None
 
     def as_completed(
         self, function: Callable[..., Any], tasks: Sequence[Any], **kwargs: Any
@@ -274,16 +567,25 @@ class Dispatcher:
         try:
             for future in as_completed(futures):
                 yield future.result()
+        except OSError as exc:
+            self._cancel(futures)
+            raise _lost(exc, self) from None
         except BaseException:
-            self.client.cancel(futures)
+            self._cancel(futures)
             raise
 
     def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        """Close the client and the cluster (signals deferred meanwhile; what they say while
+        closing is not the user's concern)."""
+        client, cluster = self.client, self.cluster
         self.client = self.cluster = None
+        with signals_deferred():
+            if client is not None:
+                with contextlib.suppress(Exception):
+                    client.close()
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close()
 
     def __enter__(self) -> Dispatcher:
         return self
@@ -297,8 +599,9 @@ def _collect(
     tasks: list[dict],
     margins: bool,
     progress: Callable[[int, int], None] | None,
-) -> tuple[list[dict], bool]:
-    """(rows sorted by index, interrupted): Ctrl-C keeps the rows finished by then."""
+) -> tuple[list[dict], KeyboardInterrupt | None]:
+    """(rows sorted by index, the interruption or None): Ctrl-C or SIGTERM (a KeyboardInterrupt
+    subclass) keeps the rows finished by then."""
     rows: list[dict] = []
     try:
         with contextlib.closing(dispatcher.as_completed(run_point, tasks, margins=margins)) as done:
@@ -306,20 +609,29 @@ def _collect(
                 rows.append(row)
                 if progress:
                     progress(len(rows), len(tasks))
-    except KeyboardInterrupt:
-        return sorted(rows, key=lambda r: r["index"]), True
-    return sorted(rows, key=lambda r: r["index"]), False
+    except KeyboardInterrupt as exc:
+        return sorted(rows, key=lambda r: r["index"]), exc
+    return sorted(rows, key=lambda r: r["index"]), None
 
 
 def run_serial(
     tasks: list[dict], margins: bool = True, progress: Callable[[int, int], None] | None = None
 ) -> list[dict]:
-    """Run the tasks one after the other in this process; the rows in the tasks' order."""
-    with Dispatcher(serial=True) as dispatcher:
-        rows, interrupted = _collect(dispatcher, tasks, margins, progress)
-    if interrupted:
-        raise KeyboardInterrupt
+    """Run the tasks one after the other in this process; the rows in the tasks' order (an
+    interruption is raised again: `run_here` keeps the finished rows)."""
+    rows, interrupted = run_here(tasks, margins, progress)
+    if interrupted is not None:
+        raise interrupted
     return rows
+
+
+def run_here(
+    tasks: list[dict], margins: bool = True, progress: Callable[[int, int], None] | None = None
+) -> tuple[list[dict], KeyboardInterrupt | None]:
+    """Run the tasks one after the other in this process. Returns (rows in the tasks' order,
+    the interruption or None): Ctrl-C or SIGTERM keeps the finished rows."""
+    with Dispatcher(serial=True) as dispatcher:
+        return _collect(dispatcher, tasks, margins, progress)
 
 
 def run_on_dask(
@@ -328,10 +640,11 @@ def run_on_dask(
     scheduler: str | None = None,
     margins: bool = True,
     progress: Callable[[int, int], None] | None = None,
-) -> tuple[list[dict], bool]:
+) -> tuple[list[dict], KeyboardInterrupt | None]:
     """Run the tasks as Dask tasks: on a LocalCluster of `workers` processes (one thread each,
-    default 2) or on the cluster at `scheduler`. Returns (rows sorted by index, interrupted):
-    Ctrl-C cancels what has not finished and keeps the finished rows."""
+    default 2) or on the cluster at `scheduler`. Returns (rows sorted by index, the
+    interruption or None): Ctrl-C or SIGTERM cancels what has not finished and keeps the
+    finished rows."""
     with Dispatcher(workers, scheduler) as dispatcher:
         return _collect(dispatcher, tasks, margins, progress)
 

@@ -31,7 +31,14 @@ import tomli_w
 from threadpoolctl import threadpool_limits
 
 from npgmv_robotics.analysis.closed_loop import analyze
-from npgmv_robotics.analysis.sweep import Dispatcher
+from npgmv_robotics.analysis.sweep import (
+    Dispatcher,
+    check_runs,
+    check_seed,
+    check_sweep_time,
+    check_workers,
+    run_estimate_s,
+)
 from npgmv_robotics.errors import ConfigError, RunStopped, one_line
 from npgmv_robotics.loop.metrics import metrics
 from npgmv_robotics.scenario.schema import (
@@ -52,9 +59,14 @@ __all__ = [
     "write_scenario",
     "format_result",
     "INFEASIBLE",
+    "MAX_TRIALS",
+    "MAX_ROBUST",
+    "check_scenario_writable",
 ]
 
 INFEASIBLE = 1e3
+MAX_TRIALS = 10_000  # Optuna's TPE sampler slows with the trials it has seen
+MAX_ROBUST = 1_000  # model errors each trial is run on
 MAX_SATURATION = 0.01
 ROBUST_RANGES = {
     "plant.mass_scale": (0.8, 1.2),
@@ -222,10 +234,19 @@ def tune(
     serial: bool = False,
     say: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    out: str | None = None,
 ) -> dict:
     """Search the design of `controller` on the scenario; returns a JSON-ready dict: the best
     feasible trial (None if none), every trial, and the trade-off front (best score for each
-    delay margin reached)."""
+    delay margin reached).
+
+    Every count is bounded before the first trial: trials <= MAX_TRIALS, robust <=
+    MAX_ROBUST, trials x (1 + robust) runs <= sweep.MAX_RUNS and their estimated time within
+    sweep.MAX_SWEEP_S; the seed in 0..sweep.MAX_SEED. out: the file the best design will be
+    written to (`write_scenario`), checked to be writable as TOML first. An interruption
+    (KeyboardInterrupt, or the CLI's SIGTERM subclass) stops the search after cancelling the
+    trials under way and is raised again with the result so far as its `result` attribute
+    (the best design so far, `"interrupted": True`)."""
     import optuna
 
     if controller not in ("npgmv", "computed_torque"):
@@ -238,13 +259,34 @@ def tune(
     ):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ConfigError(name, f"must be an integer >= {low}, got {value!r}")
+    for name, value, high in (("--trials", trials, MAX_TRIALS), ("--robust", robust, MAX_ROBUST)):
+        if value > high:
+            raise ConfigError(name, f"{value}; the limit is {high}")
+    check_runs(
+        trials * (1 + robust),
+        "--robust" if robust else "--trials",
+        f"{trials} trials" + (f" x (1 + {robust} model errors)" if robust else ""),
+    )
+    check_seed(seed)
+    if not serial:
+        check_workers(workers)
     if objective not in ("rms", "worst"):
         raise ConfigError("--objective", f"must be rms or worst, got {objective!r}")
     if not (math.isfinite(min_inertia_margin) and min_inertia_margin >= 1.0):
         raise ConfigError("--min-inertia-margin", f"must be >= 1, got {min_inertia_margin!r}")
     flat, source = load_flat(spec, overrides)
     base_config = validate(flat, source)
-    Setup.from_config(base_config)  # a bad scenario is refused before any trial
+    setup = Setup.from_config(base_config)  # a bad scenario is refused before any trial
+    runs = trials * (1 + robust)
+    check_sweep_time(
+        runs * run_estimate_s(setup),
+        runs,
+        1 if serial else (workers or 2),
+        "--robust" if robust else "--trials",
+        f"{trials} trials" + (f" x (1 + {robust} model errors)" if robust else ""),
+    )
+    if out is not None:  # the scenario can be written: before the trials, not after
+        check_scenario_writable(spec, flat, source, controller, out)
     samples = robust_samples(robust, seed)
     verbosity = optuna.logging.get_verbosity()
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # restored on return
@@ -315,29 +357,122 @@ def _search(
             )
     results: list[dict] = []
     t0 = time.perf_counter()
-    with Dispatcher(workers, scheduler, serial) as dispatcher:
-        while len(results) < trials:
-            asked = [study.ask() for _ in range(min(batch, trials - len(results)))]
-            tasks = [
-                {
-                    "number": t.number,
-                    "params": suggest(t, controller),
-                    "flat": flat,
-                    "source": str(source),
-                    "controller": controller,
-                    "objective": objective,
-                    "robust": samples,
-                    "min_delay_margin": min_delay_margin,
-                    "controller_delay": base_config.controller.delay,
-                    "min_inertia_margin": min_inertia_margin,
-                }
-                for t in asked
-            ]
-            for trial, result in zip(asked, dispatcher.map(evaluate_trial, tasks)):
-                study.tell(trial, result["value"])
-                results.append(result)
-            if progress:
-                progress(len(results), trials)
+    try:
+        with Dispatcher(workers, scheduler, serial) as dispatcher:
+            _trials(
+                dispatcher,
+                study,
+                results,
+                trials,
+                batch,
+                controller,
+                flat,
+                source,
+                objective,
+                samples,
+                min_delay_margin,
+                base_config,
+                min_inertia_margin,
+                progress,
+            )
+    except KeyboardInterrupt as exc:  # SIGTERM too (the CLI's subclass): the best so far kept
+        exc.result = _result(  # type: ignore[attr-defined]
+            spec,
+            overrides,
+            source,
+            flat,
+            controller,
+            objective,
+            samples,
+            min_delay_margin,
+            min_inertia_margin,
+            seed,
+            results,
+            t0,
+            interrupted=True,
+        )
+        raise
+    result = _result(
+        spec,
+        overrides,
+        source,
+        flat,
+        controller,
+        objective,
+        samples,
+        min_delay_margin,
+        min_inertia_margin,
+        seed,
+        results,
+        t0,
+        interrupted=False,
+    )
+    if say:
+        say(
+            f"tune: {len(results)} trials in {result['wall_s']:.1f} s, "
+            f"{sum(r['feasible'] for r in results)} feasible"
+        )
+    return result
+
+
+def _trials(
+    dispatcher: Dispatcher,
+    study: Any,
+    results: list[dict],
+    trials: int,
+    batch: int,
+    controller: str,
+    flat: dict[str, Any],
+    source: Path,
+    objective: str,
+    samples: list[dict[str, Any]],
+    min_delay_margin: int,
+    base_config: Config,
+    min_inertia_margin: float,
+    progress: Callable[[int, int], None] | None,
+) -> None:
+    """Ask, evaluate and tell the trials batch by batch, appending each result to `results`
+    (so that what was told survives an interruption)."""
+    while len(results) < trials:
+        asked = [study.ask() for _ in range(min(batch, trials - len(results)))]
+        tasks = [
+            {
+                "number": t.number,
+                "params": suggest(t, controller),
+                "flat": flat,
+                "source": str(source),
+                "controller": controller,
+                "objective": objective,
+                "robust": samples,
+                "min_delay_margin": min_delay_margin,
+                "controller_delay": base_config.controller.delay,
+                "min_inertia_margin": min_inertia_margin,
+            }
+            for t in asked
+        ]
+        for trial, result in zip(asked, dispatcher.map(evaluate_trial, tasks)):
+            study.tell(trial, result["value"])
+            results.append(result)
+        if progress:
+            progress(len(results), trials)
+
+
+def _result(
+    spec: str,
+    overrides: Sequence[str],
+    source: Path,
+    flat: dict[str, Any],
+    controller: str,
+    objective: str,
+    samples: list[dict[str, Any]],
+    min_delay_margin: int,
+    min_inertia_margin: float,
+    seed: int,
+    results: list[dict],
+    t0: float,
+    interrupted: bool,
+) -> dict:
+    """The JSON-ready result of the trials told so far."""
     feasible = [r for r in results if r["feasible"]]
     best = min(feasible, key=lambda r: r["value"]) if feasible else None
     front = []
@@ -353,11 +488,6 @@ def _search(
                     "params": b["params"],
                 }
             )
-    if say:
-        say(
-            f"tune: {len(results)} trials in {time.perf_counter() - t0:.1f} s, "
-            f"{len(feasible)} feasible"
-        )
     return {
         "scenario": spec,
         "overrides": list(overrides),
@@ -372,6 +502,7 @@ def _search(
         "trials": results,
         "best": best,
         "front": front,
+        "interrupted": interrupted,
         "wall_s": time.perf_counter() - t0,
     }
 
@@ -426,22 +557,25 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def write_scenario(result: dict, path: str, final_path: str | None = None) -> None:
-    """The best design as a runnable scenario: the scenario's keys with the tuned values, file
-    paths made absolute where they would not resolve from the new file's folder, and a comment
-    saying what the design achieved (written with tomli-w)."""
-    best = result["best"]
-    flat = dict(result["flat"])
-    for key, value in best["params"].items():
+def _scenario_toml(
+    flat: dict[str, Any],
+    params: dict[str, Any],
+    controller: str,
+    scenario: str,
+    source: Path,
+    final: Path,
+) -> str:
+    """The TOML body of a tuned scenario: the scenario's keys with `params`, file paths made
+    absolute where they would not resolve from the new file's folder (`final`)."""
+    flat = dict(flat)
+    for key, value in params.items():
         apply_override(flat, key, value)
-    flat["controller.type"] = result["controller"]
-    final = Path(final_path or path)
+    flat["controller.type"] = controller
     flat["name"] = final.stem
     flat["description"] = (
-        f"{result['controller']} tuned from {result['scenario']} by "
-        "npgmv-robotics tune (see the comment above)"
+        f"{controller} tuned from {scenario} by npgmv-robotics tune (see the comment above)"
     )
-    source, here = Path(result["source"]), final.resolve().parent
+    here = final.resolve().parent
     for key in ("robot.urdf", "trajectory.file"):
         if key in flat:
             raw = Path(flat[key])
@@ -452,11 +586,88 @@ def write_scenario(result: dict, path: str, final_path: str | None = None) -> No
                 and not (PROJECT_ROOT / raw).is_file()
             ):
                 flat[key] = str((source.parent / raw).resolve())
+    document: dict[str, Any] = {}
+    for key, value in sorted(flat.items(), key=lambda item: "." in item[0]):
+        *sections, name = key.split(".")
+        table = document
+        for section in sections:  # the top-level keys first, then one table per section
+            table = table.setdefault(section, {})
+        table[name] = _plain(value)
+    try:
+        return tomli_w.dumps(document)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError("--out", f"cannot write the scenario as TOML: {one_line(exc)}") from None
+
+
+def check_scenario_writable(
+    scenario: str, flat: dict[str, Any], source: Path, controller: str, out: str
+) -> None:
+    """Before any trial: the scenario, with a design of the kind the search suggests, can be
+    written as TOML into `out`'s folder and read back as a valid scenario (else one ConfigError
+    naming --out), so that a long search does not end on a file it cannot write. The trial
+    file is removed."""
+    import contextlib
+    import os
+    import tempfile
+
+    params: dict[str, Any] = (
+        {"controller.kp": 100.0, "controller.kd": 10.0}
+        if controller == "computed_torque"
+        else {
+            "controller.rho": 1.0,
+            "controller.horizon": 1,
+            "controller.kd": 10.0,
+            "controller.kp": 100.0,
+            "controller.lam": 0.0,
+            "estimator.accel_noise_std": 10.0,
+            "controller.derivative_filter_s": 0.0,
+            "estimator.disturbance_std": 0.0,
+        }
+    )
+    final = Path(out)
+    text = _scenario_toml(flat, params, controller, scenario, source, final)
+    try:
+        fd, trial = tempfile.mkstemp(
+            prefix=f".{final.stem}.", suffix=".check.toml", dir=final.resolve().parent
+        )
+    except OSError as exc:
+        raise ConfigError("--out", f"cannot write {out!r}: {exc.strerror or exc}") from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        validate(*load_flat(trial))
+    except OSError as exc:
+        raise ConfigError("--out", f"cannot write {out!r}: {exc.strerror or exc}") from None
+    except ConfigError as exc:
+        raise ConfigError(
+            "--out", f"the tuned scenario would not read back: {one_line(exc)}"
+        ) from None
+    finally:
+        with contextlib.suppress(OSError):
+            os.remove(trial)
+
+
+def write_scenario(result: dict, path: str, final_path: str | None = None) -> None:
+    """The best design as a runnable scenario: the scenario's keys with the tuned values, file
+    paths made absolute where they would not resolve from the new file's folder, and a comment
+    saying what the design achieved (written with tomli-w)."""
+    best = result["best"]
+    final = Path(final_path or path)
+    text = _scenario_toml(
+        result["flat"],
+        best["params"],
+        result["controller"],
+        result["scenario"],
+        Path(result["source"]),
+        final,
+    )
     m = best["margins"]
     header = [
         f"# tuned by `npgmv-robotics tune {result['scenario']}` "
         f"({result['controller']}, seed {result['seed']}, {len(result['trials'])} trials, "
-        f"objective {result['objective']})",
+        f"objective {result['objective']}"
+        + (", interrupted: the best so far" if result.get("interrupted") else "")
+        + ")",
         f"# nominal RMS error (largest joint) {best['nominal_rms_max_rad']:.3e} rad; "
         f"predicted: pole radius {m['pole_radius']:.4f}, delay margin {m['delay_margin']} "
         f"samples of unmodelled actuation delay, inertia margin (alpha on H^-1) "
@@ -467,15 +678,4 @@ def write_scenario(result: dict, path: str, final_path: str | None = None) -> No
             f"# worst over {len(result['robust_samples'])} model errors (mass scale "
             f"0.8-1.2, payload 0-1 kg, 0-1 sample of delay): {best['robust_worst']:.3e}"
         )
-    document: dict[str, Any] = {}
-    for key, value in sorted(flat.items(), key=lambda item: "." in item[0]):
-        *sections, name = key.split(".")
-        table = document
-        for section in sections:  # the top-level keys first, then one table per section
-            table = table.setdefault(section, {})
-        table[name] = _plain(value)
-    try:
-        text = tomli_w.dumps(document)
-    except TypeError as exc:
-        raise ConfigError("--out", f"cannot write the scenario as TOML: {one_line(exc)}") from None
     Path(path).write_text("\n".join(header) + "\n" + text)

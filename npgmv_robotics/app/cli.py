@@ -5,14 +5,21 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import signal
 import sys
 import traceback
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from npgmv_robotics.app.arguments import scenario_arguments
+# only the standard library and errors.py at import: the heavy modules (NumPy, Pinocchio) are
+# imported inside main, under its signal handlers, so that a Ctrl-C while they load is one line
+from npgmv_robotics.app.signals import (
+    Terminated,
+    signals_deferred,
+    signals_ignored,
+    signals_raise,
+    what_was_kept,
+)
 from npgmv_robotics.errors import (
     BadArgument,
     ConfigError,
@@ -21,18 +28,18 @@ from npgmv_robotics.errors import (
     notes,
     one_line,
 )
-from npgmv_robotics.loop.simulate import stderr_progress
-from npgmv_robotics.scenario.schema import load_config
-from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
 
 if TYPE_CHECKING:
     from npgmv_robotics.arm.robot import Robot
+    from npgmv_robotics.scenario.setup import Setup
 
 
 DEBUG_HELP = "on an error, print the full traceback before the one-line message"
 
 
 def _parser() -> argparse.ArgumentParser:
+    from npgmv_robotics.app.arguments import scenario_arguments
+
     parser = argparse.ArgumentParser(
         prog="npgmv-robotics",
         description="Nonlinear Predictive GMV control (Grimble & Majecki) on Pinocchio arms.",
@@ -192,6 +199,8 @@ def _analyze(args) -> int:
     from npgmv_robotics.analysis.closed_loop import analyze
     from npgmv_robotics.app.margins_table import format_table, plot_margins
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
+    from npgmv_robotics.scenario.schema import load_config
+    from npgmv_robotics.scenario.setup import Setup
 
     _check_outputs(args)
     setup = Setup.from_config(load_config(args.config, args.overrides))
@@ -206,6 +215,8 @@ def _analyze(args) -> int:
 
 def _progress(args, label: str):
     """Progress on stderr, unless --quiet, or --json with stderr not a terminal."""
+    from npgmv_robotics.loop.simulate import stderr_progress
+
     if args.quiet or (args.json and not sys.stderr.isatty()):
         return None
     return stderr_progress(label)
@@ -296,6 +307,8 @@ def _run(args) -> int:
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
     from npgmv_robotics.loop.metrics import metrics
     from npgmv_robotics.scenario.budget import warn_if_long
+    from npgmv_robotics.scenario.schema import load_config
+    from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
 
     _check_outputs(args)
     config = load_config(args.config, args.overrides)
@@ -325,6 +338,14 @@ def _run(args) -> int:
                 setup.plant, build_controller(config, setup.robot), setup.reference, setup.loop
             )
             print(f"npgmv-robotics: {timing.format()}", file=sys.stderr, flush=True)
+            if timing.samples < timing.reference_samples:  # Ctrl-C ended the loop early
+                from npgmv_robotics.app.signals import kept
+
+                raise kept(
+                    KeyboardInterrupt(),
+                    f"the real-time loop stopped after {timing.samples} of "
+                    f"{timing.reference_samples} samples; nothing written",
+                )
         else:
             result = setup.run(progress=_progress(args, kind))
     except RunStopped as exc:
@@ -428,6 +449,8 @@ def _compare(args) -> int:
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
     from npgmv_robotics.loop.metrics import metrics
     from npgmv_robotics.scenario.budget import check_design_sizes, warn_if_long
+    from npgmv_robotics.scenario.schema import load_config
+    from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
 
     if any(n < 0 for n in args.horizons):
         raise ConfigError("--horizons", f"must be >= 0, got {args.horizons}")
@@ -506,6 +529,7 @@ EXIT_BAD_INPUT = 2  # bad input, or a computation the input made impossible (arg
 EXIT_INTERNAL_ERROR = 70  # sysexits.h EX_SOFTWARE: an unexpected exception, a bug to report
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+EXIT_BROKEN_PIPE = 141  # stdout's reader went away (128 + SIGPIPE, what a shell pipeline shows)
 MESSAGE_CHARS = 300  # characters of an unexpected exception's message kept in its line
 
 
@@ -531,31 +555,6 @@ def _one_line_warning_printer() -> Callable[..., None]:
     return print_warning
 
 
-class _Terminated(Exception):
-    """SIGTERM, turned into an exception so that the outputs' clean-up runs."""
-
-
-@contextlib.contextmanager
-def _sigterm_raises() -> Iterator[None]:
-    """SIGTERM raises `_Terminated` inside the block; the previous handler is put back after
-    (the default one if the previous was not installed from Python). Outside the main thread
-    no handler can be set: the block runs as it is."""
-
-    def terminate(signum, frame):
-        raise _Terminated()
-
-    previous = signal.getsignal(signal.SIGTERM)
-    try:
-        signal.signal(signal.SIGTERM, terminate)
-    except ValueError:  # not in the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
-
-
 def _with_notes(text: str, exc: BaseException) -> str:
     """`text` and, in brackets, what C libraries printed when `exc` was raised
     (errors.folded_c_output's notes)."""
@@ -563,19 +562,25 @@ def _with_notes(text: str, exc: BaseException) -> str:
     return text + (f" ({'; '.join(said)})" if said else "")
 
 
-def _failure(exc: BaseException, args) -> tuple[int, str]:
-    """The exit code and the one line (without the "npgmv-robotics: " prefix) of an exception
-    that ended a command."""
+def _failure(exc: BaseException, args) -> tuple[int, str | None]:
+    """The exit code and the one line (without the "npgmv-robotics: " prefix; None: nothing to
+    say) of an exception that ended a command."""
     # a BadArgument here escaped the scenario layer's translation: still the input's fault; a
     # DependencyError says what the user's installation lacks and how to fix it
     if isinstance(exc, (ConfigError, BadArgument, DependencyError)):
         return EXIT_BAD_INPUT, _with_notes(f"error: {exc}", exc)
     if isinstance(exc, RunStopped):
         return EXIT_RUN_STOPPED, _with_notes(f"run stopped: {exc}", exc)
-    if isinstance(exc, KeyboardInterrupt):
-        return EXIT_INTERRUPTED, "interrupted"
-    if isinstance(exc, _Terminated):
-        return EXIT_TERMINATED, "interrupted (terminated)"
+    if isinstance(exc, KeyboardInterrupt):  # Terminated (SIGTERM) is one
+        code, line = (
+            (EXIT_TERMINATED, "interrupted (terminated)")
+            if isinstance(exc, Terminated)
+            else (EXIT_INTERRUPTED, "interrupted")
+        )
+        said = what_was_kept(exc)
+        return code, line + (f": {said}" if said else "")
+    if isinstance(exc, BrokenPipeError):  # only a write to stdout gets here (see main)
+        return EXIT_BROKEN_PIPE, None
     if isinstance(exc, OSError):
         name = exc.filename or getattr(args, "config", "")
         return EXIT_BAD_INPUT, _with_notes(f"error: {name}: {exc.strerror or exc}", exc)
@@ -584,7 +589,7 @@ def _failure(exc: BaseException, args) -> tuple[int, str]:
     text = one_line(exc)
     if len(text) > MESSAGE_CHARS:
         text = text[: MESSAGE_CHARS - 10] + "..."
-    hint = "" if args.debug else "run with --debug for the traceback; "
+    hint = "" if getattr(args, "debug", False) else "run with --debug for the traceback; "
     return EXIT_INTERNAL_ERROR, _with_notes(
         f"internal error: {type(exc).__name__}: {text} ({hint}please report it)", exc
     )
@@ -607,33 +612,89 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
     return COMMANDS[name]
 
 
+def _stdout_usable() -> None:
+    """Refuse, before any work, a closed standard output (``>&-``): the result would be lost."""
+    if sys.stdout is None or getattr(sys.stdout, "closed", False):
+        raise ConfigError(
+            "stdout",
+            "is closed: the result has nowhere to go (redirect it to a file or to /dev/null)",
+        )
+
+
+def _flush_stdout() -> None:
+    """Write out what is buffered for stdout inside the exception boundary: a broken pipe or a
+    full disk is then this command's one line, not an 'Exception ignored' at exit."""
+    if sys.stdout is not None:
+        try:
+            sys.stdout.flush()
+        except BrokenPipeError:
+            raise
+        except OSError as exc:
+            raise ConfigError("stdout", f"cannot write the result: {exc.strerror or exc}") from None
+
+
+def _silence_stdout() -> None:
+    """After a broken pipe: stdout pointed at /dev/null, so that the interpreter's last flush
+    at exit does not fail again (Python's documented recipe for SIGPIPE)."""
+    import os
+
+    with contextlib.suppress(AttributeError, OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The one exception boundary: every error becomes one line on stderr and an exit code:
 
     - 0 done; 1 a run stopped (`RunStopped`); 2 bad input or a computation the input made
       impossible (`ConfigError`, a `BadArgument` that escaped, a missing or broken optional
-      dependency (`DependencyError`), an unreadable or unwritable file, out of memory;
-      argparse's usage errors too);
+      dependency (`DependencyError`), an unreadable or unwritable file, out of memory, a closed
+      stdout; argparse's usage errors too);
     - 70 (EX_SOFTWARE) an internal error: any other exception, a bug, reported as
       "internal error: <Type>: <message>";
-    - 130 Ctrl-C, 143 SIGTERM.
+    - 130 Ctrl-C, 143 SIGTERM, from the first line of main on (the heavy modules are imported
+      under these handlers), with what an interrupted sweep or tune kept said in the line;
+    - 141 and no line when the reader of stdout went away (``| head -c1``): the pipe closed, as
+      a shell shows a process killed by SIGPIPE.
 
     ``--debug`` prints the traceback before that line. What a C library prints during the calls
     wrapped in `errors.folded_c_output` is folded into the line (or into a notice). Warnings are
-    printed one line each while the command runs; the warning printer and the SIGTERM handler
-    are put back as they were when main returns."""
-    args = _parser().parse_args(argv)
-    code, message = EXIT_OK, None
-    with warnings.catch_warnings(), _sigterm_raises():
-        warnings.showwarning = _one_line_warning_printer()
+    printed one line each while the command runs; the warning printer and the SIGINT and SIGTERM
+    handlers are put back as they were when main returns. The line itself is printed with both
+    signals ignored: a second Ctrl-C does not cut it or add a traceback."""
+    code, message, debug = EXIT_OK, None, False
+    with warnings.catch_warnings(), signals_raise():
         try:
-            code = _command(args.command)(args)
-        except (Exception, KeyboardInterrupt) as exc:
-            if args.debug:
-                traceback.print_exc(file=sys.stderr)
-            code, message = _failure(exc, args)
-    if message is not None:
-        print(f"npgmv-robotics: {message}", file=sys.stderr, flush=True)
+            try:
+                debug = "--debug" in (sys.argv[1:] if argv is None else argv)
+                with signals_deferred():
+                    parser = _parser()
+                args = parser.parse_args(argv)
+                with signals_deferred():  # Pinocchio, NumPy, SciPy: a second or so
+                    import npgmv_robotics.scenario.setup  # noqa: F401
+                debug = args.debug
+                warnings.showwarning = _one_line_warning_printer()
+                _stdout_usable()
+                code = _command(args.command)(args)
+                _flush_stdout()
+            except (Exception, KeyboardInterrupt) as exc:
+                with signals_ignored():
+                    if debug:
+                        traceback.print_exc(file=sys.stderr)
+                    code, message = _failure(exc, args if "args" in locals() else None)
+                    if code == EXIT_BROKEN_PIPE:
+                        _silence_stdout()
+                    if message is not None:
+                        print(f"npgmv-robotics: {message}", file=sys.stderr, flush=True)
+        except KeyboardInterrupt as exc:  # a second signal before the first was handled
+            code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+            with signals_ignored(), contextlib.suppress(Exception):
+                print(
+                    "npgmv-robotics: interrupted" + (" (terminated)" if code == 143 else ""),
+                    file=sys.stderr,
+                    flush=True,
+                )
     return code
 
 

@@ -247,87 +247,176 @@ def _sweep_table(rows: list[dict], keys: list[str]) -> str:
     return "\n".join(lines)
 
 
+def _warn_rows(rows: list[dict], shown: int = 20) -> None:
+    """One warning line on stderr per row that is not ok (unstable or an error), under --json
+    and --quiet too (a verdict is not progress); past `shown` rows, one line says how many
+    more."""
+    bad = [r for r in rows if r.get("status") != "ok"]
+    for r in bad[:shown]:
+        point = ", ".join(f"{k}={r[k]}" for k in r if "." in k and k != "rms_error_rad")
+        why = f": {r['error']}" if r.get("error") else ""
+        print(
+            f"npgmv-robotics: warning: sweep run {r['index']} ({point}): {r['status']}{why}",
+            file=sys.stderr,
+            flush=True,
+        )
+    if len(bad) > shown:
+        print(
+            f"npgmv-robotics: warning: sweep: {len(bad) - shown} more runs not ok "
+            "(their status is in the rows)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
 def sweep_command(args) -> int:
     from npgmv_robotics.analysis.sweep import (
+        check_runs,
+        check_scheduler,
+        check_seed,
+        check_workers,
         combine,
+        count_points,
         make_tasks,
         parse_grid,
         parse_vary,
         plan_grid,
         plan_monte_carlo,
+        run_here,
         run_on_dask,
-        run_serial,
         write_rows,
     )
     from npgmv_robotics.app.outputs import atomic_output, plot_formats
+    from npgmv_robotics.app.signals import kept
 
     check_output_path(args.out, "--out", (".parquet", ".csv"))
     check_output_path(args.plot, "--plot", plot_formats())
+    check_seed(args.seed)
+    if not args.serial:
+        check_workers(args.workers)
+        if args.scheduler is not None:
+            check_scheduler(args.scheduler)
     grid, vary = parse_grid(args.grid), parse_vary(args.vary)
     if args.plot and not grid:
         raise ConfigError("--plot", "needs at least one --grid key")
+    if vary and args.samples < 1:
+        raise ConfigError("--samples", f"must be >= 1, got {args.samples}")
+    shape = " x ".join(str(len(v)) for v in grid.values())
+    if vary and args.samples > 1:
+        what = f"{args.samples} Monte Carlo samples" + (f" x {shape} grid points" if grid else "")
+        key = "--samples"
+    else:
+        what, key = f"{shape} grid points", "--grid"
+    check_runs(count_points(grid, vary, args.samples), key, what)  # before planning them
     points = combine(plan_grid(grid), plan_monte_carlo(vary, args.samples, args.seed))
-    tasks = make_tasks(args.config, args.overrides, points)
+    workers = 1 if args.serial else (args.workers or 2)
+    tasks = make_tasks(args.config, args.overrides, points, workers=workers, key=key)
     say = _say(args)
     if say:
         where = (
             "in this process"
             if args.serial
             else f"on the Dask cluster at {args.scheduler}"
-            if args.scheduler
+            if args.scheduler is not None
             else f"on a local Dask cluster of {args.workers or 2} workers"
         )
         say(f"sweep: {len(tasks)} runs {where}")
     progress = _progress(args, "sweep")
     if args.serial:
-        rows, interrupted = run_serial(tasks, args.margins, progress), False
+        rows, interrupted = run_here(tasks, args.margins, progress)
     else:
         rows, interrupted = run_on_dask(tasks, args.workers, args.scheduler, args.margins, progress)
-    if interrupted and say:
-        say(f"sweep interrupted: {len(rows)} of {len(tasks)} runs finished, kept")
-    if args.out:
+    _warn_rows(rows)
+    if args.out and (rows or interrupted is None):
         with atomic_output(args.out, "--out") as tmp:
             write_rows(rows, tmp)
-        if say:
+        if say and interrupted is None:
             say(f"wrote {args.out} ({len(rows)} rows)")
-    if args.plot:
+    if args.plot and interrupted is None:
         with atomic_output(args.plot, "--plot") as tmp:
             plot_heatmap(rows, grid, tmp)
         if say:
             say(f"wrote {args.plot}")
     keys = list(dict.fromkeys([*grid, *vary]))
-    print(json.dumps(rows) if args.json else _sweep_table(rows, keys))
-    return 130 if interrupted else 0
+    print(json.dumps(rows) if args.json else _sweep_table(rows, keys), flush=True)
+    if interrupted is not None:
+        kept_in = [w for w in (args.out if rows else None, "stdout") if w]
+        told = (
+            f"sweep: {len(rows)} of {len(tasks)} runs finished, kept ({', '.join(kept_in)})"
+            if rows
+            else f"sweep: none of the {len(tasks)} runs finished"
+        )
+        raise kept(interrupted, told + ("; no --plot of a partial sweep" if args.plot else ""))
+    return 0
+
+
+def _say_no_feasible(result: dict) -> None:
+    """Nothing feasible is said on stderr whatever --quiet and --json say: it is the outcome."""
+    print(
+        f"npgmv-robotics: tune: no feasible design in {len(result['trials'])} trials: raise "
+        "--trials, or relax --min-delay-margin / --min-inertia-margin",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def tune_command(args) -> int:
-    from npgmv_robotics.analysis.tune import format_result, tune
+    from npgmv_robotics.analysis.sweep import check_scheduler, check_seed
+    from npgmv_robotics.analysis.tune import format_result, tune, write_scenario
+    from npgmv_robotics.app.outputs import atomic_output
+    from npgmv_robotics.app.signals import kept
 
     check_output_path(args.out, "--out", (".toml",))
+    check_seed(args.seed)
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
     say = _say(args)
-    result = tune(
-        args.config,
-        args.overrides,
-        controller=args.controller,
-        trials=args.trials,
-        objective=args.objective,
-        robust=args.robust,
-        min_delay_margin=args.min_delay_margin,
-        min_inertia_margin=args.min_inertia_margin,
-        seed=args.seed,
-        batch=args.batch,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        say=say,
-        progress=_progress(args, "tune"),
-    )
-    if args.out and result["best"] is not None:
-        from npgmv_robotics.analysis.tune import write_scenario
-        from npgmv_robotics.app.outputs import atomic_output
 
+    def keep(result: dict) -> bool:
+        """Write the best design, if any, to --out; True if written."""
+        if not (args.out and result["best"] is not None):
+            return False
         with atomic_output(args.out, "--out") as tmp:
             write_scenario(result, tmp, final_path=args.out)
-        if say:
-            say(f"wrote {args.out}")
+        return True
+
+    try:
+        result = tune(
+            args.config,
+            args.overrides,
+            controller=args.controller,
+            trials=args.trials,
+            objective=args.objective,
+            robust=args.robust,
+            min_delay_margin=args.min_delay_margin,
+            min_inertia_margin=args.min_inertia_margin,
+            seed=args.seed,
+            batch=args.batch,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            say=say,
+            progress=_progress(args, "tune"),
+            out=args.out,
+        )
+    except KeyboardInterrupt as exc:  # SIGTERM too: the best design so far is kept
+        partial = getattr(exc, "result", None)
+        if partial is None:
+            raise
+        wrote = keep(partial)
+        print(json.dumps(partial) if args.json else format_result(partial), flush=True)
+        best = partial["best"]
+        told = f"tune: {len(partial['trials'])} of {args.trials} trials done"
+        if best is None:
+            told += ", none feasible yet"
+        else:
+            told += f"; the best so far (trial {best['number']}) kept"
+            told += f" in {args.out} and on stdout" if wrote else " on stdout"
+        raise kept(exc, told) from None
+    wrote = keep(result)
+    if wrote and say:
+        say(f"wrote {args.out}")
     print(json.dumps(result) if args.json else format_result(result))
-    return 0 if result["best"] is not None else 1
+    if result["best"] is None:
+        _say_no_feasible(result)
+        return 1
+    return 0

@@ -1,0 +1,110 @@
+"""How the command ends on a signal: Ctrl-C (SIGINT) raises `KeyboardInterrupt`, SIGTERM raises
+`Terminated`, a subclass of it, so that every `except Exception` on the way (a sweep's point, a
+tune's trial, a library's retry loop) lets both through, every `except KeyboardInterrupt` (the
+sweep that keeps its finished rows) handles both, and every `finally` (the atomic outputs' clean-up)
+runs. The CLI tells them apart by type: exit 130 for Ctrl-C, 143 for SIGTERM.
+
+An interrupted command may say what it kept (`kept(exc, "3 of 10 runs finished, in rows.csv")`):
+the one line is then ``interrupted: 3 of 10 runs finished, in rows.csv``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from collections.abc import Iterator
+
+__all__ = [
+    "Terminated",
+    "signals_raise",
+    "signals_ignored",
+    "signals_deferred",
+    "kept",
+    "what_was_kept",
+]
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C (a BaseException: no `except Exception` swallows it)."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated()
+
+
+_HANDLED = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_raise() -> Iterator[None]:
+    """Inside the block SIGINT raises KeyboardInterrupt and SIGTERM `Terminated`; the previous
+    handlers are put back after (the default one where the previous was not set from Python).
+    Outside the main thread no handler can be set: the block runs as it is."""
+    previous = {s: signal.getsignal(s) for s in _HANDLED}
+    try:
+        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:  # not in the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+
+
+@contextlib.contextmanager
+def signals_ignored() -> Iterator[None]:
+    """SIGINT and SIGTERM ignored inside the block (the last line of an interrupted command
+    is printed whole, whatever a second Ctrl-C does); put back after."""
+    previous = {s: signal.getsignal(s) for s in _HANDLED}
+    try:
+        for s in _HANDLED:
+            signal.signal(s, signal.SIG_IGN)
+    except ValueError:  # not in the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM noted inside the block, and raised (KeyboardInterrupt or `Terminated`)
+    when it ends, the previous handlers put back: for work that must not be cut in the middle.
+    The heavy imports are one: a KeyboardInterrupt inside the code that Boost.Python runs while
+    Pinocchio loads makes the interpreter kill itself with SIGINT at exit (exit -2) even after
+    the exception was handled."""
+    previous = {s: signal.getsignal(s) for s in _HANDLED}
+    caught: list[int] = []
+
+    def note(signum, frame) -> None:
+        caught.append(signum)
+
+    try:
+        for s in _HANDLED:
+            signal.signal(s, note)
+    except ValueError:  # not in the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+    if caught:
+        raise Terminated() if caught[0] == signal.SIGTERM else KeyboardInterrupt()
+
+
+def kept(exc: BaseException, text: str) -> BaseException:
+    """Record on an interruption what the command kept (said in its one line); returns `exc`."""
+    exc.npgmv_kept = text  # type: ignore[attr-defined]
+    return exc
+
+
+def what_was_kept(exc: BaseException) -> str | None:
+    return getattr(exc, "npgmv_kept", None)
