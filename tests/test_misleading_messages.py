@@ -222,6 +222,10 @@ URDF_NUMBERS = {
         (LIMIT2, LIMIT2.replace("\n  </joint>", '\n    <dynamics damping="1e20"/>\n  </joint>')),
         "joint 'joint2': <dynamics damping> = '1e20'",
     ),
+    "colour nan (was: ran, a 'printed' notice)": (
+        ('<color rgba="0.6 0.6 0.6 1.0"/>', '<color rgba="nan 0.6 0.6 1.0"/>'),
+        "material 'grey': <color rgba> = 'nan 0.6 0.6 1.0' is not finite",
+    ),
     "friction not a number": (
         (LIMIT2, LIMIT2.replace("\n  </joint>", '\n    <dynamics friction="lots"/>\n  </joint>')),
         "joint 'joint2': <dynamics friction> = 'lots' is not a number",

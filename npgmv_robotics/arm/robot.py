@@ -506,8 +506,11 @@ class Robot:
                 "name", f"example-robot-data files for {name!r} not found: {one_line(exc)}"
             ) from None
         urdf = read_urdf(os.path.normpath(os.path.join(root, sub)), "name")
-        with folded_c_output("Pinocchio's URDF parser"):
-            model = pin.buildModelFromXML(urdf.text)
+        try:
+            with folded_c_output("Pinocchio's URDF parser"):
+                model = pin.buildModelFromXML(urdf.text)
+        except Exception as exc:  # as from_urdf: Pinocchio's multi-line ValueError/RuntimeError
+            raise BadArgument("name", f"cannot parse {urdf.path!r}: {one_line(exc)}") from None
         pose = None
         if loader.srdf_filename:
             srdf = os.path.join(root, loader.path, loader.srdf_subpath, loader.srdf_filename)

@@ -89,6 +89,8 @@ _NUMBERS: dict[tuple[str, str], tuple[int, float | None, float | None, str]] = {
     ("safety_controller", "k_velocity"): (1, None, None, ""),
     ("calibration", "rising"): (1, None, None, ""),
     ("calibration", "falling"): (1, None, None, ""),
+    ("color", "rgba"): (4, 0.0, 1.0, ""),  # of a <material> under <robot>
+    ("visual/material/color", "rgba"): (4, 0.0, 1.0, ""),
     ("inertial/origin", "xyz"): (3, -MAX_LENGTH_M, MAX_LENGTH_M, "m"),
     ("inertial/origin", "rpy"): (3, -MAX_ANGLE_RAD, MAX_ANGLE_RAD, "rad"),
     ("inertial/mass", "value"): (1, -MAX_MASS_KG, MAX_MASS_KG, "kg"),  # its sign: check_inertias
@@ -167,12 +169,13 @@ def _shown(text: str) -> str:
 def check_numbers(urdf: UrdfDocument) -> None:
     """Refuse a number in the URDF that is not one, is not finite, or is beyond its bound
     (`_NUMBERS`: origins' xyz and rpy, axes, limits, dynamics, mimic, masses, inertias and the
-    sizes of shapes, under each <link> and <joint>), before Pinocchio or MuJoCo read the text:
-    one BadArgument naming the link or joint, the element and the bound. urdfdom would print a
-    parse error and drop a visual's origin, or turn a NaN inertial origin into a zero mass; a
+    sizes of shapes and colours, under each <link>, <joint> and <material>), before Pinocchio or
+    MuJoCo read the text: one BadArgument naming the link, joint or material, the element and
+    the bound. urdfdom would print a parse error and drop a visual's origin or a colour, or turn
+    a NaN inertial origin into a zero mass; a
     1e20 inertia or a 1e6 m origin would reach the design as a matrix that has lost its small
     terms. A continuous joint's <limit> (effort and velocity only) is read the same way."""
-    for kind in ("link", "joint"):
+    for kind in ("link", "joint", "material"):
         for element in urdf.root.findall(kind):
             owner = f"{kind} {element.get('name', '')!r}"
             moves = kind == "joint" and element.get("type") not in ("fixed", "floating")
