@@ -286,3 +286,24 @@ def test_an_empty_reachable_subspace_is_said_not_reduced(paper_setup):
         model.inertias[j] = pin.Inertia(inertia.mass, inertia.lever, 1e20 * np.eye(3))
     with pytest.raises(ConfigError, match="^controller: .* has no state to check"):
         build_controller(paper_setup.config, Robot(model), "npgmv", 10)
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (
+            ["arm", "--set", 'robot.model="ur5"', "--set", "trajectory.velocity_scale=1e-9"],
+            "trajectory.velocity_scale: the default reference moves joint shoulder_pan_joint",
+        ),
+        (["tiny-velocity"], "trajectory: the default reference moves joint joint1 by 0.3"),
+    ],
+)
+def test_a_default_reference_ruckig_cannot_plan_names_its_cause(args, expected, capsys, tmp_path):
+    """Not `trajectory.waypoints` (there is no file): the scale, or the URDF's velocity limit."""
+    if args == ["tiny-velocity"]:
+        path = tmp_path / "slow.urdf"
+        path.write_text(TWO_LINK.replace('velocity="10"', 'velocity="1e-9"'))
+        args = [str(path)]
+    code, line = error_line(capsys, "run", *args)
+    assert code == 2 and line.startswith(f"npgmv-robotics: error: {expected}"), line
+    assert "ruckig's limit of 7600 s" in line

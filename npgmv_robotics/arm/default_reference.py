@@ -13,7 +13,7 @@ import numpy as np
 
 from npgmv_robotics.arm.robot import usable_limit
 from npgmv_robotics.errors import BadArgument
-from npgmv_robotics.loop.reference import TrajectorySpec
+from npgmv_robotics.loop.reference import RUCKIG_MAX_DURATION_S, TrajectorySpec, slowest_joint
 
 DEFAULT_VELOCITY = 1.0  # rad/s (m/s): where the URDF gives no usable velocity limit
 ACCEL_TIME_S = 0.2  # s from rest to the velocity limit at the acceleration limit
@@ -51,6 +51,27 @@ def default_trajectory(
         )
     v = reference_velocity_limit(robot, velocity_scale)
     a = v / ACCEL_TIME_S
+    j, t_min = slowest_joint(step, v, a, a / JERK_TIME_S)
+    if t_min > RUCKIG_MAX_DURATION_S:  # ruckig plans no motion that long
+        name = robot.joint_names_v[j]
+        full = reference_velocity_limit(robot, 1.0)
+        _, t_full = slowest_joint(
+            step, full, full / ACCEL_TIME_S, full / ACCEL_TIME_S / JERK_TIME_S
+        )
+        where = (
+            f"velocity_scale {velocity_scale:g} x the velocity limit {full[j]:.6g} of joint {name}"
+        )
+        raise BadArgument(
+            "velocity_scale" if t_full <= RUCKIG_MAX_DURATION_S else "robot",
+            f"the default reference moves joint {name} by {step[j]:.6g} at {v[j]:.6g} per s "
+            f"({where}): at least {t_min:.4g} s, beyond ruckig's limit of "
+            f"{RUCKIG_MAX_DURATION_S:g} s for one motion; "
+            + (
+                "raise trajectory.velocity_scale"
+                if t_full <= RUCKIG_MAX_DURATION_S
+                else "raise the URDF's <limit velocity> or give trajectory.file"
+            ),
+        )
     return TrajectorySpec(
         np.vstack([start, start + step, start]),
         dwell_s=np.array([0.2, dwell_s, dwell_s]),
