@@ -158,11 +158,21 @@ def test_a_list_of_tables_for_targets_runs(config_of, tmp_path):
         ("nosuch.key=1", "nosuch.key: unknown section 'nosuch'"),
         ("controller.kp={a = 1}", "controller.kp: must be a number"),
         ("trajectory={bogus = 1}", "trajectory.bogus: unknown key"),
+        ("controller=3", "controller: is a section: write [controller]"),
     ],
 )
 def test_a_key_under_a_key_or_a_section_is_named_as_such(capsys, setting, expected):
     code, line = error_line(capsys, "run", "paper-two-link", "--set", setting)
     assert code == 2 and f"error: {expected}" in line, line
+
+
+def test_a_section_written_as_an_array_of_tables_is_named_as_a_section(capsys, tmp_path):
+    """Was `controller: unknown key (expected one of: name, description)`."""
+    path = tmp_path / "s.toml"
+    path.write_text('name = "x"\n[robot]\nmodel = "double_pendulum"\n[[controller]]\nhorizon = 3\n')
+    code, line = error_line(capsys, "run", str(path))
+    assert code == 2
+    assert "error: controller: is a section" in line and "list of tables" in line, line
 
 
 # ----------------------------------------------------------------- infinite limits

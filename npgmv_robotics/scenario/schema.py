@@ -406,9 +406,20 @@ def _flatten(data: dict[str, Any]) -> dict[str, Any]:
                 show(key) if len(key) > MAX_SHOWN else key,
                 f"unknown section; known: {', '.join(s for s in SCHEMA if s)}",
             )
+        elif key and key in SCHEMA:  # [[controller]], or controller = 1
+            raise _not_a_table(key, value)
         else:
             flat[key] = value
     return flat
+
+
+def _not_a_table(section: str, value: Any) -> ConfigError:
+    what = "a list of tables ([[...]])" if isinstance(value, list) else show(value)
+    return ConfigError(
+        section,
+        f"is a section: write [{section}] with its keys under it (or --set "
+        f"'{section}.KEY=VALUE'), got {what}",
+    )
 
 
 def validate(flat: dict[str, Any], source: Path) -> Config:
@@ -503,7 +514,9 @@ def _is_model_name(spec: str) -> bool:
 def apply_override(flat: dict[str, Any], key: str, value: Any) -> None:
     """Set one dotted key; choosing one robot source drops the other. A section given a table
     (``--set 'trajectory={settle_s = 1}'``) sets each of its keys."""
-    if key and key in SCHEMA and isinstance(value, dict):
+    if key and key in SCHEMA:
+        if not isinstance(value, dict):
+            raise _not_a_table(key, value)
         for sub, v in value.items():
             apply_override(flat, f"{key}.{sub}", v)
         return
