@@ -1,7 +1,8 @@
 """A URDF as written, read once and checked before the arm is built: the joints that are locked
 by default (grippers and mimic joints), and the refusals of what the controller cannot control (a
 floating, planar or branched joint tree; position limits with lower > upper; masses and inertias
-that are not physical). Each refusal is one `BadArgument` naming the joint or link (``"joint
+that are not physical; numbers that are not finite or beyond the bounds where the numerics hold,
+`check_numbers`, on the text before Pinocchio or MuJoCo read it). Each refusal is one `BadArgument` naming the joint or link (``"joint
 'j3'"``, ``"link 'l6'"``) or the argument that names the file, and says which argument fixes it.
 
 The file is read and parsed once, by `read_urdf`, into a `UrdfDocument` that the `Robot` keeps:
@@ -143,7 +144,9 @@ class UrdfDocument:
 def read_urdf(path: str, argument: str = "urdf") -> UrdfDocument:
     """Read and parse the URDF at `path` once, checked here first: the message is clearer than
     urdfdom's (which would also print to stderr). A file that cannot be read, is not XML or is
-    not a URDF is one BadArgument naming `argument` (the caller's argument that named the file)."""
+    not a URDF is one BadArgument naming `argument` (the caller's argument that named the file);
+    a number that is not one, not finite or beyond its bound is one naming its link, joint or
+    material (`check_numbers`), so that neither Pinocchio nor MuJoCo reads it."""
     try:
         with open(path, "rb") as f:
             data = f.read()
