@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from npgmv_robotics.errors import BadArgument
+from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.loop.simulate import SimulationResult
 
 METRIC_KEYS = (
@@ -91,6 +91,23 @@ def verdict(
     return "ok", None
 
 
+def _limits(position_limits, nq: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper), each a scalar or (nq,) of real numbers, none NaN, lower <= upper (inf: no
+    limit); one BadArgument naming position_limits otherwise."""
+    try:
+        lo, hi = (np.broadcast_to(np.asarray(x, dtype=float), (nq,)) for x in position_limits)
+    except (TypeError, ValueError):
+        raise BadArgument(
+            "position_limits",
+            f"must be a pair (lower, upper) of {nq} numbers each, got {show(position_limits)}",
+        ) from None
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+        raise BadArgument(
+            "position_limits", f"must have lower <= upper and no NaN, got {show(position_limits)}"
+        )
+    return lo, hi
+
+
 def _first_non_finite(
     result: SimulationResult, err: np.ndarray, tau: np.ndarray, tau_cmd: np.ndarray
 ) -> tuple[int, str] | None:
@@ -133,7 +150,13 @@ def metrics(
 
     tau_limit: scalar or (nv,) symmetric torque limit (N·m or N), as in LoopOptions.
     """
+    if horizon is not None and (
+        isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0
+    ):
+        raise BadArgument("horizon", f"must be an integer >= 0 or None, got {show(horizon)}")
     err = tracking_error(result)
+    if position_limits is not None:
+        position_limits = _limits(position_limits, err.shape[1])
     tau = np.asarray(result.tau, float)
     tau_cmd = np.asarray(result.tau_cmd, float)
     steps = np.asarray(result.step_time_s, float)
@@ -157,7 +180,7 @@ def metrics(
     if limit.shape not in ((), (nv,)) or np.any(~(limit > 0)):
         raise BadArgument(
             "tau_limit",
-            f"must be a positive scalar or ({nv},) array, got {np.asarray(tau_limit)!r}",
+            f"must be a positive scalar or ({nv},) array, got {show(tau_limit)}",
         )
     saturated = np.any(np.abs(tau_cmd) >= limit * (1.0 - SAT_RTOL), axis=1)
     duration = float(result.t[-1])

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npgmv_robotics.errors import BadArgument, RunStopped
+from npgmv_robotics.errors import BadArgument, RunStopped, show
 from npgmv_robotics.loop.interfaces import Controller, Plant, Preview, ReferenceLike
 
 
@@ -66,13 +66,12 @@ class LoopOptions:
         if isinstance(noise, bool) or not isinstance(noise, (int, float, np.integer, np.floating)):
             raise BadArgument("meas_noise_std", f"must be a number >= 0, got {_shown(noise)}")
         if not (math.isfinite(noise) and noise >= 0):
-            raise BadArgument("meas_noise_std", f"must be finite and >= 0, got {noise!r}")
+            raise BadArgument("meas_noise_std", f"must be finite and >= 0, got {_shown(noise)}")
         object.__setattr__(self, "meas_noise_std", float(noise))
 
 
 def _shown(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
+    return show(value, 80)
 
 
 def _real_array(name: str, value: object) -> np.ndarray:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from npgmv_robotics.errors import BadArgument, RunStopped
+from npgmv_robotics.errors import BadArgument, RunStopped, show
 from npgmv_robotics.loop.interfaces import Plant
 
 __all__ = [
@@ -35,7 +35,7 @@ def checked_substeps(value) -> int:
     """`value` as a substep count in [1, MAX_SUBSTEPS]; one BadArgument naming substeps
     otherwise."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise BadArgument("substeps", f"must be an integer >= 1, got {value!r}")
+        raise BadArgument("substeps", f"must be an integer >= 1, got {show(value)}")
     if value > MAX_SUBSTEPS:
         raise BadArgument(
             "substeps", f"{value} integration steps per sample; the limit is {MAX_SUBSTEPS}"

@@ -83,7 +83,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import BadArgument, Notice, folded_c_output, notify, one_line
+from npgmv_robotics.errors import BadArgument, Notice, folded_c_output, notify, one_line, show
 from npgmv_robotics.plants.base import (
     MAX_SUBSTEPS,
     PlantStopped,
@@ -271,7 +271,7 @@ class MuJoCoPlant:
         if integrator not in INTEGRATORS:
             raise BadArgument(
                 "integrator",
-                f"must be one of {', '.join(INTEGRATORS)}, got {integrator!r}",
+                f"must be one of {', '.join(INTEGRATORS)}, got {show(integrator)}",
             )
         nv = robot.nv
         self.robot, self.nv, self.substeps, self.integrator = robot, nv, int(substeps), integrator
@@ -609,10 +609,10 @@ def _checked_duration(duration) -> float:
         duration = float(duration)
     except (TypeError, ValueError):
         raise BadArgument(
-            "duration", f"must be a number of seconds > 0, got {duration!r}"
+            "duration", f"must be a number of seconds > 0, got {show(duration)}"
         ) from None
     if not (duration > 0 and math.isfinite(duration)):
-        raise BadArgument("duration", f"must be > 0 s and finite, got {duration!r}")
+        raise BadArgument("duration", f"must be > 0 s and finite, got {show(duration)}")
     return duration
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import BadArgument
+from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.plants.base import (
     PlantStopped,
     checked_substeps,
@@ -122,7 +122,7 @@ class RK4Plant:
         """Hold tau (nv,) for `duration` s: `substeps` RK4 steps with implicit friction."""
         tau = self._checked("tau", tau)
         if not duration > 0 or not np.isfinite(duration):
-            raise BadArgument("duration", f"must be > 0 s, got {duration!r}")
+            raise BadArgument("duration", f"must be > 0 s, got {show(duration)}")
         h = duration / self.substeps
         q, v = self._q, self._v
         implicit = self._has_coulomb or (self._has_viscous and h * self._lambda_max >= MILD_DAMPING)
