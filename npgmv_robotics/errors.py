@@ -48,8 +48,8 @@ class BadArgument(ValueError):
 
     def __init__(self, argument: str, message: str) -> None:
         self.argument = argument
-        self.message = message
-        super().__init__(f"{argument}: {message}")
+        self.message = one_line(message)  # a repr of an array spans lines
+        super().__init__(f"{argument}: {self.message}")
 
 
 class ConfigError(ValueError):

@@ -4,9 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from npgmv_robotics.errors import BadArgument
-from npgmv_robotics.law.linear import as_gain
+from npgmv_robotics.errors import BadArgument, show
+from npgmv_robotics.law.linear import MAX_JOINTS, as_gain
 from npgmv_robotics.loop.interfaces import LinearController, Preview
+
+
+def _ts(ts) -> float:
+    """The sample time as a float, finite and > 0; one BadArgument naming ts otherwise."""
+    if isinstance(ts, bool) or not isinstance(ts, (int, float, np.integer, np.floating)):
+        raise BadArgument("ts", f"must be a number of seconds > 0, got {show(ts)}")
+    if not (np.isfinite(ts) and ts > 0):
+        raise BadArgument("ts", f"must be finite and > 0 s, got {show(ts)}")
+    return float(ts)
 
 
 class PDController:
@@ -31,7 +40,12 @@ class PDController:
         )
         if size is None:
             raise BadArgument("Kp", "scalar gains need n, the number of joints")
-        self.Kp, self.Kd, self.ts = as_gain(Kp, size, "Kp"), as_gain(Kd, size, "Kd"), ts
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)):
+            raise BadArgument("n", f"must be an integer, got {show(size)}")
+        if not 1 <= size <= MAX_JOINTS:
+            raise BadArgument("n", f"must be in [1, {MAX_JOINTS}] joints, got {size}")
+        size = int(size)
+        self.Kp, self.Kd, self.ts = as_gain(Kp, size, "Kp"), as_gain(Kd, size, "Kd"), _ts(ts)
         self._e_prev: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -66,11 +80,16 @@ class ComputedTorqueController:
     def __init__(
         self, robot, Kp: np.ndarray, Kd: np.ndarray, ts: float, damping: np.ndarray | None = None
     ) -> None:
-        self.robot, self.ts = robot, ts
-        self.damping = (
-            None if damping is None or not np.any(damping) else np.asarray(damping, float)
-        )
-        self.Kp, self.Kd = np.asarray(Kp, float), np.asarray(Kd, float)
+        self.robot, self.ts = robot, _ts(ts)
+        n = robot.nv
+        if damping is not None:
+            damping = np.asarray(damping, dtype=float)
+            if damping.shape != (n,) or not np.all(np.isfinite(damping)) or np.any(damping < 0):
+                raise BadArgument(
+                    "damping", f"must be {n} finite values >= 0, got {show(damping.tolist())}"
+                )
+        self.damping = None if damping is None or not np.any(damping) else damping
+        self.Kp, self.Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
         self._q_prev: np.ndarray | None = None
 
     def reset(self) -> None:

@@ -112,7 +112,7 @@ class Weighting:
     Dw: np.ndarray
 
     def __post_init__(self) -> None:
-        nw = np.asarray(self.Aw).shape[0] if np.asarray(self.Aw).size else 0
+        nw = np.atleast_1d(np.asarray(self.Aw)).shape[0] if np.asarray(self.Aw).size else 0
         Dw = as_matrix(self.Dw, None, None, "Dw")
         p_out, p_in = Dw.shape
         object.__setattr__(self, "Dw", Dw)
@@ -210,6 +210,10 @@ def filtered_pd_weighting(Kp, Kd, ts: float, tf: float) -> Weighting:
     )
 
 
+#: the most joints `double_integrator` builds a model for (its matrices are (3n)^2)
+MAX_JOINTS = 1000
+
+
 def double_integrator(
     n_joints: int,
     ts: float,
@@ -230,6 +234,14 @@ def double_integrator(
     """
     if not ts > 0 or not np.isfinite(ts):
         raise BadArgument("ts", f"sample time must be > 0 s, got {ts!r}")
+    if ts > 1e6:  # ts**2 overflows beyond 1e154
+        raise BadArgument("ts", f"sample time must be <= 1e6 s, got {ts!r}")
+    if (
+        isinstance(n_joints, bool)
+        or not isinstance(n_joints, (int, np.integer))
+        or not 1 <= n_joints <= MAX_JOINTS
+    ):
+        raise BadArgument("n_joints", f"must be an integer in [1, {MAX_JOINTS}], got {n_joints!r}")
     n, eye, zero = n_joints, np.eye(n_joints), np.zeros((n_joints, n_joints))
     A = np.block([[eye, ts * eye], [zero, eye]])
     B = np.vstack([0.5 * ts**2 * eye, ts * eye])
