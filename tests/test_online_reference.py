@@ -339,3 +339,21 @@ def test_the_scenario_setting_in_both_spellings():
     assert isinstance(parsed[1], TimedTarget) and parsed[1].v is None
     with pytest.raises(BadArgument, match=r"trajectory\.targets\[1\]\.q: has 3 values, expected 2"):
         targets_setting("trajectory.targets", [[0.0, [1.0, 1.5]], [0.4, [1.0, 1.0, 1.0]]])
+
+
+def test_a_long_plan_is_checked_only_to_the_end_of_the_reference():
+    """A 5000 s motion at Ts = 1 us on a 10 ms reference: its limit check samples the 1e4 steps
+    the loop can see, not the 5e9 of the whole motion (which would not fit in memory)."""
+    ref = OnlineReference(
+        [0.0, 0.0],
+        1e-6,
+        0.01,
+        max_velocity=1.0,
+        max_acceleration=1.0,
+        max_jerk=1.0,
+        position_limits=([-1e4, -1e4], [1e4, 1e4]),
+    )
+    arrival = ref.retarget([5000.0, 0.0])
+    assert arrival == pytest.approx(5002.0, rel=1e-6)
+    ref.sample(ref.n_samples - 1)
+    assert np.all(np.abs(ref.q) <= 1e4) and ref.q[-1, 0] > 0.0

@@ -32,12 +32,12 @@ How it works, per cycle (a few microseconds; no memory that grows):
 Position limits (ruckig's community edition does not enforce them, and its ``position_extrema`` can be
 wrong): a target outside ``position_limits`` is refused (BadArgument naming the joint), and every new plan
 (the motion to the target, and the brake after a moving target) is sampled on the control grid until it
-comes to rest *before* it is adopted; a plan that leaves the limits on the grid (an overshoot when the
+comes to rest (or the reference ends: no later sample is seen) *before* it is adopted; a plan that leaves the limits on the grid (an overshoot when the
 retarget catches the arm moving towards a limit) is refused with a BadArgument naming the joint and the
 time, and the previous plan, itself checked, carries on. The start is checked too, so every sample the loop
 sees is inside the limits (to 1e-9, as ``check_position_limits``); between samples the motion is not checked.
 A retarget costs one ruckig calculation (a few microseconds) plus that check, about a microsecond per
-remaining sample of motion (none when every limit is infinite).
+remaining sample of motion within the reference (none when every limit is infinite).
 
 Runs: ``sample(0)`` (or ``reset()``) on a reference that has advanced starts it again at ``q_start``, so a
 ``Setup`` can run several controllers on one reference. Scheduled targets are replayed identically (they
@@ -722,16 +722,22 @@ class OnlineReference:
             raise BadArgument(field, f"ruckig cannot plan {what} at t = {self.t:.4f} s: {failure}")
 
     def _check_plan(self, plan: _Plan, field: str) -> None:
-        """Sample the plan on the control grid until it is at rest; refuse it if it leaves the limits."""
+        """Sample the plan on the control grid until it is at rest, or to the reference's last
+        step (the loop sees no later sample: the work is bounded by the reference's length);
+        refuse it if it leaves the limits."""
         ts, k0, n = self._ts, plan.k0, self._n
         main, brake = plan.main, plan.brake
-        if brake is None:  # every step from k0 + 1 to one past rest (the held final position)
-            local = np.minimum(np.arange(1, plan.rest_step - k0 + 2) * ts, main.duration)
+        end = min(plan.rest_step + 1, self._T - 1)  # one past rest: the held final position
+        if brake is None:  # every step from k0 + 1 to end
+            local = np.minimum(np.arange(1, end - k0 + 1) * ts, main.duration)
             rows = [main.at_time(t)[0] for t in local.tolist()]
-        else:
-            rows = [main.at_time(t)[0] for t in (np.arange(1, plan.switch - k0 + 1) * ts).tolist()]
-            local = np.minimum(np.arange(1, plan.rest_step - plan.switch + 2) * ts, brake.duration)
+        else:  # as _Plan.position: the main plan to the switch, then the brake
+            last = min(plan.switch, end)
+            rows = [main.at_time(t)[0] for t in (np.arange(1, last - k0 + 1) * ts).tolist()]
+            local = np.minimum(np.arange(1, end - plan.switch + 1) * ts, brake.duration)
             rows += [brake.at_time(t)[0] for t in local.tolist()]
+        if not rows:
+            return
         positions = np.array(rows).reshape(len(rows), n)
         outside = (positions < self.lower - _TOL) | (positions > self.upper + _TOL)
         if not outside.any():
