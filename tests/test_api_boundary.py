@@ -171,6 +171,20 @@ def test_an_unknown_controller_kind_is_refused(paper_setup):
             ["controller.antiwindup_gain=1", "controller.knows_tau_limit=false"],
             ["controller.antiwindup_gain"],
         ),
+        (
+            ["plant.mujoco_integrator=euler", "plant.seed=3"],
+            ["plant.mujoco_integrator", "plant.seed"],
+        ),
+        (["trajectory.amplitude=0.2"], ["trajectory.amplitude"]),
+        (
+            [
+                "plant.engine=mujoco",
+                "plant.mujoco_integrator=euler",
+                "plant.seed=3",
+                "plant.meas_noise_std=1e-4",
+            ],
+            [],
+        ),
         (["controller.type=pd"], []),  # the shipped values are the defaults or act on PD
         ([], []),
     ],

@@ -372,7 +372,9 @@ def say_what_is_ignored(config: Config, kind: str | None = None) -> list[str]:
     """One Notice naming the settings the controller `kind` (default controller.type) does not
     read (`IGNORED_SETTINGS`; for NPGMV, the PD weighting's gains and its derivative filter when
     the weighting is given, and controller.antiwindup_gain when controller.knows_tau_limit is
-    false); returns the keys."""
+    false), and those another setting switches off (plant.mujoco_integrator on another engine,
+    plant.seed without measurement noise, the default reference's shape beside a
+    trajectory.file); returns the keys."""
     kind = controller_kind(config, kind)
     ignored = [key for key in IGNORED_SETTINGS[kind] if _is_set(config, key)]
     reasons = [f"controller.type = {kind!r} does not use {', '.join(ignored)}"] if ignored else []
@@ -392,6 +394,19 @@ def say_what_is_ignored(config: Config, kind: str | None = None) -> list[str]:
                 " = false hides it"
             )
         ignored += replaced
+    # the other sections' settings that another setting switches off
+    p, tr = config.plant, config.trajectory
+    if p.engine != "mujoco" and _is_set(config, "plant.mujoco_integrator"):
+        ignored.append("plant.mujoco_integrator")
+        reasons.append(f"plant.engine = {p.engine!r} does not use plant.mujoco_integrator")
+    if not p.meas_noise_std and _is_set(config, "plant.seed"):
+        ignored.append("plant.seed")
+        reasons.append("plant.seed seeds the measurement noise, and plant.meas_noise_std = 0")
+    default_reference = ("trajectory.amplitude", "trajectory.velocity_scale", "trajectory.dwell_s")
+    shaped = [key for key in default_reference if tr.file is not None and _is_set(config, key)]
+    if shaped:
+        ignored += shaped
+        reasons.append(f"trajectory.file replaces the default reference's {', '.join(shaped)}")
     if reasons:
         notify(
             "; ".join(reasons)
