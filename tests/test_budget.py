@@ -74,3 +74,22 @@ def test_the_time_budget_sees_the_plant_substeps(monkeypatch):
     text = str(caught.value)
     assert text.startswith("robot.urdf: the plant takes 19 integration steps per sample")
     assert "raised from plant.substeps = 2" in text and "implicitfast" in text
+
+
+def test_a_long_run_on_a_costly_plant_is_announced_where_the_blind_estimate_is_not():
+    """A reference of 250k samples on the damped arm (Coulomb friction: Newton iterations in
+    every rk4 substep; damping: the coupled step) takes minutes; estimated from plant.substeps
+    alone it looked like 18 s and was not announced."""
+    setup = _setup(str(DAMPED_ARM), "trajectory.settle_s=500")
+    T = setup.reference.n_samples
+    assert T > 250_000
+    config, nv = setup.config, setup.robot.nv
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the blind estimate says nothing
+        blind = budget.warn_if_long(
+            config, nv, T, structured=npgmv_is_structured(config, setup.robot)
+        )
+    assert blind < budget.WARN_RUN_S
+    with pytest.warns(Notice, match=rf"this will take about .* min \(1 run of {T} samples, 2 "):
+        seen = setup.warn_if_long()
+    assert seen > 5 * blind

@@ -90,7 +90,13 @@ class Plant(Protocol):
     """A simulator or a robot driver, in joint coordinates (nv of them: joint angles in rad,
     prismatic displacements in m, a continuous joint's angle accumulated over turns), taking joint
     torques (N·m or N) held over each control interval. The loop owns saturation, actuation delay
-    and measurement noise, so a plant implements only these four methods."""
+    and measurement noise, so a plant implements only these four methods.
+
+    A simulator may also say how much work a sample is, for the scenario's budget
+    (npgmv_robotics/scenario/budget.py), before any step: `substeps_for(duration) -> int`, the
+    integration steps `apply(tau, duration)` will take (raising BadArgument("substeps") beyond
+    what it will ever run), and `work_per_substep`, roughly one step's cost in pinocchio.aba
+    calls. A plant without them is counted as plant.substeps RK4 steps."""
 
     def reset(self, q0: np.ndarray, v0: np.ndarray) -> None:
         """Start from joint coordinates q0 (nv,) and joint velocities v0 (nv,) (rad, rad/s)."""

@@ -43,7 +43,7 @@ largest stable step h_max from the generalised eigenvalues of (B, H) at the refe
 few random ones (h·λ_max ≤ 2.785/2.5, a factor 2.5 inside RK4's stability limit on the real axis)
 and takes ceil(duration / h_max) substeps when that is more than `substeps`, saying so once
 (`substeps_for(duration)` says it before any step; beyond `MAX_SUBSTEPS` it is refused, naming
-"implicitfast", which takes damping implicitly and is stable at any damping). A sample of more
+"implicitfast", which takes damping implicitly: no step limit from it). A sample of more
 than `STEP_CHUNK` steps runs as several mj_step calls, so that a signal is handled between them.
 joint_limits: MuJoCo enforces the URDF position limits as soft constraints when True; False
 (the default) leaves them out, as the Pinocchio plant does.
@@ -539,7 +539,7 @@ class MuJoCoPlant:
                 f"integrator rk4 is explicit in joint damping and {self._stiffest}: it would "
                 f"take {n} steps per {duration * 1e3:.4g} ms sample (steps <= "
                 f"{self.h_max:.3g} s); the limit is {MAX_SUBSTEPS}: use integrator "
-                '"implicitfast" (damping implicit, stable at any damping) or less damping',
+                '"implicitfast" (damping taken implicitly, no step limit from it) or less damping',
             )
         return n
 

@@ -154,22 +154,16 @@ def check_plant_work(
     one ConfigError naming the damping's key and suggesting implicitfast. Returns the substeps."""
     damping = _damping_key(config)
     advice = (
-        'set plant.mujoco_integrator = "implicitfast" (damping implicit: stable at any '
-        "damping) or lower the damping"
+        'set plant.mujoco_integrator = "implicitfast" (damping taken implicitly, no step limit '
+        "from it) or lower the damping"
     )
     try:
         n = plant_substeps(config, plant)
     except BadArgument as exc:
         if exc.argument != "substeps":
             raise
-        raise ConfigError(
-            damping,
-            exc.message.replace(
-                'use integrator "implicitfast" (damping implicit, stable at any damping) '
-                "or less damping",
-                advice,
-            ),
-        ) from None
+        # the plant's own advice is its message's last clause: the scenario's keys instead
+        raise ConfigError(damping, exc.message.rsplit(": ", 1)[0] + ": " + advice) from None
     seconds = n_samples * _sample_cost_s(config, nv, structured, plant)
     if seconds > TIME_LIMIT_S:
         raised = n > config.plant.substeps
