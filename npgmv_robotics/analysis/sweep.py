@@ -349,15 +349,15 @@ def signals_deferred(ignore_sigint: bool = False) -> Generator[list[int], None, 
     def note(signum, frame) -> None:
         caught.append(signum)
 
-    for signum in _SIGNALS:
-        signal.signal(signum, note)
+    for sig in _SIGNALS:
+        signal.signal(sig, note)
     if ignore_sigint:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield caught
     finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+        for number, handler in previous.items():
+            signal.signal(number, signal.SIG_DFL if handler is None else handler)
     if caught:
         signum = caught[0]
         handler = previous[signum]

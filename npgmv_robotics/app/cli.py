@@ -579,7 +579,7 @@ def _failure(exc: BaseException, args) -> tuple[int, str | None]:
         )
         said = what_was_kept(exc)
         return code, line + (f": {said}" if said else "")
-    if isinstance(exc, BrokenPipeError):  # only a write to stdout gets here (see main)
+    if isinstance(exc, _PipeClosed):  # a write to stdout (see main), said by the exit code
         return EXIT_BROKEN_PIPE, None
     if isinstance(exc, OSError):
         name = exc.filename or getattr(args, "config", "")
@@ -614,23 +614,42 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
 
 def _stdout_usable() -> None:
     """Refuse, before any work, a closed standard output (``>&-``): the result would be lost."""
-    if sys.stdout is None or getattr(sys.stdout, "closed", False):
+    stream = getattr(sys.stdout, "_stream", sys.stdout)
+    if stream is None or getattr(stream, "closed", False):
         raise ConfigError(
             "stdout",
             "is closed: the result has nowhere to go (redirect it to a file or to /dev/null)",
         )
 
 
-def _flush_stdout() -> None:
-    """Write out what is buffered for stdout inside the exception boundary: a broken pipe or a
-    full disk is then this command's one line, not an 'Exception ignored' at exit."""
-    if sys.stdout is not None:
+class _PipeClosed(Exception):
+    """The reader of stdout went away (EPIPE on a write to stdout)."""
+
+
+class _Stdout:
+    """sys.stdout while a command runs: a failed write is this command's one line, named for
+    what it is (a closed pipe: `_PipeClosed`; a full disk: a ConfigError naming stdout), not an
+    I/O error blamed on the scenario. Everything else is the stream's."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def _guarded(self, call, *args):
         try:
-            sys.stdout.flush()
+            return call(*args)
         except BrokenPipeError:
-            raise
+            raise _PipeClosed() from None
         except OSError as exc:
             raise ConfigError("stdout", f"cannot write the result: {exc.strerror or exc}") from None
+
+    def write(self, text: str) -> int:
+        return self._guarded(self._stream.write, text)
+
+    def flush(self) -> None:
+        self._guarded(self._stream.flush)
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
 
 
 def _silence_stdout() -> None:
@@ -638,9 +657,10 @@ def _silence_stdout() -> None:
     at exit does not fail again (Python's documented recipe for SIGPIPE)."""
     import os
 
+    stream = getattr(sys.stdout, "_stream", sys.stdout)
     with contextlib.suppress(AttributeError, OSError, ValueError):
         devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
+        os.dup2(devnull, stream.fileno())
         os.close(devnull)
 
 
@@ -664,7 +684,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     handlers are put back as they were when main returns. The line itself is printed with both
     signals ignored: a second Ctrl-C does not cut it or add a traceback."""
     code, message, debug = EXIT_OK, None, False
-    with warnings.catch_warnings(), signals_raise():
+    real_stdout = sys.stdout
+    with warnings.catch_warnings(), signals_raise() as signal_state:
+        if sys.stdout is not None:
+            sys.stdout = _Stdout(sys.stdout)
         try:
             try:
                 debug = "--debug" in (sys.argv[1:] if argv is None else argv)
@@ -677,14 +700,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 warnings.showwarning = _one_line_warning_printer()
                 _stdout_usable()
                 code = _command(args.command)(args)
-                _flush_stdout()
+                if sys.stdout is not None:
+                    sys.stdout.flush()
             except (Exception, KeyboardInterrupt) as exc:
                 with signals_ignored():
                     if debug:
                         traceback.print_exc(file=sys.stderr)
                     code, message = _failure(exc, args if "args" in locals() else None)
-                    if code == EXIT_BROKEN_PIPE:
-                        _silence_stdout()
+                    if code == EXIT_BROKEN_PIPE or getattr(exc, "field", None) == "stdout":
+                        _silence_stdout()  # the interpreter's last flush would fail again
                     if message is not None:
                         print(f"npgmv-robotics: {message}", file=sys.stderr, flush=True)
         except KeyboardInterrupt as exc:  # a second signal before the first was handled
@@ -695,6 +719,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     file=sys.stderr,
                     flush=True,
                 )
+        finally:
+            if isinstance(sys.stdout, _Stdout):
+                sys.stdout = real_stdout
+            # run as the program (no argv given) and interrupted: the process exits next
+            signal_state["exiting"] = argv is None and code in (EXIT_INTERRUPTED, EXIT_TERMINATED)
     return code
 
 

@@ -35,39 +35,63 @@ def _terminate(signum, frame) -> None:
 _HANDLED = (signal.SIGINT, signal.SIGTERM)
 
 
+def _noted_and_dropped(signum, frame) -> None:
+    """A Python-level handler that does nothing (unlike SIG_IGN, it also consumes a signal
+    already received whose Python handler has not run yet)."""
+
+
+def _drain() -> None:
+    """Run, with a handler that does nothing, the Python handlers of signals received but not
+    yet handled (signal.signal runs them after setting the new handler), so that none is left
+    to raise after main has returned: that KeyboardInterrupt would make the interpreter kill
+    itself with SIGINT (exit -2) after the one line."""
+    for s in _HANDLED:
+        signal.signal(s, _noted_and_dropped)
+    for s in _HANDLED:
+        signal.signal(s, _noted_and_dropped)
+
+
 @contextlib.contextmanager
-def signals_raise() -> Iterator[None]:
+def signals_raise() -> Iterator[dict[str, bool]]:
     """Inside the block SIGINT raises KeyboardInterrupt and SIGTERM `Terminated`; the previous
-    handlers are put back after (the default one where the previous was not set from Python).
+    handlers are put back after (the default one where the previous was not set from Python),
+    unless the block sets the yielded ``state["exiting"]``: the process is about to exit after
+    an interruption, and both signals are then left ignored (a Ctrl-C repeated while the
+    interpreter shuts down would otherwise kill it by SIGINT, exit -2, after the one line).
     Outside the main thread no handler can be set: the block runs as it is."""
+    state = {"exiting": False}
     previous = {s: signal.getsignal(s) for s in _HANDLED}
     try:
         signal.signal(signal.SIGTERM, _terminate)
         signal.signal(signal.SIGINT, signal.default_int_handler)
     except ValueError:  # not in the main thread
-        yield
+        yield state
         return
     try:
-        yield
+        yield state
     finally:
+        _drain()  # the command has ended: a signal received now has nothing left to stop
         for s, handler in previous.items():
+            if state["exiting"]:  # SIG_IGN outlives the interpreter's own clean-up
+                handler = signal.SIG_IGN
             signal.signal(s, signal.SIG_DFL if handler is None else handler)
 
 
 @contextlib.contextmanager
 def signals_ignored() -> Iterator[None]:
-    """SIGINT and SIGTERM ignored inside the block (the last line of an interrupted command
-    is printed whole, whatever a second Ctrl-C does); put back after."""
+    """SIGINT and SIGTERM ignored inside the block, and those received before it whose
+    handlers have not run yet dropped (the last line of an interrupted command is printed
+    whole, whatever a second Ctrl-C does); put back after."""
     previous = {s: signal.getsignal(s) for s in _HANDLED}
     try:
-        for s in _HANDLED:
-            signal.signal(s, signal.SIG_IGN)
+        _drain()
     except ValueError:  # not in the main thread
         yield
         return
     try:
         yield
     finally:
+        _drain()
         for s, handler in previous.items():
             signal.signal(s, signal.SIG_DFL if handler is None else handler)
 
