@@ -264,3 +264,25 @@ def test_absurd_substeps_are_refused_by_the_rk4_plant_itself():
             RK4Plant(robot, substeps=value)
     plant = RK4Plant(robot, substeps=MAX_SUBSTEPS)
     assert plant.substeps_for(TS) == MAX_SUBSTEPS
+
+
+@pytest.mark.parametrize(
+    "value",
+    [np.array([1 + 1j, 0j]), np.array([True, False]), np.array(["1", "2"]), [[1.0], [2.0, 3.0]]],
+)
+def test_torques_and_frictions_that_are_not_real_numbers_are_refused(value):
+    """A complex torque was applied as its real part (NumPy's ComplexWarning), a bool one as 0/1."""
+    robot = Robot.from_urdf(DAMPED_ARM)
+    plant = RK4Plant(robot)
+    with pytest.raises(BadArgument, match=r"^tau: must be real numbers, got "):
+        plant.apply(np.resize(value, robot.nv) if isinstance(value, np.ndarray) else value, TS)
+    with pytest.raises(BadArgument, match=r"^viscous_friction: must be real numbers"):
+        RK4Plant(robot, viscous_friction=value)
+    pytest.importorskip("mujoco")
+    from npgmv_robotics.plants.mujoco import MuJoCoPlant
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Notice)
+        mj = MuJoCoPlant(robot, integrator="euler")
+    with pytest.raises(BadArgument, match=r"^tau: must be real numbers, got "):
+        mj.apply(np.resize(value, robot.nv) if isinstance(value, np.ndarray) else value, TS)

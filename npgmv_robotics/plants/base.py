@@ -43,10 +43,22 @@ def checked_substeps(value) -> int:
     return int(value)
 
 
+def _real(name: str, value) -> np.ndarray:
+    """`value` as a float array when it holds real numbers (ints or floats: not bool, complex,
+    strings or objects, which NumPy would convert or half-convert); one BadArgument otherwise."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):  # ragged
+        raise BadArgument(name, f"must be real numbers, got {show(value)}") from None
+    if raw.dtype.kind not in "iuf":
+        raise BadArgument(name, f"must be real numbers, got {show(value)}")
+    return np.asarray(raw, dtype=float)
+
+
 def per_joint_friction(name: str, value, nv: int) -> np.ndarray:
     """A friction coefficient (scalar or per joint) as a finite, non-negative (nv,) array; one
     BadArgument naming `name` (the plant's argument) otherwise."""
-    array = np.asarray(value, dtype=float)
+    array = _real(name, value)
     if array.ndim == 0:
         array = np.full(nv, float(array))
     if array.shape != (nv,):
@@ -59,7 +71,7 @@ def per_joint_friction(name: str, value, nv: int) -> np.ndarray:
 def checked_vector(name: str, x, nv: int) -> np.ndarray:
     """`x` as a float (nv,) array, finite; one BadArgument naming `name` otherwise (the boundary
     check of every plant's reset and apply)."""
-    x = np.asarray(x, dtype=float)
+    x = _real(name, x)
     if x.shape != (nv,):
         raise BadArgument(name, f"must have shape ({nv},), got {x.shape}")
     if not np.all(np.isfinite(x)):

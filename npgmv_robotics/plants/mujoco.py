@@ -501,7 +501,12 @@ class MuJoCoPlant:
 
     def apply(self, tau: np.ndarray, duration: float) -> None:
         """Hold tau (nv) for `duration` s: substeps MuJoCo steps of duration / substeps."""
-        tau = np.asarray(tau, dtype=float)
+        try:
+            raw = np.asarray(tau)
+        except (TypeError, ValueError):  # ragged: refused by the check below
+            raw = None
+        # anything but float64 (ints converted; bool, complex, strings refused) by the check
+        tau = raw if raw is not None and raw.dtype == np.float64 else self._checked("tau", tau)
         # cheap checks first: a sum is non-finite if an entry is (or if it overflows)
         if tau.shape != self._shape or not (math.isfinite(tau.sum()) or np.isfinite(tau).all()):
             self._checked("tau", tau)
