@@ -93,3 +93,28 @@ def test_a_long_run_on_a_costly_plant_is_announced_where_the_blind_estimate_is_n
     with pytest.warns(Notice, match=rf"this will take about .* min \(1 run of {T} samples, 2 "):
         seen = setup.warn_if_long()
     assert seen > 5 * blind
+
+
+def test_the_issue_command_is_refused_at_once_in_one_line(capsys):
+    """`run urdf/damped_arm.urdf --set plant.engine=mujoco --set plant.viscous_friction=1e6` took
+    18,311,117 substeps per sample and ignored SIGTERM for 150 s: now exit 2 before the run."""
+    from npgmv_robotics.app.cli import main
+
+    code = main(
+        [
+            "run",
+            str(DAMPED_ARM),
+            "--set",
+            "plant.engine=mujoco",
+            "--set",
+            "plant.viscous_friction=1e6",
+            "--json",
+            "--quiet",
+        ]
+    )
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == ""
+    errors = [line for line in captured.err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "Traceback" not in captured.err
+    assert errors[0].startswith("npgmv-robotics: error: plant.viscous_friction: ")
+    assert "18311117 steps per 2 ms sample" in errors[0] and "implicitfast" in errors[0]
