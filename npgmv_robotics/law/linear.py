@@ -20,6 +20,8 @@ from npgmv_robotics.errors import BadArgument
 def as_matrix(value, rows: int | None, cols: int | None, field: str) -> np.ndarray:
     """A finite float matrix of the given shape (None: any), or BadArgument naming `field`
     (the argument it was given as)."""
+    if np.iscomplexobj(value):
+        raise BadArgument(field, "must be real, got a complex matrix")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -159,7 +161,12 @@ class Weighting:
 def as_gain(K, n: int, name: str) -> np.ndarray:
     """A gain as an (n, n) matrix: a scalar (the same for every joint), a vector of n per-joint
     values (a diagonal), or an (n, n) matrix; finite, one error line naming `name` otherwise."""
-    K = np.asarray(K, dtype=float)
+    if np.iscomplexobj(K):
+        raise BadArgument(name, "must be real, got a complex gain")
+    try:
+        K = np.asarray(K, dtype=float)
+    except (TypeError, ValueError):
+        raise BadArgument(name, "must be a number or an array of numbers") from None
     if K.ndim == 0:
         K = float(K) * np.eye(n)
     elif K.ndim == 1 and K.shape == (n,):

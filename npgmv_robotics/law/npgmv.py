@@ -32,6 +32,17 @@ from npgmv_robotics.law.step_plan import StepFacts, plan_step
 from npgmv_robotics.law.structured import StructuredSolve
 
 MAX_STACKED_SIZE = 20_000  # m (N+1): the dense design matrices are its square
+MAX_DESIGN_BYTES = 2 * 1024**3  # what the offline design may allocate
+
+
+def design_bytes(n_blocks: int, size: int, per_channel: bool, coupled: bool) -> float:
+    """About the bytes the offline design holds: 14 single-channel (N+1)^2 matrices when the
+    channels are identical (per_channel), else 8 dense (m(N+1))^2 ones; an input coupling adds
+    4 dense ones (its Kronecker products and the coupled Y)."""
+    floats = 14.0 * n_blocks**2 if per_channel else 8.0 * size**2
+    if coupled:
+        floats += 4.0 * size**2
+    return 8.0 * floats
 
 
 def _scalar_channels(markov: list[np.ndarray], m: int, p: int) -> np.ndarray | None:
@@ -199,6 +210,14 @@ class NPGMV:
         # factor that carries round-off; the dense matrices are then built only when asked for.
         self._dense: dict[str, np.ndarray] = {}
         scalar = _scalar_channels(self._markov, m, p)
+        coupled = N > 0 and getattr(plant_input, "input_coupling", None) is not None
+        need = design_bytes(N + 1, (N + 1) * max(m, p), scalar is not None, coupled)
+        if need > MAX_DESIGN_BYTES:  # before anything of that size is allocated
+            raise BadArgument(
+                "horizon",
+                f"N = {N} with {m} inputs needs about {need / 1024**3:.3g} GiB for the "
+                f"design; the limit is {MAX_DESIGN_BYTES / 1024**3:g} GiB",
+            )
         self._Ys: np.ndarray | None = None
         self._Ps: np.ndarray | None = None
         self._Fs0: np.ndarray | None = None
