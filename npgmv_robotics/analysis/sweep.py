@@ -337,9 +337,10 @@ def signals_deferred(ignore_sigint: bool = False) -> Generator[list[int], None, 
     handler called, or the signal raised again under the default one): for what must not be
     cut in the middle, a Dask cluster starting or closing (a Ctrl-C in its start-up leaves
     workers half-started, and an AssertionError at exit). ignore_sigint: SIGINT is ignored
-    instead, which the processes started in the block inherit (Dask's workers: a Ctrl-C at the
-    terminal reaches the whole process group, and this process closes them). Outside the main
-    thread the block runs as it is. Yields the list of the signals noted so far."""
+    instead, which the processes started in the block inherit and keep (Dask's workers: a
+    Ctrl-C at the terminal reaches the whole process group, and this process closes them); a
+    Ctrl-C in the block itself (a local cluster's start, about a second) is then lost. Outside
+    the main thread the block runs as it is. Yields the list of the signals noted so far."""
     caught: list[int] = []
     if threading.current_thread() is not threading.main_thread():
         yield caught
@@ -416,11 +417,8 @@ def _probe_scheduler(address: str, timeout: float) -> None:
 
     from distributed.comm import connect
 
-    connected = [False]
-
     async def ask() -> dict:
-        comm = await connect(address, timeout=timeout)
-        connected[0] = True
+        comm = await connect(address, timeout=timeout)  # Dask's handshake included
         try:
             await comm.write({"op": "identity", "reply": True})
             return await comm.read()
@@ -437,14 +435,18 @@ def _probe_scheduler(address: str, timeout: float) -> None:
         pass
     else:  # called from a running event loop (a notebook): Dask's client alone decides
         return
+    import socket
+
     where = f"the Dask scheduler at {address!r}"
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    try:  # first the TCP connection alone: refused, unreachable or silent are told apart
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = "no connection" if isinstance(exc, TimeoutError) else exc.strerror or exc
+        raise ConfigError("--scheduler", f"cannot reach {where} ({reason})") from None
     try:
         answer = asyncio.run(bounded())
     except (TimeoutError, asyncio.TimeoutError):
-        if not connected[0]:
-            raise ConfigError(
-                "--scheduler", f"cannot reach {where} (no connection within {timeout:g} s)"
-            ) from None
         raise ConfigError(
             "--scheduler",
             f"{where} did not answer within {timeout:g} s (a server that accepts "
