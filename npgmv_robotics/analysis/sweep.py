@@ -426,8 +426,8 @@ def _probe_scheduler(address: str, timeout: float) -> None:
             with contextlib.suppress(Exception):
                 await comm.close()
 
-    async def bounded() -> dict:  # connect's own timeout first, then the answer's
-        return await asyncio.wait_for(ask(), 2 * timeout)
+    async def bounded() -> dict:  # the handshake and the answer (TCP is checked before)
+        return await asyncio.wait_for(ask(), timeout)
 
     try:
         asyncio.get_running_loop()
