@@ -104,9 +104,11 @@ def check_runs(runs: int, key: str, what: str) -> None:
 
 
 def run_estimate_s(setup: Setup, config=None) -> float:
-    """Seconds for one run of `config` (default: the setup's) on the setup's arm and reference
+    """Seconds for one run of `config` (default: the setup's, whose plant is then asked for the
+    substeps it chooses: `Setup.estimate_run_s`) on the setup's arm and reference
     (scenario.budget.estimate_run_s)."""
-    config = setup.config if config is None else config
+    if config is None or config is setup.config:  # the plant's own substeps counted too
+        return float(setup.estimate_run_s())
     return estimate_run_s(
         config,
         setup.robot.nv,
@@ -274,7 +276,9 @@ def make_tasks(
         config = validate(task_flat, source)
         if setup is None:
             setup = Setup.from_config(config)
-        total_s += run_estimate_s(setup, config)  # each point's own substeps, horizon, ...
+            total_s += run_estimate_s(setup)
+        else:
+            total_s += run_estimate_s(setup, config)  # each point's own substeps, horizon, ...
         tasks.append({"index": i, "point": dict(point), "flat": task_flat, "source": str(source)})
     check_sweep_time(total_s, len(points), workers, key, f"{len(points)} points")
     return tasks
