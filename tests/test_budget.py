@@ -5,6 +5,7 @@ estimate counts them and the reference's own sample count."""
 
 from __future__ import annotations
 
+import re
 import warnings
 from pathlib import Path
 
@@ -118,3 +119,19 @@ def test_the_issue_command_is_refused_at_once_in_one_line(capsys):
     assert len(errors) == 1 and "Traceback" not in captured.err
     assert errors[0].startswith("npgmv-robotics: error: plant.viscous_friction: ")
     assert "18311117 steps per 2 ms sample" in errors[0] and "implicitfast" in errors[0]
+
+
+def test_run_announces_the_long_run_its_plant_makes(capsys, monkeypatch):
+    """The CLI asks the Setup (its reference and its plant), not the blind estimate: the 250k-sample
+    damped-arm run is announced before the closed loop is checked or run."""
+    from npgmv_robotics.analysis import closed_loop
+    from npgmv_robotics.app.cli import main
+
+    def stop_here(*args, **kwargs):
+        raise KeyboardInterrupt  # what comes after the announcement is not this test's
+
+    monkeypatch.setattr(closed_loop, "check_closed_loop", stop_here)
+    code = main(["run", str(DAMPED_ARM), "--set", "trajectory.settle_s=500", "--json"])
+    err = capsys.readouterr().err
+    assert code == 130
+    assert re.search(r"this will take about [\d.]+ min \(1 run of \d+ samples", err), err

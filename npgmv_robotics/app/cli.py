@@ -306,9 +306,8 @@ def _run(args) -> int:
     from npgmv_robotics.analysis.closed_loop import check_closed_loop
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
     from npgmv_robotics.loop.metrics import metrics
-    from npgmv_robotics.scenario.budget import warn_if_long
     from npgmv_robotics.scenario.schema import load_config
-    from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
+    from npgmv_robotics.scenario.setup import Setup
 
     _check_outputs(args)
     config = load_config(args.config, args.overrides)
@@ -321,12 +320,7 @@ def _run(args) -> int:
     _warn_overload(setup)
     kind = config.controller.type
     horizon = config.controller.horizon if kind == "npgmv" else None
-    warn_if_long(
-        config,
-        setup.robot.nv,
-        setup.reference.n_samples,
-        structured=npgmv_is_structured(config, setup.robot),
-    )
+    setup.warn_if_long()  # the reference's samples and the plant's own substeps
     check_closed_loop(setup, kind, horizon, config.controller.stability_check)
     timing = None
     try:
@@ -448,7 +442,7 @@ def _compare(args) -> int:
     from npgmv_robotics.analysis.closed_loop import check_closed_loop
     from npgmv_robotics.app.outputs import atomic_output, say_wrote
     from npgmv_robotics.loop.metrics import metrics
-    from npgmv_robotics.scenario.budget import check_design_sizes, warn_if_long
+    from npgmv_robotics.scenario.budget import check_design_sizes
     from npgmv_robotics.scenario.schema import load_config
     from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
 
@@ -469,13 +463,7 @@ def _compare(args) -> int:
             key="--horizons",
             structured=npgmv_is_structured(config, setup.robot, n),
         )
-    warn_if_long(
-        config,
-        setup.robot.nv,
-        setup.reference.n_samples,
-        runs=1 + len(args.horizons),
-        structured=npgmv_is_structured(config, setup.robot),
-    )
+    setup.warn_if_long(runs=1 + len(args.horizons))
     if args.html:
         from npgmv_robotics.app.viz import require_meshes
 
