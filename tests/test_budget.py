@@ -135,3 +135,18 @@ def test_run_announces_the_long_run_its_plant_makes(capsys, monkeypatch):
     err = capsys.readouterr().err
     assert code == 130
     assert re.search(r"this will take about [\d.]+ min \(1 run of \d+ samples", err), err
+
+
+def test_a_long_trajectory_file_is_announced_before_ruckig_plans_it(monkeypatch):
+    """A 10k-waypoint file took ~10 s of ruckig planning before the run's estimate could be said:
+    the planning itself is announced first (here with the threshold lowered to the paper's two
+    segments, so that the test plans nothing long)."""
+    from npgmv_robotics.scenario import setup as scenario_setup
+
+    config = load_config("paper-two-link", ['trajectory.file="trajectories/paper_two_link.toml"'])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # two segments: nothing to say
+        Setup.from_config(config)
+    monkeypatch.setattr(scenario_setup, "MANY_SEGMENTS", 2)
+    with pytest.warns(Notice, match=r"trajectory.file: planning 2 ruckig segments before the run"):
+        Setup.from_config(config)

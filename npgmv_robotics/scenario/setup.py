@@ -137,6 +137,10 @@ def load_reference(
         return _load_reference(config, robot, tr, ts, max_samples, plant)
 
 
+#: trajectory files with this many segments or more are announced before ruckig plans them
+MANY_SEGMENTS = 1000
+
+
 def _load_reference(
     config: Config,
     robot: Robot,
@@ -163,6 +167,12 @@ def _load_reference(
                 "trajectory.waypoints",
                 f"have {spec.n_joints} joints, the robot "
                 f"has {robot.nv} joint coordinates ({', '.join(robot.joint_names_v)})",
+            )
+        segments = len(spec.waypoints) - 1
+        if segments >= MANY_SEGMENTS:  # ruckig plans them before the run can be estimated
+            notify(
+                f"trajectory.file: planning {segments} ruckig segments before the run "
+                f"({tr.file}); the run's length is said when they are planned"
             )
     if max_samples is None:
         max_samples = max_reference_samples(
