@@ -66,6 +66,7 @@ def test_the_key_pattern_matches_keys_and_not_arguments():
             "weighting",
         ),
         (['robot.locked_joints=["nope"]'], "robot.locked_joints"),
+        (["trajectory.targets=[{t_s = 0.5, q = [100.0, 0.2]}]"], "trajectory.targets[0].q"),
         (["plant.viscous_friction=[1.0, 2.0, 3.0]"], "plant.viscous_friction"),
     ],
 )

@@ -47,7 +47,7 @@ from npgmv_robotics.scenario.budget import (
 from npgmv_robotics.scenario.schema import CONTROLLER_TYPES, SCHEMA, Config
 from npgmv_robotics.scenario.settings import TrajectorySettings
 
-_NAMED = re.compile(r"[A-Za-z_]\w*(\[\d+\])*(\.\w+)*$")
+_NAMED = re.compile(r"[A-Za-z_]\w*(\[\d+\]|\.\w+)*$")  # waypoints, targets[2].q
 
 
 @contextlib.contextmanager
@@ -63,8 +63,10 @@ def _under_key(
         yield
     except BadArgument as exc:
         keys = dict(keys or {})
-        if prefix is not None and exc.argument not in keys and _NAMED.match(exc.argument):
-            keys[exc.argument] = prefix + exc.argument  # e.g. targets[2].q, waypoints
+        argument = exc.argument
+        if prefix is not None and argument not in keys and _NAMED.match(argument):
+            # already under the prefix (parse_targets was given the key) or named inside it
+            keys[argument] = argument if argument.startswith(prefix) else prefix + argument
         raise ConfigError.from_argument(exc, keys, default) from None
 
 
