@@ -122,13 +122,19 @@ def folded_c_output(source: str) -> Iterator[None]:
     with _FD2_LOCK:
         with contextlib.suppress(AttributeError, OSError, ValueError):
             sys.stderr.flush()  # Python's pending output goes out before, not into the capture
-        try:
+        sink, saved = None, -1
+        try:  # the sink first: nothing to undo when it cannot be made (a full /tmp)
+            sink = tempfile.TemporaryFile()
             saved = os.dup(2)
         except OSError:
+            if sink is not None:
+                sink.close()
+            sink = None
+        if sink is None:  # no descriptor 2 or no room for the capture: run uncaptured
             yield
             return
         lines: list[str] = []
-        with tempfile.TemporaryFile() as sink:
+        with sink:
             os.dup2(sink.fileno(), 2)
             try:
                 yield

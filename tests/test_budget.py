@@ -150,3 +150,28 @@ def test_a_long_trajectory_file_is_announced_before_ruckig_plans_it(monkeypatch)
     monkeypatch.setattr(scenario_setup, "MANY_SEGMENTS", 2)
     with pytest.warns(Notice, match=r"trajectory.file: planning 2 ruckig segments before the run"):
         Setup.from_config(config)
+
+
+def test_the_estimate_is_at_the_horizon_asked_for():
+    setup = _setup("paper-two-link")
+    assert setup.estimate_run_s(horizon=400) > 2 * setup.estimate_run_s(horizon=1)
+    assert setup.estimate_run_s() == setup.estimate_run_s(horizon=10)  # the scenario's N
+
+
+def test_the_time_limit_counts_the_coupled_step_as_the_estimate_does(monkeypatch):
+    monkeypatch.setattr(budget, "TIME_LIMIT_S", 60.0)  # below the memory limit's count
+    config = load_config(str(DAMPED_ARM), ["controller.horizon=100"])
+    nv = 3
+    general = budget.max_reference_samples(config, nv)
+    coupled = budget.max_reference_samples(config, nv, coupled=True)
+    assert coupled < general / 2
+
+
+def test_an_online_reference_too_long_names_a_key_of_the_schema():
+    config = load_config(
+        "paper-two-link",
+        ["trajectory.targets=[{t_s = 1, q = [0.1, 0.1]}]", "trajectory.settle_s=900000"],
+    )
+    with pytest.raises(ConfigError) as info:
+        Setup.from_config(config)
+    assert info.value.field == "trajectory", str(info.value)

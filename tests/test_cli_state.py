@@ -285,3 +285,26 @@ def test_without_debug_the_option_is_off():
     args = cli._parser().parse_args(["robots"])
     assert args.debug is False
     assert cli._parser().parse_args(["run", "arm", "--debug"]).debug is True
+
+
+def test_folding_without_room_for_the_capture_runs_uncaptured_and_leaks_nothing(monkeypatch):
+    """A full /tmp: the capture's file cannot be made; the C call runs as it is, no descriptor
+    is left open, and an exception of the block is not chained to the capture's failure."""
+    import os
+    import tempfile
+
+    from npgmv_robotics.errors import folded_c_output
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", full)
+    before = len(os.listdir("/proc/self/fd"))
+    for _ in range(5):
+        with folded_c_output("urdfdom"):
+            pass
+    assert len(os.listdir("/proc/self/fd")) == before
+    with pytest.raises(ValueError) as info:
+        with folded_c_output("urdfdom"):
+            raise ValueError("inside")
+    assert info.value.__context__ is None

@@ -164,3 +164,19 @@ def test_a_bad_argument_below_is_re_raised_under_the_users_key():
     with pytest.raises(ConfigError) as info:
         build_controller(config.with_values(**{"controller.ts": -1.0}), robot)
     assert info.value.field == "controller.ts"
+
+
+def test_pd_with_inertia_scaling_is_not_told_that_model_friction_does_nothing():
+    from npgmv_robotics.scenario.setup import say_what_is_ignored
+
+    scaled = load_config(
+        "paper-two-link",
+        [
+            "controller.type=pd",
+            'controller.fc_scaling="inertia"',
+            "controller.model_friction=false",
+        ],
+    )
+    plain = load_config("paper-two-link", ["controller.type=pd", "controller.model_friction=false"])
+    assert "controller.model_friction" not in say_what_is_ignored(scaled)
+    assert "controller.model_friction" in say_what_is_ignored(plain)

@@ -468,3 +468,33 @@ def test_ctrl_c_during_the_imports_is_one_line_and_exit_130():
     )
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr == "npgmv-robotics: interrupted\n"
+
+
+def test_a_signal_pending_while_a_handler_is_swapped_does_not_escape():
+    """CPython runs a received signal's Python handler before it swaps the handler; one that
+    raises (here the old Ctrl-C handler) left the swap undone and escaped `signals_raise`."""
+    import functools
+    import operator
+    import os
+    import signal as signals
+    import threading
+
+    from npgmv_robotics.app.signals import _swap
+
+    before = signals.getsignal(signals.SIGINT)
+
+    def raising(signum, frame):
+        raise KeyboardInterrupt
+
+    def quiet(signum, frame):
+        pass
+
+    try:
+        signals.signal(signals.SIGINT, raising)
+        threading.Timer(0.05, os.kill, (os.getpid(), signals.SIGINT)).start()
+        busy = functools.partial(sum, range(3 * 10**7))  # C: no signal check inside it
+        swap = functools.partial(_swap, signals.SIGINT, quiet)
+        list(map(operator.call, [busy, swap]))  # no check between the two either
+        assert signals.getsignal(signals.SIGINT) is quiet
+    finally:
+        signals.signal(signals.SIGINT, before)

@@ -216,3 +216,51 @@ def test_tune_is_reproducible_whatever_the_workers():
     b = tune("paper-two-link", SHORT, trials=8, seed=5, batch=4, workers=2)
     assert [t["params"] for t in a["trials"]] == [t["params"] for t in b["trials"]]
     assert [t["value"] for t in a["trials"]] == [t["value"] for t in b["trials"]]
+
+
+KILLED_WORKER_SCRIPT = """
+import os, sys
+from npgmv_robotics.analysis import sweep
+from npgmv_robotics.app.cli import main
+
+def die_on_point_1(task, margins=True):  # pickled by value (defined in __main__)
+    if task["index"] == 1:
+        os._exit(9)  # the worker killed under it: a segfault, the OOM killer
+    return {"index": task["index"], **task["point"], "status": "ok", "error": None}
+
+if __name__ == "__main__":  # the workers import this file again
+    sweep.run_point = die_on_point_1
+    sys.exit(main(["sweep", "paper-two-link", "--grid", "controller.rho=1,0.5,0.25",
+                   "--no-margins", "--quiet", "--workers", "1", "--out", sys.argv[1]]))
+"""
+
+
+@pytest.mark.slow  # a Dask LocalCluster whose worker dies (and is restarted, three times)
+def test_a_point_that_kills_its_worker_is_an_error_row_and_the_sweep_finishes(tmp_path):
+    import csv
+    import subprocess
+    import sys
+
+    script, out = tmp_path / "killer.py", tmp_path / "rows.csv"
+    script.write_text(KILLED_WORKER_SCRIPT)
+    proc = subprocess.run(
+        [sys.executable, str(script), str(out)], capture_output=True, text=True, timeout=240
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = list(csv.DictReader(out.open()))
+    assert [r["index"] for r in rows] == ["0", "1", "2"]
+    # point 2 may be queued on the same worker when it dies, and then share its fate
+    assert rows[0]["status"] == "ok" and rows[1]["status"] == "error"
+    for row in rows[1:]:
+        assert (
+            row["status"] == "ok"
+            or "the worker running this point died (KilledWorker" in (row["error"])
+        )
+    assert "internal error" not in proc.stderr
+
+
+def test_rows_are_written_whatever_the_case_of_the_suffix(tmp_path):
+    rows = [{"index": 0, "controller.rho": 1.0, "status": "ok", "error": None}]
+    for name in ("ROWS.CSV", "rows.Parquet"):
+        sweep.write_rows(rows, str(tmp_path / name))
+        assert (tmp_path / name).stat().st_size > 0

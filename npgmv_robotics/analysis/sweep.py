@@ -34,7 +34,7 @@ from threadpoolctl import threadpool_limits
 from npgmv_robotics.analysis.closed_loop import analyze
 from npgmv_robotics.errors import ConfigError, RunStopped, one_line
 from npgmv_robotics.loop.metrics import metrics
-from npgmv_robotics.scenario.budget import estimate_run_s
+from npgmv_robotics.scenario.budget import duration_text, estimate_run_s
 from npgmv_robotics.scenario.schema import apply_override, load_flat, parse_override, validate
 from npgmv_robotics.scenario.setup import Setup, npgmv_is_structured
 
@@ -72,10 +72,6 @@ MAX_SWEEP_S = 24 * 3600.0  # what a sweep or a tune may take, estimated with sce
 MAX_SEED = 2**32 - 1  # NumPy's legacy RandomState (Optuna's samplers) takes 32-bit seeds
 WORKERS_PER_CPU = 4  # local worker processes per CPU (each a Python with NumPy and Pinocchio)
 CONNECT_TIMEOUT_S = 10.0  # to reach a Dask scheduler and hear it answer
-
-
-def _duration(s: float) -> str:
-    return f"{s:.3g} s" if s < 120 else f"{s / 60:.3g} min" if s < 7200 else f"{s / 3600:.3g} h"
 
 
 def check_seed(seed: object, key: str = "--seed") -> int:
@@ -124,9 +120,9 @@ def check_sweep_time(total_s: float, runs: int, workers: int, key: str, what: st
     if wall > MAX_SWEEP_S:
         raise ConfigError(
             key,
-            f"{what} make {runs} runs of about {_duration(total_s / max(runs, 1))} each: "
-            f"about {_duration(wall)} on {workers} worker{'s' * (workers != 1)}; the limit "
-            f"is {_duration(MAX_SWEEP_S)}",
+            f"{what} make {runs} runs of about {duration_text(total_s / max(runs, 1))} each: "
+            f"about {duration_text(wall)} on {workers} worker{'s' * (workers != 1)}; the limit "
+            f"is {duration_text(MAX_SWEEP_S)}",
         )
     return wall
 
@@ -547,32 +543,46 @@ class Dispatcher:
         """function(task, **kwargs) for every task, the results in the tasks' order."""
         if self.client is None:
             return [function(task, **kwargs) for task in tasks]
+        from distributed import KilledWorker
+
         futures = self.client.map(function, tasks, pure=False, **kwargs)
         try:
             return self.client.gather(futures)
         except KeyboardInterrupt:
             self._cancel(futures)
             raise
-        except OSError as exc:  # distributed's CommClosedError is one
+        except (OSError, KilledWorker) as exc:  # distributed's CommClosedError is an OSError
             self._cancel(futures)
             raise _lost(exc, self) from None
 
     def as_completed(
-        self, function: Callable[..., Any], tasks: Sequence[Any], **kwargs: Any
+        self,
+        function: Callable[..., Any],
+        tasks: Sequence[Any],
+        lost: Callable[[Any, BaseException], Any] | None = None,
+        **kwargs: Any,
     ) -> Generator[Any, None, None]:
         """function(task, **kwargs) for every task, each result as soon as it is ready (in the
         tasks' order when serial); what has not finished is cancelled if the caller stops (an
-        exception, Ctrl-C)."""
+        exception, Ctrl-C). lost(task, exc): the result of a task whose worker died under it
+        (KilledWorker: a segfault, the OOM killer), instead of ending the run."""
         if self.client is None:
             for task in tasks:
                 yield function(task, **kwargs)
             return
         from dask.distributed import as_completed
+        from distributed import KilledWorker
 
         futures = self.client.map(function, tasks, pure=False, **kwargs)
+        task_of = {future.key: task for future, task in zip(futures, tasks)}
         try:
             for future in as_completed(futures):
-                yield future.result()
+                try:
+                    yield future.result()
+                except KilledWorker as exc:
+                    if lost is None:
+                        raise _lost(exc, self) from None
+                    yield lost(task_of[future.key], exc)
         except OSError as exc:
             self._cancel(futures)
             raise _lost(exc, self) from None
@@ -600,6 +610,16 @@ class Dispatcher:
         self.close()
 
 
+def _lost_row(task: dict, exc: BaseException) -> dict:
+    """The row of a point whose worker died running it (a crash or the OOM killer)."""
+    return {
+        "index": task["index"],
+        **task["point"],
+        "status": "error",
+        "error": f"the worker running this point died ({type(exc).__name__}: {one_line(exc)})",
+    }
+
+
 def _collect(
     dispatcher: Dispatcher,
     tasks: list[dict],
@@ -610,7 +630,8 @@ def _collect(
     subclass) keeps the rows finished by then."""
     rows: list[dict] = []
     try:
-        with contextlib.closing(dispatcher.as_completed(run_point, tasks, margins=margins)) as done:
+        points = dispatcher.as_completed(run_point, tasks, lost=_lost_row, margins=margins)
+        with contextlib.closing(points) as done:
             for row in done:
                 rows.append(row)
                 if progress:
@@ -631,13 +652,33 @@ def run_serial(
     return rows
 
 
+def _collected(
+    dispatcher: Callable[[], Dispatcher],
+    tasks: list[dict],
+    margins: bool,
+    progress: Callable[[int, int], None] | None,
+) -> tuple[list[dict], KeyboardInterrupt | None]:
+    """`_collect` on a dispatcher opened and closed here; a signal while it closes (a second
+    Ctrl-C, a SIGTERM after the first) keeps the rows `_collect` returned."""
+    collected: tuple[list[dict], KeyboardInterrupt | None] | None = None
+    try:
+        with dispatcher() as opened:
+            collected = _collect(opened, tasks, margins, progress)
+    except KeyboardInterrupt as exc:
+        if collected is None:
+            raise
+        return collected[0], collected[1] or exc
+    if collected is None:  # unreachable: _collect returns or raises
+        raise RuntimeError("the sweep's dispatcher returned no rows")
+    return collected
+
+
 def run_here(
     tasks: list[dict], margins: bool = True, progress: Callable[[int, int], None] | None = None
 ) -> tuple[list[dict], KeyboardInterrupt | None]:
     """Run the tasks one after the other in this process. Returns (rows in the tasks' order,
     the interruption or None): Ctrl-C or SIGTERM keeps the finished rows."""
-    with Dispatcher(serial=True) as dispatcher:
-        return _collect(dispatcher, tasks, margins, progress)
+    return _collected(lambda: Dispatcher(serial=True), tasks, margins, progress)
 
 
 def run_on_dask(
@@ -651,8 +692,7 @@ def run_on_dask(
     default 2) or on the cluster at `scheduler`. Returns (rows sorted by index, the
     interruption or None): Ctrl-C or SIGTERM cancels what has not finished and keeps the
     finished rows."""
-    with Dispatcher(workers, scheduler) as dispatcher:
-        return _collect(dispatcher, tasks, margins, progress)
+    return _collected(lambda: Dispatcher(workers, scheduler), tasks, margins, progress)
 
 
 # ------------------------------------------------------------------ the data handler
@@ -685,13 +725,14 @@ def write_rows(rows: list[dict], path: str) -> None:
     per metric (RMS per joint as rms_error_joint<j>_rad)."""
     columns, n = table_columns(rows)
     flat = [_flat_row(r, n) for r in rows]
-    if path.endswith(".parquet"):
+    suffix = path.lower()  # as outputs.check_output compares them
+    if suffix.endswith(".parquet"):
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         table = pa.table({c: [r.get(c) for r in flat] for c in columns})
         pq.write_table(table, path)
-    elif path.endswith(".csv"):
+    elif suffix.endswith(".csv"):
         import csv
 
         with open(path, "w", newline="") as f:

@@ -463,7 +463,7 @@ def _compare(args) -> int:
             key="--horizons",
             structured=npgmv_is_structured(config, setup.robot, n),
         )
-    setup.warn_if_long(runs=1 + len(args.horizons))
+    setup.warn_if_long(runs=1, horizons=args.horizons)  # PD, then NPGMV at each horizon
     if args.html:
         from npgmv_robotics.app.viz import require_meshes
 

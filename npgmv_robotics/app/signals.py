@@ -40,15 +40,27 @@ def _noted_and_dropped(signum, frame) -> None:
     already received whose Python handler has not run yet)."""
 
 
+def _swap(signum: int, handler) -> None:
+    """signal.signal(signum, handler), whatever is pending: CPython runs the Python handlers of
+    signals already received before it swaps, and one that raises (KeyboardInterrupt,
+    `Terminated`) leaves the swap undone; that signal is then handled, and the swap is made
+    again."""
+    while True:
+        try:
+            signal.signal(signum, handler)
+            return
+        except KeyboardInterrupt:
+            continue
+
+
 def _drain() -> None:
     """Run, with a handler that does nothing, the Python handlers of signals received but not
-    yet handled (signal.signal runs them after setting the new handler), so that none is left
-    to raise after main has returned: that KeyboardInterrupt would make the interpreter kill
-    itself with SIGINT (exit -2) after the one line."""
+    yet handled, so that none is left to raise after main has returned: that KeyboardInterrupt
+    would make the interpreter kill itself with SIGINT (exit -2) after the one line."""
     for s in _HANDLED:
-        signal.signal(s, _noted_and_dropped)
+        _swap(s, _noted_and_dropped)
     for s in _HANDLED:
-        signal.signal(s, _noted_and_dropped)
+        _swap(s, _noted_and_dropped)
 
 
 @contextlib.contextmanager
@@ -74,7 +86,7 @@ def signals_raise() -> Iterator[dict[str, bool]]:
         for s, handler in previous.items():
             if state["exiting"]:  # SIG_IGN outlives the interpreter's own clean-up
                 handler = signal.SIG_IGN
-            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+            _swap(s, signal.SIG_DFL if handler is None else handler)
 
 
 @contextlib.contextmanager
@@ -93,7 +105,7 @@ def signals_ignored() -> Iterator[None]:
     finally:
         _drain()
         for s, handler in previous.items():
-            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+            _swap(s, signal.SIG_DFL if handler is None else handler)
 
 
 @contextlib.contextmanager

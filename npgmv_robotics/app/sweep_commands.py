@@ -290,7 +290,8 @@ def sweep_command(args) -> int:
     from npgmv_robotics.app.signals import kept
 
     check_output_path(args.out, "--out", (".parquet", ".csv"))
-    check_output_path(args.plot, "--plot", plot_formats())
+    if args.plot:  # plot_formats asks matplotlib: only when a figure is wanted
+        check_output_path(args.plot, "--plot", plot_formats())
     check_seed(args.seed)
     if not args.serial:
         check_workers(args.workers)

@@ -71,14 +71,6 @@ class StructuredSolve:
             self._Ys_diag = Ys_diag
         self.solve = self._build_solve()
 
-    @property
-    def description(self) -> str:
-        """Which triangular form the solve takes, in words."""
-        m, N1 = self.m, self.n_blocks
-        if self.one_system:
-            return f"structured: one triangular system of size {m * N1}"
-        return f"structured: {m} triangular systems of size {N1}"
-
     def _build_solve(self) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
         """`solve`, with every array and routine it touches bound once (it runs every sample:
         attribute lookups are a good part of its cost at m = 7)."""

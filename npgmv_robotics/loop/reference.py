@@ -81,7 +81,7 @@ class TrajectorySpec:
         name: a label (for example the file stem).
 
     All fields after ``waypoints`` are keyword-only. Arrays are stored as read-only float copies. Invalid
-    values raise :class:`~npgmv_robotics.errors.BadArgument` naming ``trajectory.<field>``.
+    values raise :class:`~npgmv_robotics.errors.BadArgument` naming the field (``waypoints``, ...).
     """
 
     waypoints: np.ndarray
@@ -169,7 +169,7 @@ class TrajectorySpec:
 
         Keys: ``waypoints`` (list of lists, rad), optional ``dwell_s`` (list or scalar, s), ``max_velocity``,
         ``max_acceleration``, ``max_jerk`` (scalar or list per joint). A missing required key or an unknown key
-        raises BadArgument naming ``trajectory.<key>``.
+        raises BadArgument naming the key.
         """
         if not isinstance(d, Mapping):
             raise BadArgument("spec", f"expected a table, got {type(d).__name__}")

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from npgmv_robotics.errors import BadArgument, ConfigError, notify
-from npgmv_robotics.law.npgmv import MAX_STACKED_SIZE
+from npgmv_robotics.law.npgmv import MAX_STACKED_SIZE, design_bytes
 from npgmv_robotics.plants.base import MAX_SUBSTEPS
 
 if TYPE_CHECKING:
@@ -59,14 +59,15 @@ def _gib(b: float) -> str:
     return f"{b / 1024**3:.3g} GiB"
 
 
-def _duration(s: float) -> str:
+def duration_text(s: float) -> str:
     return f"{s:.3g} s" if s < 120 else f"{s / 60:.3g} min" if s < 7200 else f"{s / 3600:.3g} h"
 
 
 def _design_memory(nv: int, N: int, structured: bool) -> float:
-    if structured:
-        return 8.0 * (14 * (N + 1) ** 2 + 3 * nv * (N + 1) * 4 * nv)
-    return 8.0 * 8 * (nv * (N + 1)) ** 2
+    """The law's own estimate (`law.npgmv.design_bytes`), plus the structured design's
+    m(N+1) x n_x predictions."""
+    per_channel = design_bytes(N + 1, nv * (N + 1), structured, False)
+    return per_channel + (8.0 * 3 * nv * (N + 1) * 4 * nv if structured else 0.0)
 
 
 def check_design_sizes(
@@ -95,8 +96,8 @@ def check_design_sizes(
         raise ConfigError(
             key,
             f"N = {N} with {nv} joints needs about {_gib(memory)} and "
-            f"{_duration(build_s)} to build ({kind} of size {size}); the limit "
-            f"is {_gib(MEMORY_LIMIT_BYTES)} and {_duration(MAX_BUILD_S)}: choose "
+            f"{duration_text(build_s)} to build ({kind} of size {size}); the limit "
+            f"is {_gib(MEMORY_LIMIT_BYTES)} and {duration_text(MAX_BUILD_S)}: choose "
             f"N <= {max_horizon(nv, structured)}",
         )
     n_x = nv * 4
@@ -146,7 +147,12 @@ def _damping_key(config: Config) -> str:
 
 
 def check_plant_work(
-    config: Config, plant: Any, nv: int, n_samples: int, structured: bool = False
+    config: Config,
+    plant: Any,
+    nv: int,
+    n_samples: int,
+    structured: bool = False,
+    coupled: bool = False,
 ) -> int:
     """Refuse, before the run, a plant that would choose more than MAX_SUBSTEPS integration steps
     per sample, or whose run would take beyond TIME_LIMIT_S at the substeps it chooses (the
@@ -164,7 +170,7 @@ def check_plant_work(
             raise
         # the plant's own advice is its message's last clause: the scenario's keys instead
         raise ConfigError(damping, exc.message.rsplit(": ", 1)[0] + ": " + advice) from None
-    seconds = n_samples * _sample_cost_s(config, nv, structured, plant)
+    seconds = n_samples * _sample_cost_s(config, nv, structured, plant, coupled)
     if seconds > TIME_LIMIT_S:
         raised = n > config.plant.substeps
         key = damping if raised else "plant.substeps"
@@ -176,8 +182,8 @@ def check_plant_work(
         )
         raise ConfigError(
             key,
-            f"{why}: {n_samples} samples would take about {_duration(seconds)}; the limit is "
-            f"{_duration(TIME_LIMIT_S)}" + (f": {advice}" if raised else ""),
+            f"{why}: {n_samples} samples would take about {duration_text(seconds)}; the limit is "
+            f"{duration_text(TIME_LIMIT_S)}" + (f": {advice}" if raised else ""),
         )
     return n
 
@@ -227,12 +233,13 @@ def _sample_cost_s(
 
 
 def max_reference_samples(
-    config: Config, nv: int, structured: bool = False, plant: Any = None
+    config: Config, nv: int, structured: bool = False, plant: Any = None, coupled: bool = False
 ) -> int:
     """The most reference samples a run may have: its arrays within the memory limit and its
-    estimated time within the time limit (with the plant's own substeps when it is given)."""
+    estimated time within the time limit (with the plant's own substeps when it is given, and
+    the coupled step's cost when `coupled`)."""
     by_memory = MEMORY_LIMIT_BYTES / (10 * 8 * max(nv, 1))
-    by_time = TIME_LIMIT_S / _sample_cost_s(config, nv, structured, plant)
+    by_time = TIME_LIMIT_S / _sample_cost_s(config, nv, structured, plant, coupled)
     return int(min(by_memory, by_time))
 
 
@@ -268,7 +275,7 @@ def warn_if_long(
     estimate = runs * estimate_run_s(config, nv, n_samples, structured, plant, coupled)
     if estimate > WARN_RUN_S:
         notify(
-            f"this will take about {_duration(estimate)} ({runs} run{'s' * (runs > 1)} of "
+            f"this will take about {duration_text(estimate)} ({runs} run{'s' * (runs > 1)} of "
             f"{n_samples} samples, {plant_substeps(config, plant)} substeps each)"
         )
     return estimate

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import re
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,11 +38,13 @@ from npgmv_robotics.loop.simulate import LoopOptions, SimulationResult, simulate
 from npgmv_robotics.plants.base import Plant
 from npgmv_robotics.plants.rk4 import RK4Plant
 from npgmv_robotics.scenario.budget import (
+    WARN_RUN_S,
     check_design_sizes,
     check_plant_work,
+    duration_text,
     estimate_run_s,
     max_reference_samples,
-    warn_if_long,
+    plant_substeps,
 )
 from npgmv_robotics.scenario.schema import CONTROLLER_TYPES, SCHEMA, Config
 from npgmv_robotics.scenario.settings import TrajectorySettings
@@ -68,11 +70,6 @@ def _under_key(
             # already under the prefix (parse_targets was given the key) or named inside it
             keys[argument] = argument if argument.startswith(prefix) else prefix + argument
         raise ConfigError.from_argument(exc, keys, default) from None
-
-
-def per_joint_vector(config: Config, key: str, n: int) -> np.ndarray:
-    """A per-joint setting (scalar or list) as an (n,) array, length checked."""
-    return per_joint(config.get(key), key, n)
 
 
 def per_joint(setting: Any, key: str, n: int) -> np.ndarray:
@@ -133,6 +130,7 @@ def load_reference(
         "ref": "trajectory",
         "position_limits": "trajectory",
         "max_samples": "trajectory",
+        "duration_s": "trajectory",  # an online reference's length: its targets and settle_s
     }
     under = _under_key("trajectory", keys, prefix="trajectory.")
     with under:
@@ -177,8 +175,9 @@ def _load_reference(
                 f"({tr.file}); the run's length is said when they are planned"
             )
     if max_samples is None:
+        solve = npgmv_solve(config, robot)
         max_samples = max_reference_samples(
-            config, robot.nv, structured=npgmv_is_structured(config, robot), plant=plant
+            config, robot.nv, solve == "structured", plant, coupled=solve == "coupled"
         )
     if tr.targets is not None:
         limits, names = robot.coordinate_limits(), robot.joint_names_v
@@ -303,12 +302,10 @@ CONTROLLER_KEYS = {
     "Kp": "controller.kp",
     "Kd": "controller.kd",
     "horizon": "controller.horizon",
-    "N": "controller.horizon",
     "rho": "controller.rho",
     "Fc": "controller.rho",
     "lam": "controller.lam",
     "delay": "controller.delay",
-    "k": "controller.delay",
     "meas_noise_std": "estimator.meas_noise_std",
     "accel_noise_std": "estimator.accel_noise_std",
     "disturbance_std": "estimator.disturbance_std",
@@ -324,7 +321,6 @@ CONTROLLER_KEYS = {
     "Cw": "weighting.C",
     "Dw": "weighting.D",
     "derivative_filter_s": "controller.derivative_filter_s",
-    "time_constant": "controller.derivative_filter_s",
     "noise_model": "estimator",  # no steady-state Kalman gain for the model and its noise
     "design": "controller",  # the design fails Theorem 4.1's condition
 }
@@ -389,6 +385,9 @@ def say_what_is_ignored(config: Config, kind: str | None = None) -> list[str]:
     trajectory.file); returns the keys."""
     kind = controller_kind(config, kind)
     ignored = [key for key in IGNORED_SETTINGS[kind] if _is_set(config, key)]
+    if kind == "pd" and config.controller.fc_scaling == "inertia":
+        # S = diag of H_d, with the damping it models: the PD gains S K_P, S K_D depend on it
+        ignored = [key for key in ignored if key != "controller.model_friction"]
     reasons = [f"controller.type = {kind!r} does not use {', '.join(ignored)}"] if ignored else []
     if kind == "npgmv":
         pd_keys = ("controller.kp", "controller.kd", "controller.bandwidth_rad_s")
@@ -448,13 +447,12 @@ def _build_controller(
     c, est, w = config.controller, config.estimator, config.weighting
     n, ts = robot.nv, c.ts
     Kp, Kd = pd_gains(config, n)
+    damping = robot.damping if c.model_friction else None
+    if kind == "computed_torque":  # acceleration gains: no torque scale S
+        return ComputedTorqueController(robot, Kp, Kd, ts, damping=damping)
     S = torque_scale(config, robot)
-    kind = kind or c.type
     if kind == "pd":
         return PDController(S @ Kp, S @ Kd, ts)
-    damping = robot.damping if c.model_friction else None
-    if kind == "computed_torque":
-        return ComputedTorqueController(robot, Kp, Kd, ts, damping=damping)
     if w.D is not None:
         rows, cols = len(w.D), len(w.D[0])
         if (rows, cols) != (n, n):  # the arm's size first: then B and C are judged against it
@@ -624,12 +622,14 @@ class Setup:
         self.plant_robot: Robot = robot if plant_robot is None else plant_robot
         self.plant: Plant = build_plant(config, self.plant_robot) if plant is None else plant
         # the substeps the plant chooses for itself, within the budget before any work
+        solve = npgmv_solve(config, robot)
         check_plant_work(
             config,
             self.plant,
             robot.nv,
             reference.n_samples,
-            structured=npgmv_is_structured(config, robot),
+            structured=solve == "structured",
+            coupled=solve == "coupled",
         )
 
     def replace(self, **changes: Any) -> Setup:
@@ -673,10 +673,12 @@ class Setup:
 
     def estimate_run_s(self, runs: int = 1, horizon: int | None = None) -> float:
         """Seconds for `runs` runs of this setup: its reference's own sample count and the
-        substeps its plant chooses (`budget.estimate_run_s`), horizon overridable."""
-        solve = npgmv_solve(self.config, self.robot, horizon)
+        substeps its plant chooses (`budget.estimate_run_s`), at `horizon` (default
+        controller.horizon)."""
+        config = self._at_horizon(horizon)
+        solve = npgmv_solve(config, self.robot)
         return runs * estimate_run_s(
-            self.config,
+            config,
             self.robot.nv,
             self.reference.n_samples,
             solve == "structured",
@@ -684,20 +686,25 @@ class Setup:
             coupled=solve == "coupled",
         )
 
-    def warn_if_long(self, runs: int = 1) -> float:
-        """One notice when `runs` runs of this setup are estimated beyond budget.WARN_RUN_S
-        (its reference's sample count, its plant's own substeps); returns the estimate. What a
-        command calls before its runs."""
-        solve = npgmv_solve(self.config, self.robot)
-        return warn_if_long(
-            self.config,
-            self.robot.nv,
-            self.reference.n_samples,
-            runs=runs,
-            structured=solve == "structured",
-            plant=self.plant,
-            coupled=solve == "coupled",
-        )
+    def _at_horizon(self, horizon: int | None) -> Config:
+        if horizon is None or horizon == self.config.controller.horizon:
+            return self.config
+        return self.config.with_values(**{"controller.horizon": horizon})
+
+    def warn_if_long(self, runs: int = 1, horizons: Sequence[int] = ()) -> float:
+        """One notice when the runs of this setup are estimated beyond budget.WARN_RUN_S (its
+        reference's sample count, its plant's own substeps); returns the estimate. `runs` runs
+        at controller.horizon, plus one at each of `horizons` (a compare). What a command
+        calls before its runs."""
+        estimate = self.estimate_run_s(runs) + sum(self.estimate_run_s(1, h) for h in horizons)
+        total = runs + len(horizons)
+        if estimate > WARN_RUN_S:
+            notify(
+                f"this will take about {duration_text(estimate)} ({total} run"
+                f"{'s' * (total > 1)} of {self.reference.n_samples} samples, "
+                f"{plant_substeps(self.config, self.plant)} substeps each)"
+            )
+        return estimate
 
     def run(
         self, kind: str | None = None, horizon: int | None = None, progress=None
