@@ -429,8 +429,12 @@ def test_sigterm_stops_a_tune_with_its_best_design_so_far(tmp_path):
 @pytest.mark.slow  # a real-time run, Ctrl-C twice
 def test_ctrl_c_twice_in_a_realtime_run_is_one_line_and_no_plot(tmp_path):
     args = ["run", "paper-two-link", "--realtime", "--plot", "run.png"]
-    proc = _start([*args, "--set", "trajectory.settle_s=10"], tmp_path)
-    time.sleep(4.0)  # no line comes before the loop's end: the imports and set-up take ~2 s
+    # plant.seed without noise: a notice said once the setup is built (the loop starts well
+    # under a second later and lasts 11 s), a known point whatever the machine's load
+    setting = ["--set", "trajectory.settle_s=10", "--set", "plant.seed=1"]
+    proc = _start([*args, *setting], tmp_path)
+    _after(proc, "plant.seed seeds the measurement noise")
+    time.sleep(2.0)  # into the loop
     proc.send_signal(signal.SIGINT)
     seen = _after(proc, "real-time loop:")  # the loop has stopped: its timing is said
     proc.send_signal(signal.SIGINT)  # and a second Ctrl-C while the command ends

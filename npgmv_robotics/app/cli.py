@@ -655,14 +655,16 @@ def _silence_stdout() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """The one exception boundary: every error becomes one line on stderr and an exit code:
 
-    - 0 done; 1 a run stopped (`RunStopped`); 2 bad input or a computation the input made
+    - 0 done; 1 a run stopped (`RunStopped`) or no feasible design in a tune; 2 bad input or a computation the input made
       impossible (`ConfigError`, a `BadArgument` that escaped, a missing or broken optional
       dependency (`DependencyError`), an unreadable or unwritable file, out of memory, a closed
       stdout; argparse's usage errors too);
     - 70 (EX_SOFTWARE) an internal error: any other exception, a bug, reported as
       "internal error: <Type>: <message>";
     - 130 Ctrl-C, 143 SIGTERM, from the first line of main on (the heavy modules are imported
-      under these handlers), with what an interrupted sweep or tune kept said in the line;
+      under these handlers), with what an interrupted sweep or tune kept said in the line; a
+      Ctrl-C in the second while a local Dask cluster starts is ignored (its workers must
+      inherit SIGINT ignored), SIGTERM is not;
     - 141 and no line when the reader of stdout went away (``| head -c1``): the pipe closed, as
       a shell shows a process killed by SIGPIPE.
 
