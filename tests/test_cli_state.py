@@ -239,9 +239,20 @@ def test_exit_codes_and_their_lines(exc, code, line, monkeypatch, capsys):
     assert err.startswith("npgmv-robotics: " + line), err
 
 
-def test_the_exit_codes_are_the_documented_constants():
-    assert (cli.EXIT_RUN_STOPPED, cli.EXIT_BAD_INPUT, cli.EXIT_INTERNAL_ERROR) == (1, 2, 70)
-    assert (cli.EXIT_INTERRUPTED, cli.EXIT_TERMINATED) == (130, 143)
+def test_the_exit_codes_are_the_ones_docs_contributing_and_main_document():
+    """Every EXIT_ constant of the CLI is a code docs/contributing.md's "Exit codes" paragraph and
+    main's docstring give, and every code they give is one of the constants."""
+    import re
+    from pathlib import Path
+
+    codes = {v for k, v in vars(cli).items() if k.startswith("EXIT_")}
+    docs = Path(__file__).resolve().parent.parent / "docs" / "contributing.md"
+    text = docs.read_text()
+    paragraph = text[text.index("## Exit codes") :].split("\n## ")[0]
+    documented = {int(c) for c in re.findall(r"(?:Exit |; |, |^)(\d{1,3})\b", paragraph, re.M)}
+    docstring = {int(c) for c in re.findall(r"(?:- |; |, )(\d{1,3}) ", main.__doc__ or "")}
+    assert codes == documented | {0}, (codes, documented)
+    assert codes <= docstring, (codes, docstring)
 
 
 def test_sigterm_during_a_command_exits_143_and_the_handler_is_put_back(monkeypatch, capsys):
