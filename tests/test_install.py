@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import shutil
+import site
 import subprocess
 import sys
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -35,10 +37,19 @@ def test_the_wheel_runs_the_papers_example_from_another_folder(tmp_path):
     # the optional compiled kernel (setup.py) is in the wheel wherever a compiler built it
     assert any(n.startswith("npgmv_robotics/_armstep") for n in names) == compiler, names
     venv = tmp_path / "venv"
-    # the dependencies (pin, ruckig, ...) come from this interpreter's site-packages; the
-    # package itself only from the wheel
+    # the dependencies (pin, ruckig, ...) come from this interpreter's environment, the package
+    # itself only from the wheel. --system-site-packages reaches the *base* Python's, which in a
+    # venv (python -m venv, uv) has none of them: this environment's own site-packages are
+    # added by a .pth file (appended to sys.path after the new venv's, so the wheel comes
+    # first, and their own .pth files, an editable install's among them, are not run)
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
     python = venv / "bin" / "python"
+    paths = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+    inner = subprocess.run([str(python), "-c", paths], check=True, capture_output=True, text=True)
+    outer = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")} | set(site.getsitepackages())
+    (Path(inner.stdout.strip()) / "outer-environment.pth").write_text(
+        "".join(f"{p}\n" for p in sorted(outer) if Path(p).is_dir())
+    )
     subprocess.run(
         [str(python), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
         check=True,
