@@ -19,6 +19,7 @@ is the same whatever the number of workers. Optuna is an extra (``pip install
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -357,6 +358,21 @@ def _search(
             )
     results: list[dict] = []
     t0 = time.perf_counter()
+    summary = functools.partial(
+        _result,
+        spec,
+        overrides,
+        source,
+        flat,
+        controller,
+        objective,
+        samples,
+        min_delay_margin,
+        min_inertia_margin,
+        seed,
+        results,  # filled by the trials: the summary is of those done when it is made
+        t0,
+    )
     try:
         with Dispatcher(workers, scheduler, serial) as dispatcher:
             _trials(
@@ -376,37 +392,9 @@ def _search(
                 progress,
             )
     except KeyboardInterrupt as exc:  # SIGTERM too (the CLI's subclass): the best so far kept
-        exc.result = _result(  # type: ignore[attr-defined]
-            spec,
-            overrides,
-            source,
-            flat,
-            controller,
-            objective,
-            samples,
-            min_delay_margin,
-            min_inertia_margin,
-            seed,
-            results,
-            t0,
-            interrupted=True,
-        )
+        exc.result = summary(interrupted=True)  # type: ignore[attr-defined]
         raise
-    result = _result(
-        spec,
-        overrides,
-        source,
-        flat,
-        controller,
-        objective,
-        samples,
-        min_delay_margin,
-        min_inertia_margin,
-        seed,
-        results,
-        t0,
-        interrupted=False,
-    )
+    result = summary(interrupted=False)
     if say:
         say(
             f"tune: {len(results)} trials in {result['wall_s']:.1f} s, "

@@ -53,6 +53,13 @@ def _swap(signum: int, handler) -> None:
             continue
 
 
+def _restore(previous: dict) -> None:
+    """Put back the handlers `previous` had (signal.getsignal's; None, a handler not set from
+    Python: the default one)."""
+    for s, handler in previous.items():
+        _swap(s, signal.SIG_DFL if handler is None else handler)
+
+
 def _drain() -> None:
     """Run, with a handler that does nothing, the Python handlers of signals received but not
     yet handled, so that none is left to raise after main has returned: that KeyboardInterrupt
@@ -104,8 +111,7 @@ def signals_ignored() -> Iterator[None]:
         yield
     finally:
         _drain()
-        for s, handler in previous.items():
-            _swap(s, signal.SIG_DFL if handler is None else handler)
+        _restore(previous)
 
 
 @contextlib.contextmanager
@@ -130,8 +136,7 @@ def signals_deferred() -> Iterator[None]:
     try:
         yield
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        _restore(previous)
     if caught:
         raise Terminated() if caught[0] == signal.SIGTERM else KeyboardInterrupt()
 

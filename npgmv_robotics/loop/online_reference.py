@@ -60,9 +60,9 @@ import ruckig
 
 from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.loop.reference import (
-    MAX_KINEMATIC_LIMIT,
     RUCKIG_MAX_DURATION_S,
     TrajectorySpec,
+    check_kinematic_limit,
     ruckig_calculate,
     ruckig_error_text,
     ruckig_result_text,
@@ -137,14 +137,7 @@ def _limit_vector(key: str, value: Any, n: int) -> np.ndarray:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
         raise BadArgument(key, f"has {arr.size} values, expected {n} (one per joint)")
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise BadArgument(key, f"limits must be finite and > 0, got {show(arr.tolist())}")
-    if np.any(arr > MAX_KINEMATIC_LIMIT):
-        raise BadArgument(
-            key,
-            f"limits must be <= {MAX_KINEMATIC_LIMIT:g} (beyond it ruckig's calculation fails), "
-            f"got {show(arr.tolist())}",
-        )
+    check_kinematic_limit(key, arr)
     arr.setflags(write=False)
     return arr
 

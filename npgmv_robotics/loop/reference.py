@@ -51,6 +51,19 @@ _MAX_SAMPLES = 50_000_000  # refuse references that would not fit in memory comf
 MAX_KINEMATIC_LIMIT = 1e12
 
 
+def check_kinematic_limit(field: str, lim: np.ndarray) -> None:
+    """Per-joint velocity, acceleration or jerk limits: finite, > 0 and at most
+    MAX_KINEMATIC_LIMIT (beyond it ruckig's calculation fails); one BadArgument naming `field`."""
+    if not np.all(np.isfinite(lim)) or np.any(lim <= 0.0):
+        raise BadArgument(field, f"limits must be finite and > 0, got {show(lim.tolist())}")
+    if np.any(lim > MAX_KINEMATIC_LIMIT):
+        raise BadArgument(
+            field,
+            f"limits must be <= {MAX_KINEMATIC_LIMIT:g} (beyond it ruckig's calculation fails), "
+            f"got {show(lim.tolist())}",
+        )
+
+
 def _float_array(value: Any, field: str) -> np.ndarray:
     """Convert ``value`` to a float ndarray, or raise BadArgument naming ``field``."""
     if isinstance(value, (str, bytes)):
@@ -136,14 +149,7 @@ class TrajectorySpec:
                 raise BadArgument(
                     field, f"expected a scalar or {n} values (one per joint), got shape {lim.shape}"
                 )
-            if not np.all(np.isfinite(lim)) or np.any(lim <= 0.0):
-                raise BadArgument(field, f"limits must be finite and > 0, got {lim.tolist()}")
-            if np.any(lim > MAX_KINEMATIC_LIMIT):
-                raise BadArgument(
-                    field,
-                    f"limits must be <= {MAX_KINEMATIC_LIMIT:g} (beyond it ruckig's "
-                    f"calculation fails), got {show(lim.tolist())}",
-                )
+            check_kinematic_limit(field, lim)
             limits[key] = lim
 
         if not isinstance(self.name, str):
