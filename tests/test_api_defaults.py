@@ -111,3 +111,27 @@ def test_computed_torque_models_the_urdfs_friction_by_default():
         arm, 100.0, 20.0, 0.002, damping=None, coulomb_friction=None
     )
     assert none.damping is None and none.coulomb is None
+
+
+@pytest.mark.parametrize("overrides", [[], ["controller.fc_scaling=none"]], ids=["inertia", "none"])
+def test_pd_for_arm_is_the_scenarios_pd(overrides):
+    """PDController.for_arm(robot, ts) is the PD the scenario builds (tau = S C_PD e, S = diag
+    W_1k^-1 at the reference pose with the URDF's damping; torque_scale=None: S = I), gain for
+    gain, on an arm with damping (friction_arm) and on ur5."""
+    from pathlib import Path
+
+    import npgmv_robotics
+
+    urdf = Path(npgmv_robotics.__file__).parent / "data" / "urdf" / "friction_arm.urdf"
+    for spec in (["robot.model=ur5"], [f"robot.urdf={urdf}"]):
+        config = npg.load_config("arm", [*spec, "controller.design=given", *overrides])
+        robot = npg.Setup.from_config(config).robot
+        scenario = build_controller(config, robot, "pd")
+        scale = None if overrides else "inertia"
+        ours = npg.PDController.for_arm(robot, config.controller.ts, torque_scale=scale)
+        np.testing.assert_allclose(ours.Kp, scenario.Kp, rtol=1e-13, atol=0)
+        np.testing.assert_allclose(ours.Kd, scenario.Kd, rtol=1e-13, atol=0)
+        if not overrides:  # the scaling is the arm's inertia, not I: joints get different gains
+            assert np.ptp(np.diag(ours.Kp)) > 0.1 * np.diag(ours.Kp).max()
+    with pytest.raises(ValueError, match="torque_scale: must be 6 finite values > 0"):
+        npg.PDController.for_arm(robot, 0.002, torque_scale=[1.0] * 5 + [-1.0])

@@ -187,3 +187,44 @@ def test_save_runs_gives_prismatic_joints_their_units(tmp_path):
 
 def test_load_run_is_public():
     assert "load_run" in npg.__all__ and npg.load_run.__module__ == "npgmv_robotics.loop.run_io"
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".mcap"])
+def test_the_estimate_and_the_horizon_are_saved_and_come_back(tmp_path, suffix):
+    """A run with an estimate (NPGMV's q_hat, v_hat) beside one without (PD) in one file: each
+    comes back as it was, the estimate bit for bit with its joints' units, None where there was
+    none; the horizon too (`SimulationResult.horizon`)."""
+    T, rng = 6, np.random.default_rng(0)
+    arrays = [rng.normal(size=(T, 2)) for _ in range(5)]
+    q_hat, v_hat = rng.normal(size=(T, 2)), rng.normal(size=(T, 2))
+    npgmv = npg.SimulationResult(
+        "npgmv", 0.01, np.arange(T) * 0.01, *arrays, np.zeros(T), 0.1, None, None, 7, q_hat, v_hat
+    )
+    pd = npg.SimulationResult("pd", 0.01, np.arange(T) * 0.01, *arrays, np.zeros(T), 0.1)
+    path = tmp_path / f"e{suffix}"
+    runs = [SavedRun("N = 7", npgmv), SavedRun("PD", pd)]
+    save_runs(path, runs, ["shoulder", "telescope"], ["revolute", "prismatic"])
+    back = npg.load_run(path, "N = 7")
+    np.testing.assert_array_equal(back.q_hat, q_hat)
+    np.testing.assert_array_equal(back.v_hat, v_hat)
+    assert back.horizon == 7
+    plain = npg.load_run(path, "PD")
+    assert plain.q_hat is None and plain.v_hat is None and plain.horizon is None
+    if suffix == ".parquet":
+        schema = pq.read_schema(path)
+        assert schema.field("q_hat.telescope").metadata[b"unit"] == b"m"
+        assert schema.field("v_hat.shoulder").metadata[b"unit"] == b"rad/s"
+    else:
+        with rosbag2.Reader(path) as reader:
+            topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics["/n_7/estimate"] == "sensor_msgs/msg/JointState"
+        assert "/pd/estimate" not in topics
+
+
+def test_a_saved_npgmv_run_keeps_its_kalman_estimate(tmp_path, capsys):
+    """`run --out` of NPGMV: the file's q_hat is the filter's, close to q (noise-free run)."""
+    record, path = _run(tmp_path, "run.parquet", capsys)
+    saved = npg.load_run(path)
+    assert saved.q_hat is not None and saved.q_hat.shape == saved.q.shape
+    assert 0 < np.abs(saved.q_hat - saved.q).max() < 1e-5
+    assert saved.horizon == record["horizon"] == 2

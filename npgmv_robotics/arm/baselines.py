@@ -50,6 +50,33 @@ class PDController:
         self.Kp, self.Kd, self.ts = as_gain(Kp, size, "Kp"), as_gain(Kd, size, "Kd"), _ts(ts)
         self._e_prev: np.ndarray | None = None
 
+    @classmethod
+    def for_arm(
+        cls,
+        robot,
+        ts: float,
+        Kp: np.ndarray | float = 2000.0,
+        Kd: np.ndarray | float = 100.0,
+        torque_scale: np.ndarray | Literal["inertia"] | None = "inertia",
+        damping: np.ndarray | Literal["urdf"] | None = "urdf",
+    ) -> PDController:
+        """The PD baseline as the scenario builds it for `robot` (scenario/setup.py
+        `build_controller`, controller.type = "pd"): tau = S C_PD e, Kp and Kd acceleration
+        gains (1/s^2, 1/s; the scenario's defaults) made torque gains per joint by S = diag
+        W_1k^-1 at the reference pose, at rest ("inertia": diag H(q_ref), or of its
+        sampled-data form with `damping` modelled, the URDF's by default). torque_scale: n
+        values or a diagonal matrix for S of your own; None: S = I, Kp and Kd torque gains
+        (fc_scaling = "none")."""
+        from npgmv_robotics.arm.controller import _torque_scale, inertia_torque_scale
+
+        n = robot.nv
+        ts = _ts(ts)
+        if isinstance(torque_scale, str) and torque_scale == "inertia":
+            b_v = robot.damping if isinstance(damping, str) and damping == "urdf" else damping
+            torque_scale = inertia_torque_scale(robot, b_v, ts)
+        S = _torque_scale(torque_scale, n)
+        return cls(S @ as_gain(Kp, n, "Kp"), S @ as_gain(Kd, n, "Kd"), ts)
+
     def reset(self) -> None:
         """Forget the previous error."""
         self._e_prev = None
@@ -108,10 +135,16 @@ class ComputedTorqueController:
         self.friction_width = float(friction_width)
         self.Kp, self.Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
         self._q_prev: np.ndarray | None = None
+        self._estimate = np.zeros(2 * n)
 
     def reset(self) -> None:
         """Forget the previous measurement."""
         self._q_prev = None
+
+    def estimate(self) -> np.ndarray:
+        """[q, q_dot] (2 nv,) the last step acted on: the measured joint coordinates and their
+        backward difference (a view, valid until the next step)."""
+        return self._estimate
 
     def linearised(self, q_star: np.ndarray) -> LinearController:
         """About the pose at rest: v = (dq - dq(t-1))/Ts, dtau = -H K_P dq - H K_D v + dg/dq dq
@@ -130,6 +163,8 @@ class ComputedTorqueController:
         q_prev = q_measured if self._q_prev is None else self._q_prev
         self._q_prev = q_measured
         v = (q_measured - q_prev) / self.ts
+        n = v.shape[0]
+        self._estimate[:n], self._estimate[n:] = q_measured, v
         e = preview.q[0] - q_measured
         a_ref = preview.a + self.Kd @ (preview.v - v) + self.Kp @ e
         q = robot.configuration(q_measured)

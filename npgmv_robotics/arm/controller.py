@@ -300,6 +300,8 @@ class ArmNPGMVController:
         self._arm: StructuredArmStep | None = None
         self._arm_call: Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None = None
         self.plan = self._plan(compiled)
+        # [q, q_dot] of x^(t|t), the first 2n entries of the linear state [q, q_dot, (d), w]
+        self._filtered = np.zeros(2 * n) if self.fused is None else self.fused.filtered()[: 2 * n]
         self.reset()
 
     def check_stability(self, warn_only: bool = False) -> float:
@@ -587,6 +589,7 @@ class ArmNPGMVController:
         else:
             references = self._advance_references(preview.q[-1])
         x_hat = self.filter.update(q_measured, delayed)
+        self._filtered = x_hat[: 2 * self.n]
         if not math.isfinite(x_hat.sum()):
             raise RunStopped(
                 f"npgmv: non-finite state estimate at t = {preview.t:.4f} s; the run was stopped"
@@ -600,6 +603,13 @@ class ArmNPGMVController:
         else:
             self.filter.predict(u0)
         return tau
+
+    def estimate(self) -> np.ndarray:
+        """[q^, q_dot^] (2 nv,): the joint coordinates and velocities of x^(t|t), the Kalman
+        filter's measurement update at the last step (before the k-step prediction, eqs. 9-10).
+        A view into the step's state, valid until the next step (the loop records a copy);
+        meaningless before the first step."""
+        return self._filtered
 
     def prediction(self) -> np.ndarray:
         """x^(t+1|t), the filter's prediction after the last step (nx, the linear state)."""

@@ -357,9 +357,15 @@ class CrocoddylNMPC:
 
     def reset(self) -> None:
         self._q_prev: np.ndarray | None = None
+        self._estimate = np.zeros(2 * self.robot.nv)
         # the last solution (states, controls), the next step's warm start
         self._warm: tuple[list[np.ndarray], list[np.ndarray]] | None = None
         self.iterations = []
+
+    def estimate(self) -> np.ndarray:
+        """[q, q_dot] (2 nv,) the last step started from: the measured joint coordinates and
+        their backward difference."""
+        return self._estimate
 
     def _configurations(self, coords: np.ndarray) -> np.ndarray:
         if self._euclidean:
@@ -372,6 +378,7 @@ class CrocoddylNMPC:
         q_prev = theta if self._q_prev is None else self._q_prev
         self._q_prev = theta
         v = (theta - q_prev) / ts
+        self._estimate = np.concatenate([theta, v])
         q = theta if self._euclidean else self.robot.configuration(theta)
         x0 = np.concatenate([q, v])
 

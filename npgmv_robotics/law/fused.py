@@ -199,6 +199,12 @@ class FusedLinearStep:
         R[:-pc] = R[pc:]  # an overlapping copy: a memmove, no temporary
         R[-pc:] = self._rp
 
+    def filtered(self) -> np.ndarray:
+        """x^(t|t), the measurement update of the last sample, after `commit` (a view into the
+        step's state, in the full layout, valid until the next `advance`; x^(-1|-1) = 0 before
+        the first sample)."""
+        return self._s[self._xu]
+
     def prediction(self) -> np.ndarray:
         """x^(t+1|t) after `commit` (x^(0|-1) before the first sample), in the full layout."""
         c = self.channels

@@ -56,7 +56,11 @@ class LinearController:
 
 
 class Controller(Protocol):
-    """Anything with `reset()` and `step(q_measured, preview) -> tau` (N·m or N)."""
+    """Anything with `reset()` and `step(q_measured, preview) -> tau` (N·m or N).
+
+    A controller may also offer `estimate() -> ndarray`, its belief of [q, q_dot] (2 nv,) after
+    the last step (the state estimate its torque was computed from); the loop then records it
+    (`SimulationResult.q_hat`, `v_hat`)."""
 
     name: str
     preview_samples: int  # L: how many samples beyond t the controller looks at

@@ -6,14 +6,16 @@ Two formats, chosen by the file's suffix:
 - ``.parquet`` (pyarrow): one row per sample and run, columns ``run`` (the run's label), ``t``,
   then per signal and joint ``<signal>.<joint name>`` for q, v, q_ref, tau_cmd, tau and error
   (q_ref - q), each field's metadata giving its signal, joint and unit (rad or m, rad/s or m/s,
-  N·m or N), then step_time_s, plant_time_s, sample_time_s (null where the loop did not time
-  them). The schema's metadata ``npgmv_robotics`` is a JSON document (`RUN_FORMAT`): the
+  N·m or N), ``q_hat`` and ``v_hat`` (the controller's estimate, `SimulationResult.q_hat`;
+  null for a run whose controller gives none), then step_time_s, plant_time_s, sample_time_s
+  (null where the loop did not time them). The schema's metadata ``npgmv_robotics`` is a JSON document (`RUN_FORMAT`): the
   joints, each run's label, controller, Ts, wall time, the inputs of its metrics and the
   metrics printed at run time, the scenario and the package versions.
 - ``.mcap``: a ROS 2 bag (rosbag2, MCAP storage, one file: what Foxglove opens and
   ``ros2 bag info/play`` read), written and read with rosbags. Per run, in the namespace
   ``/<label as a name>``: ``measured`` and ``reference`` (sensor_msgs/JointState: q, v and the
-  applied torque; q_ref) and ``command`` (JointState, effort = tau_cmd), and ``timing``
+  applied torque; q_ref), ``command`` (JointState, effort = tau_cmd), ``estimate`` (JointState:
+  q_hat, v_hat; for a controller that gives one) and ``timing``
   (std_msgs/Float64MultiArray: t, step, plant and sample time in s) for the exact numbers;
   ``/npgmv_robotics/metadata`` (std_msgs/String, once) holds the JSON document.
 
@@ -61,6 +63,11 @@ SIGNALS = {
     "tau_cmd": ("effort", "commanded torque (before saturation and delay)"),
     "tau": ("effort", "applied torque"),
     "error": ("position", "tracking error q_ref - q"),
+}
+#: the controller's estimate, saved when its run has one (signal -> unit, what it is)
+ESTIMATES = {
+    "q_hat": ("position", "estimated joint coordinates (the controller's state estimate)"),
+    "v_hat": ("velocity", "estimated joint velocities (the controller's state estimate)"),
 }
 TIMES = ("step_time_s", "plant_time_s", "sample_time_s")
 NEEDS_PARQUET = 'needs pyarrow: pip install "npgmv-robotics[runs]"'
@@ -137,6 +144,8 @@ def _document(runs: Sequence[SavedRun], names: list[str], kinds: list[str], meta
                 "controller": r.result.controller,
                 "ts": float(r.result.ts),
                 "wall_s": float(r.result.wall_s),
+                "horizon": r.result.horizon,
+                "estimate": r.result.q_hat is not None,
                 "samples": int(np.asarray(r.result.t).shape[0]),
                 "inputs": _plain(r.inputs),
                 "record": _plain(r.record),
@@ -214,6 +223,21 @@ def _write_parquet(path: Path, runs, names: list[str], kinds: list[str], documen
             meta = {"signal": signal, "joint": name, "unit": joint_units(kind)[unit_kind]}
             fields.append(pa.field(column, pa.float64(), metadata={**meta, "what": what}))
             columns[column] = np.concatenate([s[signal][:, j] for s in signals])
+    if any(r.result.q_hat is not None for r in runs):
+        for signal, (unit_kind, what) in ESTIMATES.items():
+            for j, (name, kind) in enumerate(zip(names, kinds)):
+                column = f"{signal}.{name}"
+                meta = {"signal": signal, "joint": name, "unit": joint_units(kind)[unit_kind]}
+                fields.append(pa.field(column, pa.float64(), metadata={**meta, "what": what}))
+                data = np.concatenate(
+                    [
+                        np.full(len(r.result.t), np.nan)
+                        if getattr(r.result, signal) is None
+                        else np.asarray(getattr(r.result, signal), float)[:, j]
+                        for r in runs
+                    ]
+                )
+                columns[column] = pa.array(data, mask=np.isnan(data), type=pa.float64())
     for name in TIMES:
         fields.append(pa.field(name, pa.float64(), metadata={"unit": "s"}))
         parts = []
@@ -273,6 +297,11 @@ def _write_bag(path: Path, runs, names: list[str], document: dict) -> None:
                         ("command", JointState.__msgtype__),
                         ("timing", Array.__msgtype__),
                     )
+                    + (
+                        (("estimate", JointState.__msgtype__),)
+                        if run.result.q_hat is not None
+                        else ()
+                    )
                 }
                 r, s = run.result, _signals(run.result)
                 t = np.asarray(r.t, float)
@@ -288,6 +317,10 @@ def _write_bag(path: Path, runs, names: list[str], document: dict) -> None:
                         "reference": JointState(header, names, s["q_ref"][i], empty, empty),
                         "command": JointState(header, names, empty, empty, s["tau_cmd"][i]),
                     }
+                    if r.q_hat is not None and r.v_hat is not None:
+                        messages["estimate"] = JointState(
+                            header, names, r.q_hat[i], r.v_hat[i], empty
+                        )
                     for topic, message in messages.items():
                         writer.write(topics[topic], stamp, serialize(message, message.__msgtype__))
                     data = np.array([ti, times[0][i], times[1][i], times[2][i]], dtype=float)
@@ -334,6 +367,10 @@ def _run(entry: dict, columns: dict[str, np.ndarray], names: list[str]) -> Saved
     for name in TIMES:
         value = columns.get(name)
         times[name] = None if value is None or np.all(np.isnan(value)) else np.asarray(value)
+    estimate = bool(entry.get("estimate")) and all(
+        f"{signal}.{n}" in columns for signal in ESTIMATES for n in names
+    )
+    horizon = entry.get("horizon")
     result = SimulationResult(
         entry["controller"],
         float(entry["ts"]),
@@ -347,6 +384,9 @@ def _run(entry: dict, columns: dict[str, np.ndarray], names: list[str]) -> Saved
         float(entry["wall_s"]),
         times["plant_time_s"],
         times["sample_time_s"],
+        None if horizon is None else int(horizon),
+        stacked("q_hat") if estimate else None,
+        stacked("v_hat") if estimate else None,
     )
     inputs = {k: _floats(v) for k, v in (entry.get("inputs") or {}).items()}
     return SavedRun(entry["label"], result, inputs, entry.get("record"))
@@ -397,7 +437,7 @@ def _read_bag(path: Path) -> tuple[list[SavedRun], dict]:
         for space, label in document["namespaces"].items():
             entry = next(e for e in document["runs"] if e["label"] == label)
             series: dict[str, list] = {
-                k: [] for k in ("measured", "reference", "command", "timing")
+                k: [] for k in ("measured", "reference", "command", "timing", "estimate")
             }
             wanted = [c for c in reader.connections if c.topic.startswith(f"/{space}/")]
             for con, _, raw in reader.messages(connections=wanted):
@@ -412,6 +452,11 @@ def _read_bag(path: Path) -> tuple[list[SavedRun], dict]:
                 ("tau", "measured", "effort"),
                 ("q_ref", "reference", "position"),
                 ("tau_cmd", "command", "effort"),
+                *(
+                    (("q_hat", "estimate", "position"), ("v_hat", "estimate", "velocity"))
+                    if series["estimate"]
+                    else ()
+                ),
             ):
                 values = np.array([getattr(m, part) for m in series[topic]], dtype=float)
                 for j, name in enumerate(names):

@@ -105,7 +105,10 @@ class SimulationResult:
     `plant.apply` to the end of this one's: the step, the apply and the loop's own work; None
     where the loop did not time it), horizon the NPGMV controller's prediction horizon N (its
     `horizon`, when the controller is named "npgmv"; None for the others and when not known),
-    which `metrics` reports when not told another."""
+    which `metrics` reports when not told another; q_hat, v_hat the controller's estimate of
+    the joint coordinates and velocities after each step (its `estimate()`, for controllers that
+    offer one: NPGMV's Kalman filter x^(t|t), the baselines' measurement and backward
+    difference; None for the others)."""
 
     controller: str
     ts: float
@@ -120,6 +123,8 @@ class SimulationResult:
     plant_time_s: np.ndarray | None = None
     sample_time_s: np.ndarray | None = None
     horizon: int | None = None
+    q_hat: np.ndarray | None = None
+    v_hat: np.ndarray | None = None
 
 
 class ClosedLoop:
@@ -165,6 +170,10 @@ class ClosedLoop:
         self.plant_times: np.ndarray | None = None  # filled by simulate
         self.sample_times: np.ndarray | None = None  # filled by simulate
         self.step_start = self.step_end = 0.0  # perf_counter around the last controller step
+        # the controller's estimate [q^, v^] after each step, when it offers `estimate()`
+        estimate = getattr(controller, "estimate", None)
+        self.estimate: Callable[[], np.ndarray] | None = estimate if callable(estimate) else None
+        self.est = None if self.estimate is None else np.empty((T, 2 * nv))
         controller.reset()
         # command(i): everything up to plant.apply at sample i, returning the torque to apply
         self.command: Callable[[int], np.ndarray] = self._sampler()
@@ -188,6 +197,8 @@ class ClosedLoop:
         lower = -upper
         delayed, pending = len(self.pending) > 0, self.pending
         maximum, minimum, clock = np.maximum, np.minimum, time.perf_counter
+        estimate = self.estimate
+        est_rec = np.empty((0, 2 * nv)) if self.est is None else self.est
 
         def command(i: int) -> np.ndarray:
             theta = measure()
@@ -216,6 +227,10 @@ class ClosedLoop:
             self.step_start, self.step_end = t0, t1
             cmd_rec[i] = tau_cmd
             cmd = cmd_rec[i]
+            if estimate is not None:
+                if i == 0:
+                    self._check_estimate(estimate())
+                est_rec[i] = estimate()
             if ddot(cmd, zeros) != 0.0 and not np.all(isfinite(tau_cmd)):
                 raise SimulationError(
                     f"{self.controller.name}: non-finite torque at t = {i * ts:.4f} s; "
@@ -233,6 +248,16 @@ class ClosedLoop:
             return tau
 
         return command
+
+    def _check_estimate(self, value: np.ndarray) -> None:
+        """The controller's first estimate must be 2 nv numbers ([q^, v^]): one BadArgument
+        naming the controller otherwise (a NumPy broadcast error would say neither)."""
+        if np.shape(value) != (2 * self.nv,):
+            raise BadArgument(
+                "controller",
+                f"{self.controller.name}: estimate() returned shape {np.shape(value)}, "
+                f"expected ({2 * self.nv},): the joint coordinates and velocities",
+            )
 
     def _stop_on_state(self, i: int) -> None:
         """The SimulationError of a non-finite recorded state at sample i, naming which part."""
@@ -259,6 +284,7 @@ class ClosedLoop:
                 self.plant_times,
                 self.sample_times,
                 self._horizon(),
+                *self._estimates(n),
             )
         return SimulationResult(
             self.controller.name,
@@ -274,7 +300,14 @@ class ClosedLoop:
             None if self.plant_times is None else self.plant_times[:n],
             None if self.sample_times is None else self.sample_times[:n],
             self._horizon(),
+            *self._estimates(n),
         )
+
+    def _estimates(self, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(q_hat, v_hat) of the first n samples, or (None, None) without an estimate."""
+        if self.est is None:
+            return None, None
+        return self.est[:n, : self.nv], self.est[:n, self.nv :]
 
     def _horizon(self) -> int | None:
         """The NPGMV controller's horizon N, else None (`SimulationResult.horizon`)."""
