@@ -140,7 +140,7 @@ def test_analyze_reports_the_robust_margins_in_json_and_the_table(capsys):
     for row in rows.values():
         assert row["radius"] >= 0 and "corner_label" in row and "pose" in row
     assert main(["analyze", "paper-two-link"]) == 0
-    table = capsys.readouterr().out
+    table = " ".join(capsys.readouterr().out.split())  # wrapped at 100 columns: as prose
     assert "robust over the set: unmodelled delay 0-2 samples, mass x[0.8, 1.25]" in table
     assert "NOT certified: delay +2, mass x0.8" in table
     assert "[<= 0.01," in table  # a search limit is shown as one

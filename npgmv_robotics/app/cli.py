@@ -178,10 +178,12 @@ def _robots(args) -> int:
     if args.json:
         print(json.dumps(rows))
         return 0
+    from npgmv_robotics.app.text_width import fit_line
+
     print(f"{'model':28s} {'nq':>3s} {'nv':>3s} {'joints':>6s}  {'limits':9s} notes")
     for r in rows:
         if "error" in r:
-            print(f"{r['name']:28s} {r['error']}")
+            print("\n".join(fit_line(f"{r['name']:28s} {r['error']}")))
             continue
         notes = []
         if r["locked"]:
@@ -194,10 +196,11 @@ def _robots(args) -> int:
             notes.append("cannot hold its reference pose: " + "; ".join(r["gravity_overload"]))
         if "note" in r:
             notes.append(r["note"])
-        print(
+        line = (
             f"{r['name']:28s} {r['nq']:3d} {r['nv']:3d} {r['joints']:6d}  "
             f"{'complete' if r['limits_complete'] else 'partial':9s} {'; '.join(notes)}"
         )
+        print("\n".join(fit_line(line)))
     return 0
 
 
@@ -274,7 +277,9 @@ def _analyze(args) -> int:
         with atomic_output(args.plot, "--plot") as tmp:
             plot_margins(report, tmp)
         say_wrote(args.plot, args.quiet or (args.json and not sys.stderr.isatty()))
-    text = "" if args.json else format_table(report)
+    from npgmv_robotics.app.text_width import fit
+
+    text = "" if args.json else fit(format_table(report))  # 100 columns (app/text_width.py)
     text = _frequency_domain(args, setup, report, text)
     print(json.dumps(report) if args.json else text)
     return 0
@@ -313,7 +318,9 @@ def _frequency_domain(args, setup, report: dict, text: str) -> str:
     for flag in wanted:
         write_plot(flag, getattr(args, flag), setup, report)
         say_wrote(getattr(args, flag), args.quiet or (args.json and not sys.stderr.isatty()))
-    return text + ("\n" if text else "") + "\n".join(frequency_lines(report))
+    from npgmv_robotics.app.text_width import fit
+
+    return text + ("\n" if text else "") + fit("\n".join(frequency_lines(report)))
 
 
 def _progress(args, label: str):

@@ -419,6 +419,7 @@ def tune_command(args) -> int:
     from npgmv_robotics.app.extras import require
     from npgmv_robotics.app.outputs import atomic_output
     from npgmv_robotics.app.signals import kept
+    from npgmv_robotics.app.text_width import fit
 
     require("design" if args.design else "tune", "optuna", "dask", "distributed")
     check_output_path(args.out, "--out", (".toml",))
@@ -462,7 +463,7 @@ def tune_command(args) -> int:
         if partial is None:
             raise
         wrote = keep(partial)
-        print(json.dumps(partial) if args.json else format_result(partial), flush=True)
+        print(json.dumps(partial) if args.json else fit(format_result(partial)), flush=True)
         best = partial["best"]
         told = f"tune: {len(partial['trials'])} of {args.trials} trials done"
         if best is None:
@@ -484,7 +485,7 @@ def tune_command(args) -> int:
             result["cached"] = str(cache_design(result))
         except (ConfigError, OSError) as exc:  # said after the result, which is not lost
             failed = exc
-    print(json.dumps(result) if args.json else format_result(result))
+    print(json.dumps(result) if args.json else fit(format_result(result)))
     if failed is not None:
         if isinstance(failed, ConfigError):
             raise failed
