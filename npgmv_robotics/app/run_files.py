@@ -5,7 +5,6 @@ on the same axes, their metrics computed again from the files). The formats: loo
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import platform
 import sys
@@ -43,6 +42,8 @@ def check_out(path: str | None) -> None:
 
 def versions() -> dict[str, str]:
     """The versions of Python and of the packages a run depends on (those installed)."""
+    import importlib.metadata  # 15 ms at start-up: only when a run is written
+
     found = {"python": platform.python_version()}
     for name in VERSIONED:
         try:
