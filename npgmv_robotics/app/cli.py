@@ -139,6 +139,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     for flag, what in FREQUENCY_PLOTS.items():  # app/frequency_plots.py (python-control)
         analyze.add_argument(f"--{flag}", metavar="FILE.png", help=f"save {what}")
+    analyze.add_argument(
+        "--no-frequency",
+        action="store_true",
+        help="the time-domain margins only (pole radius, delay, inertia, the robust set): "
+        "without the frequency-domain ones, most of analyze's time on a 7-joint arm",
+    )
     from npgmv_robotics.app.sweep_commands import (
         add_design_parser,
         add_sweep_parser,
@@ -262,12 +268,17 @@ def _analyze(args) -> int:
     from npgmv_robotics.scenario.setup import Setup
 
     _check_outputs(args)
+    wanted = [f"--{f}" for f in FREQUENCY_PLOTS if getattr(args, f, None)]
+    if args.no_frequency and wanted:
+        raise ConfigError(wanted[0], "draws the frequency domain, which --no-frequency skips")
     given = Setup.from_config(load_config(args.config, args.overrides))
     setup = _with_default_design(given)
     from npgmv_robotics.analysis.frequency import available
 
-    frequency = available()  # the frequency-domain margins need python-control
-    _frequency_plots_possible(args, frequency)
+    # the frequency-domain margins need python-control
+    frequency = available() and not args.no_frequency
+    if not args.no_frequency:
+        _frequency_plots_possible(args, frequency)
     report = analyze(setup, ("npgmv",), frequency=frequency)
     # the baselines on the scenario's weighting, as `run --set controller.type=...` builds them
     report["controllers"] += analyze(given, ("pd", "computed_torque"), frequency=frequency)[
@@ -280,7 +291,8 @@ def _analyze(args) -> int:
     from npgmv_robotics.app.text_width import fit
 
     text = "" if args.json else fit(format_table(report))  # 100 columns (app/text_width.py)
-    text = _frequency_domain(args, setup, report, text)
+    if not args.no_frequency:
+        text = _frequency_domain(args, setup, report, text)
     print(json.dumps(report) if args.json else text)
     return 0
 
