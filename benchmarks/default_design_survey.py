@@ -4,7 +4,8 @@ For every arm that `npgmv-robotics robots` lists and every shipped URDF, with de
 (`run MODEL` / `run FILE.urdf`): which design the robust default takes (kept or closed form), its
 robust pole radius over the default [uncertainty] set, its worst-joint RMS error (rad) and
 status on the rk4 and the MuJoCo plant, against the nominal design of the scenario on the rigid
-model (`controller.design = "given"`, no URDF friction), and the ratio.
+model (`controller.design = "given"`, no URDF friction; chain24's the bench's, rho = 0.1: the
+scenario's own lags its tip beyond 0.1 rad), and the ratio.
 
     python3 benchmarks/default_design_survey.py [--only z1 so101 ...]
 """
@@ -25,6 +26,7 @@ from npgmv_robotics.scenario.schema import load_config
 from npgmv_robotics.scenario.setup import Setup
 
 RIGID = ["controller.design=given", "plant.urdf_friction=false", "controller.model_friction=false"]
+RIGID_DESIGN = {"chain24": ["controller.rho=0.1"]}  # as tests/test_default_design_survey.py
 
 
 def run(setup: Setup) -> tuple[float, str]:
@@ -59,7 +61,8 @@ def main() -> int:
                     "controllers"
                 ][0]["robust"]["radius"]
             cells.append(run(setup))
-        rigid, _ = run(Setup.from_config(load_config(spec, [*overrides, *RIGID])))
+        rigid_overrides = [*overrides, *RIGID, *RIGID_DESIGN.get(name, [])]
+        rigid, _ = run(Setup.from_config(load_config(spec, rigid_overrides)))
         worst = max(rms for rms, _ in cells)
         print(
             f"| {name} | {taken} | {radius:.4f} | {cells[0][0]:.2g} {cells[0][1]} | "

@@ -5,7 +5,12 @@ nominal design on the rigid model (benchmarks/default_design_survey.py prints th
 docs/robustness.md).
 
 bravo7_no_ee is left out: in air its gravity at the reference pose needs more torque than its
-URDF allows (test_arms.py::test_bravo7_cannot_hold_itself_in_air), so no design holds it."""
+URDF allows (test_arms.py::test_bravo7_cannot_hold_itself_in_air), so no design holds it.
+chain24 (24 joints) takes the closed form's long-chain branch (analysis/default_design.py:
+Lambda_N = K_D Ts where the inertia-normalised H has a mode far lighter than any other arm's).
+Its rigid-model reference is the bench's design (rho = 0.1, app/bench.py): the scenario's own,
+rho = 1, lags the chain's whipping tip beyond 0.1 rad (diverged, 6.8e-2 rad RMS), so it is no
+yardstick."""
 
 from __future__ import annotations
 
@@ -13,7 +18,7 @@ import numpy as np
 import pytest
 
 from npgmv_robotics.analysis.closed_loop import analyze
-from npgmv_robotics.analysis.default_design import robust_default
+from npgmv_robotics.analysis.default_design import LIGHT_MODE_FLOOR, lightest_mode, robust_default
 from npgmv_robotics.analysis.design_cache import arm_specs
 from npgmv_robotics.loop.metrics import metrics
 from npgmv_robotics.scenario.schema import load_config
@@ -21,21 +26,9 @@ from npgmv_robotics.scenario.setup import Setup
 
 CANNOT_HOLD_ITSELF = {"bravo7_no_ee"}
 ARMS = [a for a in arm_specs() if a[0] not in CANNOT_HOLD_ITSELF]
-# chain24 (24 joints, a chain of our own for size): no closed-form candidate is certified (1.32)
-# and `design` found no feasible design in 12, 24 or 48 trials; its default runs the scenario's
-# own design and says so. Strict: this test says when it holds.
-NOT_YET = {
-    "chain24": "no design certified for the default set yet (docs/robustness.md)",
-}
-ARMS = [
-    pytest.param(
-        *a,
-        id=a[0],
-        marks=[pytest.mark.xfail(strict=True, reason=NOT_YET[a[0]])] if a[0] in NOT_YET else [],
-    )
-    for a in ARMS
-]
+ARMS = [pytest.param(*a, id=a[0]) for a in ARMS]
 RIGID = ["controller.design=given", "plant.urdf_friction=false", "controller.model_friction=false"]
+RIGID_DESIGN = {"chain24": ["controller.rho=0.1"]}  # the bench's (module docstring)
 
 
 def _worst_rms(setup: Setup) -> tuple[float, str]:
@@ -44,12 +37,11 @@ def _worst_rms(setup: Setup) -> tuple[float, str]:
 
 
 @pytest.mark.slow  # every arm: the robust analysis and three runs each (chain24 the longest)
-@pytest.mark.parametrize(
-    "name, spec, overrides", ARMS, ids=[a[0] if isinstance(a, tuple) else a.values[0] for a in ARMS]
-)
+@pytest.mark.parametrize("name, spec, overrides", ARMS)
 def test_defaults_alone_are_certified_and_track_on_both_plants(name, spec, overrides):
     pytest.importorskip("mujoco")
-    rigid, status = _worst_rms(Setup.from_config(load_config(spec, [*overrides, *RIGID])))
+    rigid_overrides = [*overrides, *RIGID, *RIGID_DESIGN.get(name, [])]
+    rigid, status = _worst_rms(Setup.from_config(load_config(spec, rigid_overrides)))
     assert status == "ok", f"{name}: the rigid-model design: {status}"
     for engine in ("rk4", "mujoco"):
         given = Setup.from_config(load_config(spec, [*overrides, f"plant.engine={engine}"]))
@@ -60,3 +52,14 @@ def test_defaults_alone_are_certified_and_track_on_both_plants(name, spec, overr
         rms, status = _worst_rms(setup)
         assert status == "ok" and np.isfinite(rms), f"{name} ({engine}): {status}"
         assert rms <= 3.0 * rigid, f"{name} ({engine}): {rms:.3g} rad vs rigid {rigid:.3g}"
+
+
+def test_only_chain24_takes_the_long_chain_branch():
+    """The branch changes no other arm's design: its lightest normalised-inertia mode is far
+    below the floor, every other arm's far above it."""
+    modes = {
+        name: lightest_mode(Setup.from_config(load_config(spec, overrides)).robot)
+        for name, spec, overrides in arm_specs()
+    }
+    assert modes.pop("chain24") < LIGHT_MODE_FLOOR / 5
+    assert min(modes.values()) > 3 * LIGHT_MODE_FLOOR, modes

@@ -16,6 +16,21 @@ run by one certified for the set, checked by the robust analysis (analysis/robus
    (`controller.feedforward`), so the lower feedback gain costs little tracking. The first
    candidate whose robust pole radius is below 1 at every corner and pose is taken.
 
+   A long chain (`lightest_mode` mu < LIGHT_MODE_FLOOR: urdf/chain24.urdf) gets the closed form
+   with Lambda_N = K_D Ts (eq. 20: Y^T Y = V_N^T V_N + Lambda_N^2), tried over LIGHT_MODE_STEPS
+   (6 w0 down). Why: the inertia scaling F_ck = -rho diag(H(q_ref))^-1 weights the torque of a
+   mode of the normalised inertia diag(H)^-1/2 H diag(H)^-1/2 with eigenvalue mu by rho mu (the
+   structured solve's (Y_s + mu_i I) z_i, docs/theory.md). Every arm that `robots` lists and
+   every other shipped URDF has mu >= 0.014; chain24's lightest mode has mu = 3.1e-4, so its
+   weighting there is nearly nil: the law is GPC in that mode, close to deadbeat, and one
+   sample of delay mismatch either way puts a pole at 1.7 (w = 2 w0, the nominal plant).
+   Lambda_N weights u0 itself, alike in every mode, in V_N's units (the weighted error's
+   response to an acceleration, whose one-sample term K_D Ts grows with the weighting).
+   Measured on chain24 at D = 2: Lambda = 0.3 at 2 w0 holds the nominal plant at every delay
+   0..2 (radius 0.983 at the reference pose), but the set's heaviest corner (its 1.98 kg
+   payload is 13x the tip link) binds (Lambda = 0.2: 1.002); with Lambda = K_D Ts the radius
+   falls with the bandwidth, to 0.9897 at 6 w0 (10 w0: 1.028).
+
 One line says which design was taken and why. When none is certified the scenario's own design
 runs and the line says so, with the most conservative closed form's radius
 (`npgmv-robotics design ... --cache` searches further and keeps what it finds). A user who sets any of the keys the choice would set (kp, kd, rho,
@@ -31,15 +46,31 @@ simulated plant's own `plant.*` model errors are not in it.
 
 from __future__ import annotations
 
+import numpy as np
+
 from npgmv_robotics.analysis.closed_loop import analyze, uncertainty_of
 from npgmv_robotics.analysis.design_cache import design_key, find_design
 from npgmv_robotics.errors import BadArgument, ConfigError
 from npgmv_robotics.scenario.schema import SCHEMA, Config
 from npgmv_robotics.scenario.setup import Setup
 
-__all__ = ["robust_default", "closed_form_gains", "BANDWIDTH_STEPS", "RHO", "ZETA", "DESIGN_KEYS"]
+__all__ = [
+    "robust_default",
+    "closed_form_gains",
+    "lightest_mode",
+    "BANDWIDTH_STEPS",
+    "LIGHT_MODE_FLOOR",
+    "LIGHT_MODE_STEPS",
+    "RHO",
+    "ZETA",
+    "DESIGN_KEYS",
+]
 
 BANDWIDTH_STEPS = (2.0, 1.5, 1.0, 1 / 1.5, 0.5, 1 / 3)  # x w0, aggressive first
+# a long chain: the lightest mode of the normalised inertia below this gets Lambda_N = K_D Ts
+# (module docstring; chain24 3.1e-4, every other listed arm and shipped URDF >= 0.014)
+LIGHT_MODE_FLOOR = 3e-3
+LIGHT_MODE_STEPS = (6.0, 4.0, 3.0, *BANDWIDTH_STEPS)
 RHO = 3.0
 ZETA = 0.6
 DESIGN_KEYS = (
@@ -65,6 +96,16 @@ def closed_form_gains(ts: float, delay_samples: int, scale: float = 1.0) -> tupl
     w = `closed_form_bandwidth`."""
     w = closed_form_bandwidth(ts, delay_samples, scale)
     return RHO * w * w, 2.0 * ZETA * RHO * w
+
+
+def lightest_mode(robot) -> float:
+    """mu, the smallest eigenvalue of the normalised inertia diag(H)^-1/2 H diag(H)^-1/2 at the
+    arm's reference pose (H of eq. 47; 1 for decoupled joints): under the inertia scaling the
+    torque of that mode is weighted by rho mu, a joint's own by rho (module docstring)."""
+    H = robot.mass_matrix(robot.reference_pose())
+    H = 0.5 * (H + H.T)
+    d = np.sqrt(np.diag(H))
+    return float(np.linalg.eigvalsh(H / np.outer(d, d))[0])
 
 
 # what a kept design sets besides DESIGN_KEYS (the closed form leaves them as the user set them):
@@ -93,9 +134,11 @@ def _given(config: Config) -> list[str]:
     return given
 
 
-def _candidate(config: Config, scale: float) -> Config:
+def _candidate(config: Config, scale: float, long_chain: bool = False) -> Config:
+    """The closed form at `scale` x w0; `long_chain` adds Lambda_N = K_D Ts (module docstring)."""
     u = config.uncertainty
     kp, kd = closed_form_gains(config.controller.ts, u.delay_samples, scale)
+    extra = {"controller.lam": kd * config.controller.ts} if long_chain else {}
     return config.with_values(
         **{
             "controller.kd": kd,
@@ -105,6 +148,7 @@ def _candidate(config: Config, scale: float) -> Config:
             "controller.delay": config.plant.delay + (1 if u.delay_samples >= 1 else 0),
             "controller.feedforward": True,
             "controller.design": "given",
+            **extra,
         }
     )
 
@@ -131,8 +175,10 @@ def robust_default(setup: Setup) -> tuple[Setup, str | None]:
     if cached is not None:
         return cached
     chosen = None
-    for step in BANDWIDTH_STEPS:
-        candidate = setup.replace(config=_candidate(config, step))
+    mu = lightest_mode(setup.robot)
+    long_chain = mu < LIGHT_MODE_FLOOR
+    for step in LIGHT_MODE_STEPS if long_chain else BANDWIDTH_STEPS:
+        candidate = setup.replace(config=_candidate(config, step, long_chain))
         report = analyze(candidate, ("npgmv",), margins=False, robust_detail=False)
         radius = report["controllers"][0]["robust"]["radius"]
         chosen = (candidate, step, radius)
@@ -146,6 +192,11 @@ def robust_default(setup: Setup) -> tuple[Setup, str | None]:
         f"K_P {c.kp:.4g} 1/s², K_D {c.kd:.4g} 1/s (bandwidth {w:.3g} rad/s), rho {c.rho:g}, "
         f"{c.delay} sample{'s' * (c.delay != 1)} of delay modelled, the reference fed forward"
     )
+    if long_chain:
+        design += (
+            f", lambda {c.lam:.3g} (K_D Ts: a long chain, its lightest normalised-inertia mode "
+            f"{mu:.2g} < {LIGHT_MODE_FLOOR:g})"
+        )
     bounds = _bounds(candidate)
     if radius < 1.0:
         return candidate, (
@@ -154,7 +205,7 @@ def robust_default(setup: Setup) -> tuple[Setup, str | None]:
             '= "given" for the nominal design)'
         )
     # none certified: the scenario's own design runs (a closed form that holds nowhere in the
-    # set may not hold at its nominal either: chain24's most conservative one diverges)
+    # set may not hold at its nominal either: without Lambda, chain24's diverged)
     kept = setup.replace(config=config.with_values(**{"controller.design": "given"}))
     return kept, (
         f"{name}: no closed-form design is certified for the [uncertainty] set ({bounds}): "
