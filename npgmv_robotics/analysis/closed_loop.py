@@ -10,8 +10,14 @@ from typing import Any, cast
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from npgmv_robotics.analysis.margins import analyze_poses, poses_to_analyze
-from npgmv_robotics.analysis.robust import UncertaintySet, robust_margins
+from npgmv_robotics.analysis.margins import (
+    PoseMargins,
+    linearisations_at,
+    pose_margins_search,
+    poses_to_analyze,
+)
+from npgmv_robotics.analysis.robust import RobustMargins, UncertaintySet, robust_margins_search
+from npgmv_robotics.analysis.stacked import Loops, Search, together
 from npgmv_robotics.errors import ConfigError
 from npgmv_robotics.scenario.schema import Config
 from npgmv_robotics.scenario.setup import Setup, build_controller, plant_damping
@@ -34,8 +40,17 @@ def uncertainty_of(setup: Setup) -> UncertaintySet:
 def robust_row(setup: Setup, controller, poses, margins: bool = True) -> dict:
     """The robust margins (analysis/robust.py) of a built controller over the scenario's
     [uncertainty] set around the controller's model, as plain data."""
+    loops = Loops()
+    return loops.run(_robust_search(loops, setup, controller, poses, margins)).as_dict()
+
+
+def _robust_search(
+    loops: Loops, setup: Setup, controller, poses, margins: bool, linearisations=None
+) -> Search[RobustMargins]:
+    """`robust_row`'s margins as a search (analysis/stacked.py) that `loops` answers."""
     dynamics = getattr(setup.plant, "linearised_dynamics", None)
-    return robust_margins(
+    return robust_margins_search(
+        loops,
         controller,
         setup.robot,
         poses,
@@ -46,7 +61,8 @@ def robust_row(setup: Setup, controller, poses, margins: bool = True) -> dict:
         margins=margins,
         dynamics=dynamics,
         dynamics_robot=setup.plant_robot if dynamics is not None else None,
-    ).as_dict()
+        linearisations=linearisations,
+    )
 
 
 def _controller_margins(
@@ -63,16 +79,30 @@ def _controller_margins(
     controller = build_controller(config, setup.robot, kind, horizon)
     # the plant's own H and dg/dq where it has them (MuJoCo's compiled inertias), else Pinocchio's
     dynamics = getattr(setup.plant, "linearised_dynamics", None)
-    results = analyze_poses(
-        controller,
-        setup.plant_robot,
-        poses,
-        setup.reference.ts,
-        plant_damping(setup.config, setup.plant_robot),
-        setup.loop.actuation_delay,
-        margins=margins,
-        plant_dynamics=dynamics,
-    )
+    # linearised once per pose: the nominal and the robust analyses change only the plant; the
+    # searches of both run side by side, each step's closed loops solved in one batch
+    linearisations = linearisations_at(controller, poses)
+    loops = Loops()
+    searches: list[Search[Any]] = [
+        pose_margins_search(
+            loops,
+            controller,
+            setup.plant_robot,
+            poses,
+            setup.reference.ts,
+            plant_damping(setup.config, setup.plant_robot),
+            setup.loop.actuation_delay,
+            margins=margins,
+            plant_dynamics=dynamics,
+            linearisations=linearisations,
+        )
+    ]
+    if robust:
+        searches.append(
+            _robust_search(loops, setup, controller, poses, robust_detail, linearisations)
+        )
+    found = loops.run(together(searches))
+    results: list[PoseMargins] = found[0]
     worst = max(results, key=lambda r: r.radius)
     plan = getattr(controller, "plan", None)  # NPGMV's step plan (law/step_plan.py)
     row: dict[str, Any] = {
@@ -106,7 +136,7 @@ def _controller_margins(
             bounds = cast("list[tuple[float, float]]", intervals)  # none is None
             row["inertia_margin"] = [max(i[0] for i in bounds), min(i[1] for i in bounds)]
     if robust:
-        row["robust"] = robust_row(setup, controller, poses, robust_detail)
+        row["robust"] = found[1].as_dict()
     if frequency:  # analysis/frequency_report.py (python-control)
         from npgmv_robotics.analysis.frequency_report import frequency_row
 

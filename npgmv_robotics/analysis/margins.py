@@ -32,12 +32,14 @@ what its compiler rebalanced), which `PlantModel.from_dynamics` takes.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Self
 
 import numpy as np
 import scipy.linalg
 
+from npgmv_robotics.analysis.stacked import Loop, Loops, Search, solve_alone, together, zoh
 from npgmv_robotics.errors import BadArgument
 from npgmv_robotics.loop.interfaces import LinearController
 
@@ -48,10 +50,17 @@ __all__ = [
     "closed_loop",
     "pole_radius",
     "delay_margin",
+    "delay_margin_search",
     "inertia_margin",
+    "inertia_margin_search",
     "inertia_edge",
+    "inertia_edge_search",
+    "stable_search",
+    "mode_joints",
     "PoseMargins",
     "analyze_poses",
+    "pose_margins_search",
+    "linearisations_at",
     "poses_to_analyze",
     "unstable_mode_joints",
     "MAX_EXTRA_DELAY",
@@ -81,7 +90,7 @@ class PlantModel:
     @classmethod
     def at_pose(
         cls, robot, q_star: np.ndarray, ts: float, damping: np.ndarray, delay: int = 0
-    ) -> PlantModel:
+    ) -> Self:
         """The plant linearised at joint coordinates q_star from `robot`'s Pinocchio model."""
         q = robot.configuration(np.asarray(q_star, float))
         return cls(
@@ -100,7 +109,7 @@ class PlantModel:
         damping: np.ndarray | float,
         ts: float,
         delay: int = 0,
-    ) -> PlantModel:
+    ) -> Self:
         """The plant linearised at a pose from its mass matrix H and gravity stiffness dg/dq
         there (any model's: e.g. `MuJoCoPlant.linearised_dynamics`), damping scalar or per
         joint. One BadArgument naming H or dg_dq when they are not finite square matrices of
@@ -139,14 +148,35 @@ class PlantModel:
 @dataclass(frozen=True)
 class SampledPlant(PlantModel):
     """A PlantModel that samples itself once per alpha: the closed loops of every extra delay
-    share the same ZOH discretisation (its matrix exponential is most of the analysis' cost)."""
+    share the same ZOH discretisation, made from its offline parts (`offline`: H^-1 and what it
+    multiplies, once per plant), and many plants' samplings are made in one stacked matrix
+    exponential (analysis/stacked.py `sample`)."""
 
     _sampled: dict = field(default_factory=dict, init=False, compare=False, repr=False)
+    _offline: list = field(default_factory=list, init=False, compare=False, repr=False)
+
+    @classmethod
+    def of(cls, plant: PlantModel) -> SampledPlant:
+        """`plant` itself when it is a SampledPlant, else one with its matrices."""
+        if isinstance(plant, SampledPlant):
+            return plant
+        return cls(plant.H, plant.dg_dq, plant.damping, plant.ts, plant.delay)
+
+    def offline(self) -> np.ndarray:
+        """What no alpha changes in the sampled plant: [-H^-1 dg/dq, -H^-1 diag(B), H^-1] Ts
+        (n x 3n), the acceleration rows of [A_c, B_c] Ts at alpha = 1 (`discrete`)."""
+        if not self._offline:
+            Hinv = np.linalg.inv(self.H)
+            self._offline.append(np.hstack([-Hinv @ self.dg_dq, -Hinv * self.damping, Hinv]))
+            self._offline[0] *= self.ts
+        return self._offline[0]
 
     def discrete(self, alpha: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         cached = self._sampled.get(alpha)
         if cached is None:
-            cached = self._sampled[alpha] = super().discrete(alpha)
+            n = self.H.shape[0]
+            E = zoh([(self, alpha)])[0]
+            cached = self._sampled[alpha] = (E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n :])
         return cached
 
 
@@ -189,32 +219,46 @@ def pole_radius(A: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
 
 
+def stable_search(loop: Loop) -> Search[bool]:
+    """A search (analysis/stacked.py) for whether `loop`'s poles are all inside the unit circle."""
+    (radius,) = yield [loop]
+    return radius < _STABLE
+
+
 def delay_margin(
     plant: PlantModel, controller: LinearController, max_extra: int = MAX_EXTRA_DELAY
 ) -> int | None:
     """The largest extra actuation delay (samples, up to max_extra) with every delay from 0 to it
     stable; None when the loop is unstable without extra delay. Doubling, then bisection (the
-    loop is taken to lose stability once as the delay grows)."""
+    loop is taken to lose stability once as the delay grows): `delay_margin_search`."""
+    return Loops().run(delay_margin_search(SampledPlant.of(plant), controller, max_extra))
 
-    def stable(d: int) -> bool:
-        return pole_radius(closed_loop(plant, controller, d)) < _STABLE
 
-    if not stable(0):
+def delay_margin_search(
+    plant: SampledPlant, controller: LinearController, max_extra: int = MAX_EXTRA_DELAY
+) -> Search[int | None]:
+    """`delay_margin` as a search (analysis/stacked.py): yields the loops it asks about, one
+    extra delay at a time."""
+
+    def stable(d: int) -> Search[bool]:
+        return stable_search(Loop(plant, controller, d))
+
+    if not (yield from stable(0)):
         return None
     good, d = 0, 1
     while True:
         if d >= max_extra:
-            if stable(max_extra):
+            if (yield from stable(max_extra)):
                 return max_extra
             bad = max_extra
             break
-        if not stable(d):
+        if not (yield from stable(d)):
             bad = d
             break
         good, d = d, 2 * d
     while bad - good > 1:
         mid = (good + bad) // 2
-        if stable(mid):
+        if (yield from stable(mid)):
             good = mid
         else:
             bad = mid
@@ -226,39 +270,71 @@ def inertia_margin(
 ) -> tuple[float, float] | None:
     """(alpha_low, alpha_high): the interval around alpha = 1 on H^-1 within which the loop
     stays stable (the ends of `search` when it is stable that far); None when unstable at 1."""
+    return Loops().run(inertia_margin_search(SampledPlant.of(plant), controller, search))
 
-    def stable(alpha: float) -> bool:
-        return pole_radius(closed_loop(plant, controller, 0, alpha)) < _STABLE
 
-    if not stable(1.0):
+def inertia_margin_search(
+    plant: SampledPlant, controller: LinearController, search: tuple[float, float] = ALPHA_RANGE
+) -> Search[tuple[float, float] | None]:
+    """`inertia_margin` as a search (analysis/stacked.py): both ends side by side."""
+
+    def stable(alpha: float) -> Search[bool]:
+        return stable_search(Loop(plant, controller, 0, alpha))
+
+    if not (yield from stable(1.0)):
         return None
-    return inertia_edge(stable, search[0]), inertia_edge(stable, search[1])
+    low, high = yield from together(
+        [inertia_edge_search(stable, search[0]), inertia_edge_search(stable, search[1])]
+    )
+    return low, high
 
 
 def inertia_edge(stable: Callable[[float], bool], far: float, bisections: int = 12) -> float:
     """The alpha from 1 towards `far` where `stable(alpha)` stops holding: geometric steps of 2,
     then `bisections` halvings in log alpha; `far` itself when it is still stable (the search
-    limit)."""
+    limit). `inertia_edge_search` with a plain predicate."""
+    return solve_alone(inertia_edge_search(lambda a: _answered(stable(a)), far, bisections))
+
+
+def _answered(value: bool) -> Search[bool]:
+    """A search that asks for no loop and returns `value`."""
+    yield from ()
+    return value
+
+
+def inertia_edge_search(
+    stable: Callable[[float], Search[bool]], far: float, bisections: int = 12
+) -> Search[float]:
+    """`inertia_edge` as a search (analysis/stacked.py): `stable(alpha)` is a search."""
     inside, step = 1.0, 2.0 if far > 1 else 0.5
     a = inside * step
     while a < far if far > 1 else a > far:
-        if not stable(a):
+        if not (yield from stable(a)):
             lo, hi = math.log(inside), math.log(a)
             for _ in range(bisections):
                 mid = 0.5 * (lo + hi)
-                if stable(math.exp(mid)):
+                if (yield from stable(math.exp(mid))):
                     lo = mid
                 else:
                     hi = mid
             return math.exp(lo)
         inside, a = a, a * step
-    return far if stable(far) else inside
+    return far if (yield from stable(far)) else inside
 
 
 def unstable_mode_joints(A: np.ndarray, n: int, names: list[str], share: float = 0.3) -> list[str]:
     """The joints that move in the least stable closed-loop mode: the plant-position part of its
     eigenvector, the joints whose component is at least `share` of the largest."""
     values, vectors = np.linalg.eig(A)
+    return mode_joints(values, vectors, n, names, share)
+
+
+def mode_joints(
+    values: np.ndarray, vectors: np.ndarray, n: int, names: list[str], share: float = 0.3
+) -> list[str]:
+    """`unstable_mode_joints` from the closed loop's eigenvalues and right eigenvectors."""
+    if not values.size:
+        return []
     v = np.abs(vectors[:n, int(np.argmax(np.abs(values)))])
     if not v.max() > 0:
         return []
@@ -309,6 +385,13 @@ def poses_to_analyze(
     return out
 
 
+def linearisations_at(
+    controller, poses: Sequence[tuple[str, np.ndarray]]
+) -> list[LinearController]:
+    """`controller.linearised(q)` at each (label, q) of `poses`."""
+    return [controller.linearised(np.asarray(q, float)) for _, q in poses]
+
+
 def analyze_poses(
     controller,
     plant_robot,
@@ -318,35 +401,79 @@ def analyze_poses(
     plant_delay: int = 0,
     margins: bool = True,
     plant_dynamics: PlantDynamics | None = None,
+    linearisations: Sequence[LinearController] | None = None,
 ) -> list[PoseMargins]:
     """The margins of `controller` (anything with `linearised`) against the plant arm at each
     pose; margins=False computes the pole radius alone (the start-up check). plant_dynamics:
     the plant's own (H, dg/dθ) at a pose (`PlantDynamics`, e.g. MuJoCo's compiled model);
-    None takes them from plant_robot's Pinocchio model."""
-    out = []
+    None takes them from plant_robot's Pinocchio model. linearisations: the controller's
+    `linearised(q)` at each pose when the caller has them already.
+
+    Every pose's searches run side by side (`pose_margins_search`)."""
+    loops = Loops()
+    return loops.run(
+        pose_margins_search(
+            loops,
+            controller,
+            plant_robot,
+            poses,
+            ts,
+            damping,
+            plant_delay,
+            margins,
+            plant_dynamics,
+            linearisations,
+        )
+    )
+
+
+def pose_margins_search(
+    loops: Loops,
+    controller,
+    plant_robot,
+    poses: Sequence[tuple[str, np.ndarray]],
+    ts: float,
+    damping: np.ndarray,
+    plant_delay: int = 0,
+    margins: bool = True,
+    plant_dynamics: PlantDynamics | None = None,
+    linearisations: Sequence[LinearController] | None = None,
+) -> Search[list[PoseMargins]]:
+    """`analyze_poses` as a search (analysis/stacked.py) whose loops `loops` answers: the poles
+    of all poses from one stacked `eig` (when the search starts), then every pose's delay and
+    inertia margin searches side by side, each step one stacked `eigvals` per matrix size."""
     names = plant_robot.joint_names_v
     n = plant_robot.nv
-    for label, q in poses:
-        lin = controller.linearised(q)
-        # sampled once: the pole radius, every delay of the delay margin's search and alpha = 1 of
-        # the inertia margin's share the same ZOH discretisation
+    if linearisations is None:
+        linearisations = linearisations_at(controller, poses)
+    plants = []
+    for _, q in poses:
+        # sampled once: the pole radius, every delay of the delay margin's search and alpha = 1
+        # of the inertia margin's share the same ZOH discretisation
         if plant_dynamics is None:
-            plant = SampledPlant.at_pose(plant_robot, q, ts, damping, plant_delay)
+            plants.append(SampledPlant.at_pose(plant_robot, q, ts, damping, plant_delay))
         else:
             H, dg_dq = plant_dynamics(np.asarray(q, float))
-            plant = SampledPlant.from_dynamics(H, dg_dq, damping, ts, plant_delay)
-        A = closed_loop(plant, lin)
-        poles = np.linalg.eigvals(A)
-        radius = float(np.max(np.abs(poles)))
-        result = PoseMargins(
-            label,
-            np.asarray(q, float),
-            radius,
-            poles=poles,
-            mode_joints=unstable_mode_joints(A, n, names),
+            plants.append(SampledPlant.from_dynamics(H, dg_dq, damping, ts, plant_delay))
+    nominal = [Loop(p, lin) for p, lin in zip(plants, linearisations, strict=True)]
+    out = []
+    for (label, q), (poles, vectors) in zip(poses, loops.eig(nominal), strict=True):
+        radius = float(np.max(np.abs(poles))) if poles.size else 0.0
+        out.append(
+            PoseMargins(
+                label,
+                np.asarray(q, float),
+                radius,
+                poles=poles,
+                mode_joints=mode_joints(poles, vectors, n, names),
+            )
         )
-        if margins:
-            result.delay_margin = delay_margin(plant, lin)
-            result.inertia_margin = inertia_margin(plant, lin)
-        out.append(result)
+    if margins:
+        searches = [
+            together([delay_margin_search(p, lin), inertia_margin_search(p, lin)])
+            for p, lin in zip(plants, linearisations, strict=True)
+        ]
+        found = yield from together(searches)
+        for result, (delay, inertia) in zip(out, found, strict=True):
+            result.delay_margin, result.inertia_margin = delay, inertia
     return out

@@ -43,13 +43,13 @@ import numpy as np
 from npgmv_robotics.analysis.margins import (
     ALPHA_RANGE,
     MAX_EXTRA_DELAY,
-    PlantModel,
     SampledPlant,
-    closed_loop,
-    delay_margin,
-    inertia_edge,
+    delay_margin_search,
+    inertia_edge_search,
+    linearisations_at,
     unstable_mode_joints,
 )
+from npgmv_robotics.analysis.stacked import Loop, Loops, Search, together
 from npgmv_robotics.errors import BadArgument
 
 __all__ = [
@@ -57,6 +57,7 @@ __all__ = [
     "Corner",
     "RobustMargins",
     "robust_margins",
+    "robust_margins_search",
     "moving_mass",
     "PAYLOAD_SHARE",
 ]
@@ -208,10 +209,6 @@ class RobustMargins:
         }
 
 
-def _radius(A: np.ndarray) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
-
-
 class _CornerPlants:
     """The corner plants' linearisations at a pose, from robots built once per body: the set's
     (mass scale, payload) extremes and, for the inertia margin, the nominal mass with each
@@ -256,12 +253,32 @@ class _CornerPlants:
         return plants
 
 
-def _delay_margin(plant: PlantModel, lin, start_unstable: bool) -> tuple[int | None, bool]:
-    """(largest extra delay with every delay from 0 to it stable, at the search limit?)."""
-    if start_unstable:
-        return None, False
-    d = delay_margin(plant, lin)
-    return d, d == MAX_EXTRA_DELAY
+def _stable_at_delays(plant: SampledPlant, lin, delays: int) -> Callable[[float], Search[bool]]:
+    """alpha -> a search for whether the loop is stable at every extra delay 0..`delays`: the
+    largest delay first (the likeliest to fail), the others together once it holds."""
+
+    def stable(alpha: float) -> Search[bool]:
+        (radius,) = yield [Loop(plant, lin, delays, alpha)]
+        if radius >= _STABLE or delays == 0:
+            return radius < _STABLE
+        radii = yield [Loop(plant, lin, d, alpha) for d in range(delays - 1, -1, -1)]
+        return all(r < _STABLE for r in radii)
+
+    return stable
+
+
+def _inertia_ends(stable: Callable[[float], Search[bool]]) -> Search[tuple[float, float] | None]:
+    """The robust inertia margin's ends at one (payload, friction) corner and pose (None:
+    unstable at alpha = 1): steps of 2 and 8 bisections, to 0.3 %, both ends side by side."""
+    if not (yield from stable(1.0)):
+        return None
+    low, high = yield from together(
+        [
+            inertia_edge_search(stable, ALPHA_RANGE[0], bisections=8),
+            inertia_edge_search(stable, ALPHA_RANGE[1], bisections=8),
+        ]
+    )
+    return low, high
 
 
 def robust_margins(
@@ -275,6 +292,7 @@ def robust_margins(
     margins: bool = True,
     dynamics: Dynamics | None = None,
     dynamics_robot=None,
+    linearisations: Sequence | None = None,
 ) -> RobustMargins:
     """The robust margins of `controller` (anything with `linearised(q*)`) over `uncertainty`
     around `robot` (the controller's model), at `poses`: the plant's actuation delay is its
@@ -283,79 +301,141 @@ def robust_margins(
     damping (N·m·s/rad) the friction scale multiplies; `dynamics` (theta -> (H, dg/dq)) the
     plant that runs (e.g. MuJoCo's), compiled from `dynamics_robot` (default `robot`): its
     difference from that robot's Pinocchio model is added to every corner. margins=False
-    computes the radius alone."""
+    computes the radius alone. linearisations: the controller's `linearised(q)` at each pose
+    when the caller has them already.
+
+    The controller is linearised once per pose, whatever the corner (only the plant changes),
+    and every corner at every pose is solved together (analysis/stacked.py): the corners' radii
+    in one stacked `eigvals` per matrix size, then every corner's and pose's margin searches
+    side by side, one batch per step."""
+    loops = Loops()
+    return loops.run(
+        robust_margins_search(
+            loops,
+            controller,
+            robot,
+            poses,
+            ts,
+            damping,
+            uncertainty,
+            plant_delay,
+            margins,
+            dynamics,
+            dynamics_robot,
+            linearisations,
+        )
+    )
+
+
+def robust_margins_search(
+    loops: Loops,
+    controller,
+    robot,
+    poses: Sequence[tuple[str, np.ndarray]],
+    ts: float,
+    damping: np.ndarray,
+    uncertainty: UncertaintySet,
+    plant_delay: int = 0,
+    margins: bool = True,
+    dynamics: Dynamics | None = None,
+    dynamics_robot=None,
+    linearisations: Sequence | None = None,
+) -> Search[RobustMargins]:
+    """`robust_margins` as a search (analysis/stacked.py) whose loops `loops` answers (the
+    poses are checked at once)."""
     if not poses:
         raise BadArgument("poses", "must name at least one pose")
+    return _robust_search(
+        loops,
+        controller,
+        robot,
+        poses,
+        ts,
+        damping,
+        uncertainty,
+        plant_delay,
+        margins,
+        dynamics,
+        dynamics_robot,
+        linearisations,
+    )
+
+
+def _robust_search(
+    loops: Loops,
+    controller,
+    robot,
+    poses: Sequence[tuple[str, np.ndarray]],
+    ts: float,
+    damping: np.ndarray,
+    uncertainty: UncertaintySet,
+    plant_delay: int,
+    margins: bool,
+    dynamics: Dynamics | None,
+    dynamics_robot,
+    linearisations: Sequence | None,
+) -> Search[RobustMargins]:
     if not np.any(np.asarray(damping, float)) and uncertainty.friction_scale != (1.0, 1.0):
         # no damping to scale: the friction corners are the same plant (Coulomb friction has no
         # first-order term), so they are analysed once
         uncertainty = dataclasses.replace(uncertainty, friction_scale=(1.0, 1.0))
     plants_of = _CornerPlants(robot, uncertainty, dynamics, dynamics_robot)
     names, n = robot.joint_names_v, robot.nv
-    worst: tuple[float, Corner, str, np.ndarray] | None = None
+    if linearisations is None:
+        linearisations = linearisations_at(controller, poses)
+    pose_plants = [
+        plants_of.at_pose(np.asarray(q, float), ts, damping, plant_delay) for _, q in poses
+    ]
+    corners = uncertainty.corners()
+
+    def key(corner: Corner) -> tuple[float, float, float]:
+        return (corner.mass_scale, corner.payload_kg, corner.friction_scale)
+
+    corner_loops = [
+        Loop(plants[key(corner)], lin, corner.extra_delay)
+        for plants, lin in zip(pose_plants, linearisations, strict=True)
+        for corner in corners
+    ]
+    corner_radii = iter((yield corner_loops))
+    worst: tuple[float, Corner, str, Loop] | None = None
     per_corner: dict[Corner, tuple[float, str]] = {}
-    delay_best: tuple[int, bool, str] | None = None  # (margin, at limit, where)
-    unstable_nominal = False
-    # the inertia margin's binding ends: (alpha, at the search limit, where)
-    low_end: tuple[float, bool, str] = (ALPHA_RANGE[0], True, "")
-    high_end: tuple[float, bool, str] = (ALPHA_RANGE[1], True, "")
-    inertia_unstable = False
-    for label, q in poses:
-        lin = controller.linearised(q)
-        plants = plants_of.at_pose(np.asarray(q, float), ts, damping, plant_delay)
+    # the body/friction corners at no extra delay, at each pose: their radius
+    nominal_radii: list[dict[tuple[float, float, float], float]] = []
+    loop_of = iter(corner_loops)
+    for label, _ in poses:
         nominal_radius: dict[tuple[float, float, float], float] = {}
-        for corner in uncertainty.corners():
-            key = (corner.mass_scale, corner.payload_kg, corner.friction_scale)
-            A = closed_loop(plants[key], lin, corner.extra_delay)
-            r = _radius(A)
+        for corner in corners:
+            r, loop = next(corner_radii), next(loop_of)
             if corner.extra_delay == 0:
-                nominal_radius[key] = r
+                nominal_radius[key(corner)] = r
             if worst is None or r > worst[0]:
-                worst = (r, corner, label, A)
+                worst = (r, corner, label, loop)
             if corner not in per_corner or r > per_corner[corner][0]:
                 per_corner[corner] = (r, label)
-        if not margins:
-            continue
-        for key, r0 in nominal_radius.items():  # the delay margin at each body/friction corner
-            unstable_nominal |= r0 >= _STABLE
-            d, at_limit = _delay_margin(plants[key], lin, r0 >= _STABLE)
-            if d is not None and (delay_best is None or d < delay_best[0]):
-                delay_best = (d, at_limit, f"{Corner(0, *key).label}, at {label}")
-        for payload in dict.fromkeys((0.0, uncertainty.payload_kg)):
-            for friction in uncertainty.frictions():  # at the set's delays, nominal mass
-                plant = plants[(1.0, payload, friction)]
-
-                def stable(alpha: float, plant=plant, lin=lin) -> bool:
-                    return all(
-                        _radius(closed_loop(plant, lin, d, alpha)) < _STABLE
-                        for d in range(uncertainty.delay_samples, -1, -1)  # likeliest first
-                    )
-
-                where = f"payload {payload:.3g} kg, friction x{friction:g}, at {label}"
-                if not stable(1.0):
-                    inertia_unstable = True
-                    continue
-                lo = inertia_edge(stable, ALPHA_RANGE[0], bisections=8)  # to 0.3 %
-                hi = inertia_edge(stable, ALPHA_RANGE[1], bisections=8)
-                at_lo, at_hi = lo == ALPHA_RANGE[0], hi == ALPHA_RANGE[1]
-                if lo > low_end[0] or (lo == low_end[0] and not at_lo):
-                    low_end = (lo, at_lo, where)
-                if hi < high_end[0] or (hi == high_end[0] and not at_hi):
-                    high_end = (hi, at_hi, where)
+        nominal_radii.append(nominal_radius)
     assert worst is not None  # poses is not empty
-    radius, corner, pose, A = worst
+    radius, corner, pose, worst_loop = worst
     result = RobustMargins(
         uncertainty,
         radius,
         corner,
         pose,
-        unstable_mode_joints(A, n, names),
+        unstable_mode_joints(loops.matrices([worst_loop])[0], n, names),
         per_corner=[
             {"corner": c.as_dict(), "label": c.label, "radius": r, "pose": p}
             for c, (r, p) in per_corner.items()
         ],
     )
     if margins:
+        delay_searches, delay_where, unstable_nominal = _delay_searches(
+            poses, pose_plants, linearisations, nominal_radii
+        )
+        inertia_searches, inertia_where = _inertia_searches(
+            poses, pose_plants, linearisations, uncertainty
+        )
+        delays, ends = yield from together([together(delay_searches), together(inertia_searches)])
+        delay_best = _smallest_delay(delays, delay_where)
+        inertia_unstable, low_end, high_end = _binding_ends(ends, inertia_where)
         if not unstable_nominal and delay_best is not None:
             result.delay_margin, result.delay_margin_at_limit, result.delay_margin_binds = (
                 delay_best
@@ -365,3 +445,81 @@ def robust_margins(
             result.inertia_margin_at_limit = (low_end[1], high_end[1])
             result.inertia_margin_binds = f"low end: {low_end[2]}; high end: {high_end[2]}"
     return result
+
+
+_Key = tuple[float, float, float]  # (mass scale, payload, friction scale)
+_End = tuple[float, bool, str]  # an inertia margin's end: (alpha, at the search limit?, where)
+
+
+def _delay_searches(
+    poses: Sequence[tuple[str, np.ndarray]],
+    pose_plants: list[dict[_Key, SampledPlant]],
+    linearisations: Sequence,
+    nominal_radii: list[dict[_Key, float]],
+) -> tuple[list[Search[int | None]], list[str], bool]:
+    """The delay margin's searches at each body/friction corner stable without extra delay, at
+    each pose, what each is called, and whether some such corner is unstable."""
+    searches: list[Search[int | None]] = []
+    where: list[str] = []
+    unstable_nominal = False
+    for (label, _), plants, lin, radii in zip(
+        poses, pose_plants, linearisations, nominal_radii, strict=True
+    ):
+        for key, r0 in radii.items():
+            unstable_nominal |= r0 >= _STABLE
+            if r0 < _STABLE:
+                searches.append(delay_margin_search(plants[key], lin))
+                where.append(f"{Corner(0, *key).label}, at {label}")
+    return searches, where, unstable_nominal
+
+
+def _smallest_delay(
+    delays: Sequence[int | None], where: Sequence[str]
+) -> tuple[int, bool, str] | None:
+    """(the smallest delay margin, at the search limit?, where), the first of equals."""
+    best: tuple[int, bool, str] | None = None
+    for d, at in zip(delays, where, strict=True):
+        if d is not None and (best is None or d < best[0]):
+            best = (d, d == MAX_EXTRA_DELAY, at)
+    return best
+
+
+def _inertia_searches(
+    poses: Sequence[tuple[str, np.ndarray]],
+    pose_plants: list[dict[_Key, SampledPlant]],
+    linearisations: Sequence,
+    uncertainty: UncertaintySet,
+) -> tuple[list[Search[tuple[float, float] | None]], list[str]]:
+    """The inertia margin's searches at each (payload, friction) corner at the nominal mass,
+    stable at every delay 0..D, at each pose, and what each is called."""
+    searches: list[Search[tuple[float, float] | None]] = []
+    where: list[str] = []
+    for (label, _), plants, lin in zip(poses, pose_plants, linearisations, strict=True):
+        for payload in dict.fromkeys((0.0, uncertainty.payload_kg)):
+            for friction in uncertainty.frictions():
+                plant = plants[(1.0, payload, friction)]
+                stable = _stable_at_delays(plant, lin, uncertainty.delay_samples)
+                searches.append(_inertia_ends(stable))
+                where.append(f"payload {payload:.3g} kg, friction x{friction:g}, at {label}")
+    return searches, where
+
+
+def _binding_ends(
+    ends: Sequence[tuple[float, float] | None], where: Sequence[str]
+) -> tuple[bool, _End, _End]:
+    """(unstable at alpha = 1 somewhere?, the low end, the high end), each end (alpha, at the
+    search limit?, where): the binding one over the searches' ends."""
+    low_end: _End = (ALPHA_RANGE[0], True, "")
+    high_end: _End = (ALPHA_RANGE[1], True, "")
+    inertia_unstable = False
+    for found, at in zip(ends, where, strict=True):
+        if found is None:
+            inertia_unstable = True
+            continue
+        lo, hi = found
+        at_lo, at_hi = lo == ALPHA_RANGE[0], hi == ALPHA_RANGE[1]
+        if lo > low_end[0] or (lo == low_end[0] and not at_lo):
+            low_end = (lo, at_lo, at)
+        if hi < high_end[0] or (hi == high_end[0] and not at_hi):
+            high_end = (hi, at_hi, at)
+    return inertia_unstable, low_end, high_end

@@ -166,7 +166,12 @@ def analysis_row(name: str, setup: Setup, repeats: int = 3, say: Say | None = No
     }
     try:
         analyze(setup, ("npgmv",))
-        matrices = _eigen_problems(lambda: analyze(setup, ("npgmv",)))
+        # each problem on its own: the analysis hands eigvals stacks of them (analysis/stacked.py)
+        matrices = [
+            problem
+            for m in _eigen_problems(lambda: analyze(setup, ("npgmv",)))
+            for problem in m.reshape(-1, *m.shape[-2:])
+        ]
         stacks: dict[tuple[int, ...], list[np.ndarray]] = {}
         for m in matrices:
             stacks.setdefault(m.shape, []).append(m)
