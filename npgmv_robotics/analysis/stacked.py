@@ -133,6 +133,7 @@ class Loops:
         waiting: list[tuple[_Node, list[Loop]]] = []
 
         def advance(node: _Node, value: Any) -> None:
+            """Resume `node` with `value`, and whatever its end or its fork resumes."""
             work = [(node, value)]
             while work:
                 node, value = work.pop()
@@ -168,8 +169,29 @@ class Loops:
             radii = self.radii(flat)
             at = 0
             for node, loops in batch:
-                advance(node, radii[at : at + len(loops)])
+                answer = radii[at : at + len(loops)]
                 at += len(loops)
+                try:  # the common case inline: the search asks for its next loops
+                    asked = node.search.send(answer)
+                except StopIteration as stop:
+                    if node.parent is None:
+                        done.append(stop.value)
+                        continue
+                    parent = node.parent
+                    parent.results[node.index] = stop.value
+                    parent.remaining -= 1
+                    if not parent.remaining:
+                        advance(parent, parent.results)
+                    continue
+                if isinstance(asked, list):
+                    waiting.append((node, asked))
+                else:  # a fork: its searches start now
+                    node.results = [None] * len(asked.searches)
+                    node.remaining = len(asked.searches)
+                    if not node.remaining:
+                        advance(node, [])
+                    for j, child in enumerate(asked.searches):
+                        advance(_Node(child, node, j), None)
         return done[0]
 
     def radii(self, loops: Sequence[Loop]) -> list[float]:
@@ -263,21 +285,21 @@ class Loops:
         E = self._sampled[n].take(np.array([plant_row[key[0], key[3]] for key, _ in items]))
         K = self._controllers[(n, nc)].take(np.array([controller_row[key[1]] for key, _ in items]))
         Ad, Bd = E[:, : 2 * n, : 2 * n], E[:, : 2 * n, 2 * n :]
-        Ac, Bc, Cc, Dc = K[:, :nc, :nc], K[:, :nc, nc:], K[:, nc:, :nc], K[:, nc:, nc:]
         A = np.zeros((k, size, size))
         p, c = 2 * n, 2 * n + d * n  # the plant's and the controller's first rows
-        A[:, c:, :n] = Bc  # the controller reads dq = [I 0] x_p
-        A[:, c:, c:] = Ac
+        A[:, c:, :n] = K[:, :nc, nc:]  # the controller (B) reads dq = [I 0] x_p
+        A[:, c:, c:] = K[:, :nc, :nc]
         A[:, :p, :p] = Ad
-        if d == 0:
-            A[:, :p, :n] += Bd @ Dc
-            A[:, :p, c:] = Bd @ Cc
+        if d == 0:  # the command acts at once: Bd [Cc Dc] in one product
+            command = Bd @ K[:, nc:, :]
+            A[:, :p, c:] = command[:, :, :nc]
+            A[:, :p, :n] += command[:, :, nc:]
             return A
         A[:, :p, p : p + n] = Bd  # the oldest command acts now
         rows = np.arange(p, p + (d - 1) * n)
         A[:, rows, rows + n] = 1.0  # the line shifts by one
-        A[:, c - n : c, :n] = Dc  # the newest command enters the line
-        A[:, c - n : c, c:] = Cc
+        A[:, c - n : c, :n] = K[:, nc:, nc:]  # the newest command (C x_c + D dq) enters the line
+        A[:, c - n : c, c:] = K[:, nc:, :nc]
         return A
 
 
