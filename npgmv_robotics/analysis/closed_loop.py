@@ -8,7 +8,6 @@ import warnings
 from typing import Any, cast
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from npgmv_robotics.analysis.margins import (
     PoseMargins,
@@ -19,6 +18,7 @@ from npgmv_robotics.analysis.margins import (
 from npgmv_robotics.analysis.robust import RobustMargins, UncertaintySet, robust_margins_search
 from npgmv_robotics.analysis.stacked import Loops, Search, together
 from npgmv_robotics.errors import ConfigError
+from npgmv_robotics.loop.blas import one_blas_thread
 from npgmv_robotics.scenario.schema import Config
 from npgmv_robotics.scenario.setup import Setup, build_controller, plant_damping
 
@@ -170,7 +170,9 @@ def analyze(
     default `margins`; the radius alone otherwise); with `frequency` (python-control:
     `frequency.available()`) the frequency-domain margins under "frequency"
     (analysis/frequency_report.py)."""
-    with threadpool_limits(limits=1):  # small matrices: BLAS threads only fight (500x on expm)
+    # small matrices: BLAS threads only fight (500x on expm); one_blas_thread keeps the controller
+    # that found the BLAS libraries (threadpool_limits resolves them anew: up to 30 ms a call)
+    with one_blas_thread():
         return _analyze(setup, kinds, horizon, margins, poses, robust, robust_detail, frequency)
 
 
