@@ -7,19 +7,24 @@ for the pole radius of one closed loop (`margins.closed_loop`: the ZOH plant of 
 double integrators through H(q*), the actuation delay line, the controller linearised at the
 pose). Asked one at a time, the Python around each small eigenvalue problem costs more than the
 problem. Here each search is a generator that yields the loops it needs next (a list of
-`Loop`) and receives their pole radii; `run` advances every search of every pose and corner one
-step together, and `Loops.radii` answers all their requests at once:
+`Loop`) and is sent their pole radii, or yields a `Fork` of searches to run side by side;
+`Loops.run` advances every search of every pose and corner one step together, and
+`Loops.radii` answers all their requests at once:
 
 - the plants' ZOH samplings it has not yet made (one per plant and alpha, reused for every
-  delay) in one stacked matrix exponential (`expm`: scaling and squaring with a Padé
-  approximant, as scipy.linalg.expm, vectorised over the stack), from each plant's offline
-  parts (H^-1, H^-1 dg/dq, H^-1 B, computed once per plant);
-- the closed-loop matrices assembled in stacked arrays, one stack per matrix size;
+  delay) in one stacked matrix exponential (`expm`: a truncated Taylor series for the small
+  norms of short samples, else scaling and squaring with the Padé approximant scipy.linalg.expm
+  chooses, vectorised over the stack), from each plant's offline parts
+  (`margins.SampledPlant.offline`: H^-1, H^-1 dg/dq, H^-1 B, once per plant);
+- the closed-loop matrices assembled in stacked arrays, one stack per matrix size, from the
+  samplings and the controllers' [[A, B], [C, D]] stored once;
 - one `np.linalg.eigvals` call per stack; a loop asked twice (the same plant, controller, delay
   and alpha) is solved once.
 
-Every search asks for the same loops in the same order as its one-at-a-time form, so the
-results are those of `closed_loop` and `np.linalg.eigvals` to round-off.
+The searches ask for the loops their one-at-a-time forms asked for, so the results are those
+of `closed_loop` and `np.linalg.eigvals` to round-off (tests/test_analysis_batched.py keeps that
+reference); where several loops decide one step together (the robust inertia margin's delays
+0..D at one alpha), they are asked for together.
 """
 
 from __future__ import annotations
