@@ -130,6 +130,8 @@ class Loops:
         self._sampled: dict[int, _Rows] = {}  # n -> [[Ad, Bd], [0, I]] (3n x 3n) of each
         self._controller_row: dict[int, int] = {}  # controller -> row of _controllers
         self._controllers: dict[tuple[int, int], _Rows] = {}  # (n, nc) -> [[A, B], [C, D]]
+        # (plant, controller) -> (n, the plant's delay, nc, the controller's row)
+        self._pairs: dict[tuple[int, int], tuple[int, int, int, int]] = {}
 
     def run(self, search: Search[T]) -> T:
         """Drive `search` (and every search it forks) to its end: each step gathers the loops
@@ -241,28 +243,30 @@ class Loops:
 
     def _stacks(self, items: list[tuple[_Key, Loop]]) -> list[tuple[list[_Key], np.ndarray]]:
         """The loops (key, loop) grouped by closed-loop shape, each group's keys and matrices
-        stacked."""
-        self._sample(items)
-        self._register(items)
-        by_shape: dict[tuple[int, int, int], list[tuple[_Key, Loop]]] = {}
-        for item in items:
-            lp = item[1]
-            shape = (lp.plant.H.shape[0], lp.plant.delay + lp.extra_delay, lp.controller.A.shape[0])
-            by_shape.setdefault(shape, []).append(item)
+        stacked (the plants sampled and the controllers stored first where they are new)."""
+        plant_row, pairs = self._plant_row, self._pairs
+        new: dict[tuple[int, float], Loop] = {}
+        by_shape: dict[tuple[int, int, int], list[tuple[_Key, int]]] = {}
+        for key, lp in items:
+            at = (key[0], key[3])
+            if at not in plant_row:
+                new.setdefault(at, lp)
+            pair = pairs.get((key[0], key[1]))
+            if pair is None:
+                pair = self._pair(key, lp)
+            n, delay, nc, row = pair
+            by_shape.setdefault((n, delay + key[2], nc), []).append((key, row))
+        if new:
+            self._sample(new)
         return [
             ([key for key, _ in members], self._assemble(members, *shape))
             for shape, members in by_shape.items()
         ]
 
-    def _sample(self, items: list[tuple[_Key, Loop]]) -> None:
-        """Sample every plant at its alpha not sampled yet, one stacked expm per plant size."""
-        todo: dict[tuple[int, float], Loop] = {}
-        for key, lp in items:
-            at = (key[0], key[3])
-            if at not in self._plant_row:
-                todo.setdefault(at, lp)
+    def _sample(self, new: dict[tuple[int, float], Loop]) -> None:
+        """Sample each (plant, alpha) of `new`, one stacked expm per plant size."""
         by_size: dict[int, list[tuple[tuple[int, float], Loop]]] = {}
-        for at, lp in todo.items():
+        for at, lp in new.items():
             by_size.setdefault(lp.plant.H.shape[0], []).append((at, lp))
         for n, group in by_size.items():
             block = zoh([(lp.plant, lp.alpha) for _, lp in group])
@@ -271,24 +275,27 @@ class Loops:
                 self._plant_row[at] = first + j
                 self._held.append(lp.plant)
 
-    def _register(self, items: list[tuple[_Key, Loop]]) -> None:
-        """Store every controller not stored yet as [[A, B], [C, D]]."""
-        for key, lp in items:
-            if key[1] not in self._controller_row:
-                lin = lp.controller
-                n, nc = lin.D.shape[0], lin.A.shape[0]
-                packed = np.block([[lin.A, lin.B], [lin.C, lin.D]]).astype(float)[None]
-                rows = self._controllers.setdefault((n, nc), _Rows())
-                self._controller_row[key[1]] = rows.add(packed)
-                self._held.append(lin)
+    def _pair(self, key: _Key, lp: Loop) -> tuple[int, int, int, int]:
+        """(n, the plant's delay, the controller's states, its row) of a plant and controller,
+        the controller stored as [[A, B], [C, D]] when it is new."""
+        lin = lp.controller
+        n, nc = lin.D.shape[0], lin.A.shape[0]
+        row = self._controller_row.get(key[1])
+        if row is None:
+            packed = np.block([[lin.A, lin.B], [lin.C, lin.D]]).astype(float)[None]
+            row = self._controllers.setdefault((n, nc), _Rows()).add(packed)
+            self._controller_row[key[1]] = row
+            self._held.append(lin)
+        pair = self._pairs[(key[0], key[1])] = (lp.plant.H.shape[0], lp.plant.delay, nc, row)
+        return pair
 
-    def _assemble(self, items: list[tuple[_Key, Loop]], n: int, d: int, nc: int) -> np.ndarray:
-        """The closed-loop matrices of loops of one shape (plant 2n, delay line d n, controller
-        nc), stacked: the layout and loop order of `margins.closed_loop`."""
+    def _assemble(self, items: list[tuple[_Key, int]], n: int, d: int, nc: int) -> np.ndarray:
+        """The closed-loop matrices of loops (key, controller row) of one shape (plant 2n, delay
+        line d n, controller nc), stacked: the layout and loop order of `margins.closed_loop`."""
         k, size = len(items), 2 * n + d * n + nc
-        plant_row, controller_row = self._plant_row, self._controller_row
+        plant_row = self._plant_row
         E = self._sampled[n].take(np.array([plant_row[key[0], key[3]] for key, _ in items]))
-        K = self._controllers[(n, nc)].take(np.array([controller_row[key[1]] for key, _ in items]))
+        K = self._controllers[(n, nc)].take(np.array([row for _, row in items]))
         Ad, Bd = E[:, : 2 * n, : 2 * n], E[:, : 2 * n, 2 * n :]
         A = np.zeros((k, size, size))
         p, c = 2 * n, 2 * n + d * n  # the plant's and the controller's first rows
