@@ -176,8 +176,9 @@ class Loops:
             radii = self.radii(flat)
             at = 0
             for node, loops in batch:
-                answer = radii[at : at + len(loops)]
-                at += len(loops)
+                asked_for = len(loops)
+                answer = radii[at : at + asked_for]
+                at += asked_for
                 try:  # the common case inline: the search asks for its next loops
                     asked = node.search.send(answer)
                 except StopIteration as stop:
@@ -397,9 +398,14 @@ def _taylor(M: np.ndarray, norm: float) -> np.ndarray:
         terms += 1
         bound *= norm / terms
     eye = np.eye(M.shape[-1])
-    E = eye + M / terms
-    for k in range(terms - 1, 0, -1):
-        E = eye + (M @ E) / k
+    E = M / terms
+    E += eye
+    work = np.empty_like(M)
+    for k in range(terms - 1, 0, -1):  # E <- I + M E / k, in place
+        np.matmul(M, E, out=work)
+        work /= k
+        work += eye
+        E, work = work, E
     return E
 
 
