@@ -29,11 +29,12 @@ whole loop is PAYS_RATIO faster than K `simulate` runs in wall time AND in CPU t
 thread that is faster only by taking the core a second trial would use (a tuning search runs a
 trial per core, target 3) does not count.
 
-What was measured (benchmarks/batched_plants.py, 2 cores, load 2.2-3): MuJoCo does not pay, 1.08x
+What was measured (benchmarks/batched_plants.py, Panda and the two-link arm, K = 2, 4, 8, two runs
+on 2 cores at load 2.2-5.4; the smaller of the wall and CPU ratios): MuJoCo does not pay, 0.93x
 to 1.20x on one thread and 0.7x to 1.1x on two: the rollout saves only `apply`'s Python around
-mj_step, the C work of the steps stays, and the K controllers' steps and the loops' own work stay.
-RK4Batch pays from about K = 4: 1.4x (Panda) and 1.8x (two-link) at K = 8, 1.2x at K = 2, since
-the rk4 plant's apply is mostly Python around its aba calls (8 aba calls are 23 of Panda's 57 µs).
+mj_step; the C work of the steps, the K controllers' steps and the loops' own work stay. RK4Batch
+pays from about K = 4: 1.1x-1.2x at K = 2, 1.2x-1.4x at K = 4, 1.4x-1.8x at K = 8, since the rk4
+plant's apply is mostly Python around its aba calls (Panda: 8 aba calls, 23 of its 57 µs).
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ BATCH_TOLERANCE = 1e-12  # the largest difference allowed from the simulate runs
 THREADS = (0, 2)  # rollout on the calling thread, and on a pool of 2
 BATCH_ENGINES = ("mujoco", "rk4")
 # (corners, samples, repeats): quick, full
-QUICK = (4, 150, 3)
+QUICK = (8, 100, 3)
 FULL = (8, 600, 5)
 
 

@@ -10,7 +10,8 @@ expression over all K rows for the rest of the substep, in `RK4Plant`'s order of
 each corner's states equal its plant's own `apply` bit for bit (tests/test_batched_plants.py).
 What the batch saves is `RK4Plant.apply`'s Python around its aba calls, paid once for K corners
 instead of K times (on Panda, 8 aba calls are 23 of the 57 µs of an apply): the whole loop of
-K = 8 corners ran 1.4x (Panda) to 1.8x (two-link) faster than K `simulate` runs, K = 2 1.2x
+K corners ran faster than K `simulate` runs by 1.1x-1.2x at K = 2, 1.2x-1.4x at K = 4 and
+1.4x-1.8x at K = 8, Panda and the two-link arm, in wall and CPU time
 (`npgmv_robotics.app.bench_batch`, benchmarks/batched_plants.py).
 
 `batch.plants[k]` is corner k's plant view (`reset`, `measure`, `state`, `apply`: `apply` only
