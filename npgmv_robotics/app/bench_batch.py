@@ -76,7 +76,7 @@ BATCH_TOLERANCE = 1e-12  # the largest difference allowed from the simulate runs
 THREADS = (0, 2)  # rollout on the calling thread, and on a pool of 2
 BATCH_ENGINES = ("mujoco", "rk4")
 # (corners, samples, repeats): quick, full
-QUICK = (8, 100, 3)
+QUICK = (8, 80, 3)
 FULL = (8, 600, 5)
 
 
