@@ -4,6 +4,8 @@ quotients, and the verdict follows from them)."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 pytest.importorskip("mujoco")
@@ -45,6 +47,7 @@ def test_each_way_has_consistent_figures_and_the_verdict_follows(row):
     assert row["equal"] and row["largest_difference"] == 0.0
     assert row["pays"] == (row["best_loop_ratio"] >= bench_batch.PAYS_RATIO)
     assert len(row["load"]) == 2 and row["cores"] >= 1
+    assert json.loads(json.dumps(row)) == row  # plain data, for bench --json
 
 
 @pytest.mark.slow
