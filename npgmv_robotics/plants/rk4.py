@@ -127,6 +127,22 @@ class RK4Plant:
         """(q, v) now, joint coordinates and velocities."""
         return self._theta.copy(), self._v.copy()
 
+    def implicit_part(self, duration: float) -> str | None:
+        """What of the friction a sample of `duration` s takes implicitly, in words ("Coulomb
+        friction", "viscous damping stiff at 0.0005 s substeps"), or None when the sample is
+        plain explicit RK4 with any damping inside the stages (plants/rk4_batch.py steps only
+        those together)."""
+        h = duration / self.substeps_for(duration)
+        if self._has_coulomb:
+            return "Coulomb friction"
+        if self._stiff(h):
+            return f"viscous damping stiff at {h:g} s substeps (taken implicitly)"
+        return None
+
+    def _stiff(self, h: float) -> bool:
+        """Whether viscous damping is taken implicitly at substeps of h s (module docstring)."""
+        return self._has_viscous and h * self._lambda_max >= MILD_DAMPING
+
     def apply(self, tau: np.ndarray, duration: float) -> None:
         """Hold tau (nv,) for `duration` s: `substeps` RK4 steps with implicit friction."""
         tau = self._checked("tau", tau)
@@ -134,7 +150,7 @@ class RK4Plant:
             raise BadArgument("duration", f"must be > 0 s, got {show(duration)}")
         h = duration / self.substeps
         q, v = self._q, self._v
-        stiff = self._has_viscous and h * self._lambda_max >= MILD_DAMPING
+        stiff = self._stiff(h)
         for _ in range(self.substeps):
             q, v = self._substep(q, v, tau, h, stiff)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):

@@ -34,7 +34,7 @@ import pinocchio as pin
 
 from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.plants.base import PlantStopped, checked_vector
-from npgmv_robotics.plants.rk4 import MILD_DAMPING, RK4Plant
+from npgmv_robotics.plants.rk4 import RK4Plant
 
 __all__ = ["RK4Batch", "CornerPlant"]
 
@@ -61,18 +61,12 @@ class RK4Batch:
                 "substeps for every corner",
             )
         self.duration, self.substeps, self.nv = float(duration), substeps[0], nv
-        h = self.duration / self.substeps
         for k, p in enumerate(plants):
             # RK4Plant's own switches (_substep): implicit friction when stiff or Coulomb
-            stiff = p._has_viscous and h * p._lambda_max >= MILD_DAMPING
             why = (
                 "non-Euclidean joints (continuous or floating)"
                 if not p.robot.is_euclidean
-                else "Coulomb friction"
-                if p._has_coulomb
-                else f"viscous damping stiff at {h:g} s substeps (taken implicitly)"
-                if stiff
-                else None
+                else p.implicit_part(self.duration)
             )
             if why:
                 raise BadArgument(
@@ -82,7 +76,7 @@ class RK4Batch:
                 )
         self._models = [p.robot.model for p in plants]
         self._datas = [m.createData() for m in self._models]
-        self._damped = [bool(p._has_viscous) for p in plants]
+        self._damped = [bool(np.any(p.viscous)) for p in plants]
         self._b = np.stack([np.asarray(p.viscous, dtype=float) for p in plants])  # (K, nv)
         K = len(plants)
         self.q, self.v, self.tau = np.zeros((K, nv)), np.zeros((K, nv)), np.zeros((K, nv))
