@@ -150,7 +150,8 @@ class SampledPlant(PlantModel):
     """A PlantModel that samples itself once per alpha: the closed loops of every extra delay
     share the same ZOH discretisation, made from its offline parts (`offline`: H^-1 and what it
     multiplies, once per plant), and many plants' samplings are made in one stacked matrix
-    exponential (analysis/stacked.py `sample`)."""
+    exponential (analysis/stacked.py `zoh`, which also fills the `offline` cache of many plants
+    at once)."""
 
     _sampled: dict = field(default_factory=dict, init=False, compare=False, repr=False)
     _offline: list = field(default_factory=list, init=False, compare=False, repr=False)

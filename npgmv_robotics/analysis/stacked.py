@@ -30,11 +30,14 @@ reference); where several loops decide one step together (the robust inertia mar
 from __future__ import annotations
 
 from collections.abc import Generator, Sequence
-from typing import Any, NamedTuple, TypeVar
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
 import numpy as np
 
 from npgmv_robotics.loop.interfaces import LinearController
+
+if TYPE_CHECKING:  # margins imports this module
+    from npgmv_robotics.analysis.margins import SampledPlant
 
 __all__ = ["Loop", "Loops", "Fork", "Search", "together", "solve_alone", "zoh", "expm"]
 
@@ -45,7 +48,7 @@ class Loop(NamedTuple):
     """One closed loop: `plant` (a margins.SampledPlant) under `controller` with `extra_delay`
     samples beyond the plant's own delay and alpha on H^-1 (as `margins.closed_loop`)."""
 
-    plant: Any
+    plant: SampledPlant
     controller: LinearController
     extra_delay: int = 0
     alpha: float = 1.0
@@ -316,7 +319,7 @@ class Loops:
         return A
 
 
-def zoh(pairs: Sequence[tuple[Any, float]]) -> np.ndarray:
+def zoh(pairs: Sequence[tuple[SampledPlant, float]]) -> np.ndarray:
     """The ZOH samplings of (plant, alpha) pairs of one plant size n (margins.SampledPlant),
     stacked: exp([[A_c, B_c], [0, 0]] Ts) (3n x 3n) with A_c = [[0, I], [-alpha H^-1 dg/dq,
     -alpha H^-1 B]] and B_c = [0; alpha H^-1], whose top 2n rows are [Ad, Bd]
@@ -324,7 +327,8 @@ def zoh(pairs: Sequence[tuple[Any, float]]) -> np.ndarray:
     in one stacked matrix exponential (`expm`)."""
     n = pairs[0][0].H.shape[0]
     fresh = list({id(p): p for p, _ in pairs if not p._offline}.values())
-    if len(fresh) > 1:  # their offline parts in one batch (the same arithmetic as `offline`)
+    if len(fresh) > 1:  # their offline parts in one batch (the arithmetic of `offline`, cached
+        # where it caches them)
         Hinv = np.linalg.inv(np.stack([p.H for p in fresh]))
         stiffness = Hinv @ np.stack([p.dg_dq for p in fresh])
         damping = Hinv * np.stack([p.damping for p in fresh])[:, None, :]
