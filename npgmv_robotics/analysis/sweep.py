@@ -74,6 +74,9 @@ MAX_SWEEP_S = 24 * 3600.0  # what a sweep or a tune may take, estimated with sce
 MAX_SEED = 2**32 - 1  # NumPy's legacy RandomState (Optuna's samplers) takes 32-bit seeds
 WORKERS_PER_CPU = 4  # local worker processes per CPU (each a Python with NumPy and Pinocchio)
 CONNECT_TIMEOUT_S = 10.0  # to reach a Dask scheduler and hear it answer
+# what the local cluster's worker processes start with (a Nanny passes the config it was
+# created under to its worker)
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 def check_seed(seed: object, key: str = "--seed") -> int:
@@ -483,12 +486,16 @@ def open_dask(workers: int | None, scheduler: str | None):
     CONNECT_TIMEOUT_S. A bad count, a bad address or a peer that is not a Dask scheduler is one
     ConfigError. Signals are deferred while the cluster starts, and its workers ignore SIGINT
     (this process closes them)."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     check_workers(workers)
     if scheduler is None:
         failed: Exception | None = None
-        with signals_deferred(ignore_sigint=True) as caught:
+        # the workers' statistical profiler (a stack sample every 10 ms, in the event loop of
+        # a worker whose one thread runs the task) is for Dask's dashboard, which is off: it
+        # cost 5-8 % of a panda trial's CPU time (docs/benchmarks.md, target 3)
+        with signals_deferred(ignore_sigint=True) as caught, dask.config.set(LOCAL_WORKER_CONFIG):
             try:
                 cluster = LocalCluster(
                     n_workers=workers or 2,

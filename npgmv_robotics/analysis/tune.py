@@ -189,7 +189,9 @@ def heaviest_corner(config: Config, uncertainty: Any) -> dict[str, Any]:
 
 
 def evaluate_trial(task: dict) -> dict:
-    """Score one design (plain data in, plain dict out; never raises)."""
+    """Score one design (plain data in, plain dict out; never raises). Its `timing`: the
+    seconds spent building its setups, in the analysis and in the runs (`wall_s` is the whole
+    trial; the bench's target-3 row compares them)."""
     t0 = time.perf_counter()
     out: dict[str, Any] = {
         "number": task["number"],
@@ -200,6 +202,16 @@ def evaluate_trial(task: dict) -> dict:
     }
     source = Path(task["source"])
     kind = task["controller"]
+    # where the trial's time goes (seconds): building its setups, the analysis, the runs
+    timing = {"build_s": 0.0, "analysis_s": 0.0, "sim_s": 0.0}
+    out["timing"] = timing
+
+    def build(config: Any) -> Setup:
+        t = time.perf_counter()
+        try:
+            return Setup.from_config(config)
+        finally:
+            timing["build_s"] += time.perf_counter() - t
 
     def config_for(extra: dict) -> Any:
         flat = dict(task["flat"])
@@ -218,7 +230,11 @@ def evaluate_trial(task: dict) -> dict:
         return validate(flat, source)
 
     def score(setup) -> tuple[float, dict]:
-        result = setup.run()
+        t = time.perf_counter()
+        try:
+            result = setup.run()
+        finally:
+            timing["sim_s"] += time.perf_counter() - t
         record = metrics(result, setup.loop.tau_limit)
         value = (
             max(record["rms_error_rad"]) if task["objective"] == "rms" else record["max_error_rad"]
@@ -230,8 +246,12 @@ def evaluate_trial(task: dict) -> dict:
     with threadpool_limits(limits=1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            setup = Setup.from_config(config_for({}))
-            m = analyze(setup, (kind,), robust_detail=False)["controllers"][0]
+            setup = build(config_for({}))
+            t = time.perf_counter()
+            try:
+                m = analyze(setup, (kind,), robust_detail=False)["controllers"][0]
+            finally:
+                timing["analysis_s"] += time.perf_counter() - t
             out["margins"] = {
                 "pole_radius": m["worst_radius"],
                 "delay_margin": m["delay_margin"],
@@ -276,7 +296,7 @@ def evaluate_trial(task: dict) -> dict:
             worst = value
             for sample in task["robust"]:
                 noisy = {"plant.meas_noise_std": noise} if noise else {}
-                v, _ = score(Setup.from_config(config_for({**sample, **noisy})))
+                v, _ = score(build(config_for({**sample, **noisy})))
                 worst = max(worst, v)
             out["robust_worst"] = worst if task["robust"] else None
             out.update(feasible=True, value=worst)
@@ -479,8 +499,14 @@ def _search(
         results,  # filled by the trials: the summary is of those done when it is made
         t0,
     )
+    # where the search's time goes (s): starting the dispatcher, Optuna's asks and tells, and
+    # the batches of trials on the dispatcher (`map`: the trials, Dask's round trips, the wait
+    # for a batch's slowest trial)
+    clock = {"start_s": 0.0, "optuna_s": 0.0, "dispatch_s": 0.0, "batches": 0}
     try:
+        t_start = time.perf_counter()
         with Dispatcher(workers, scheduler, serial) as dispatcher:
+            clock["start_s"] = time.perf_counter() - t_start
             _trials(
                 dispatcher,
                 study,
@@ -497,11 +523,13 @@ def _search(
                 min_inertia_margin,
                 progress,
                 design,
+                clock,
             )
     except KeyboardInterrupt as exc:  # SIGTERM too (the CLI's subclass): the best so far kept
         exc.result = summary(interrupted=True)  # type: ignore[attr-defined]
         raise
     result = summary(interrupted=False)
+    result["timing"] = clock
     if say:
         say(
             f"tune: {len(results)} trials in {result['wall_s']:.1f} s, "
@@ -526,10 +554,14 @@ def _trials(
     min_inertia_margin: float,
     progress: Callable[[int, int], None] | None,
     design: bool = False,
+    clock: dict[str, Any] | None = None,
 ) -> None:
     """Ask, evaluate and tell the trials batch by batch, appending each result to `results`
-    (so that what was told survives an interruption)."""
+    (so that what was told survives an interruption); the seconds spent in Optuna and on the
+    dispatcher added up in `clock`."""
+    clock = {"optuna_s": 0.0, "dispatch_s": 0.0, "batches": 0} if clock is None else clock
     while len(results) < trials:
+        t_ask = time.perf_counter()
         asked = [study.ask() for _ in range(min(batch, trials - len(results)))]
         tasks = [
             {
@@ -554,9 +586,16 @@ def _trials(
             }
             for t in asked
         ]
-        for trial, result in zip(asked, dispatcher.map(evaluate_trial, tasks)):
+        clock["optuna_s"] += time.perf_counter() - t_ask
+        t_map = time.perf_counter()
+        done = dispatcher.map(evaluate_trial, tasks)
+        clock["dispatch_s"] += time.perf_counter() - t_map
+        clock["batches"] += 1
+        t_tell = time.perf_counter()
+        for trial, result in zip(asked, done):
             study.tell(trial, result["value"])
             results.append(result)
+        clock["optuna_s"] += time.perf_counter() - t_tell
         if progress:
             progress(len(results), trials)
 

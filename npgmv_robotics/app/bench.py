@@ -415,6 +415,7 @@ def run_bench(
     nmpc_converged_iterations: int = NMPC_CONVERGED_ITERATIONS,
     aba_calls: int | None = None,
     startup: bool | None = None,
+    trial: bool | None = None,
     franka: str | None = None,
     franka_overrides: Sequence[str] = (),
 ) -> dict:
@@ -426,7 +427,8 @@ def run_bench(
     BENCH_ROBOTS), `horizons` and `steps` (runs cut to that many steps) override those choices;
     nmpc=False leaves the NMPC rows out. `progress` receives one line per stage. startup:
     the start-up row (`bench_floor.startup_row`, about 10 s; default: when every arm is
-    benched).
+    benched). trial: the robust design's trial rows (`bench_floor.trial_row`, a few Dask
+    searches, about 20 s; default: when every arm is benched).
 
     Keys: quick, ts, horizons, machine, versions, robots (name -> nq, nv, aba_us, n_steps,
     duration_s, scenario), nmpc (included, skipped: robot -> reason, converged_max_iterations),
@@ -446,7 +448,10 @@ def run_bench(
     controller, samples, sample_us_median, step_us_median, apply_us_median, ratio, error),
     analysis (`bench_floor.analysis_row` per arm of ANALYSIS_ROBOTS: robot, controller,
     repeats, eigen_problems, largest_size, analysis_s_median, eigvals_s_median, ratio,
-    error), startup (`bench_floor.startup_row`, or None), wall_s.
+    error), trial (`bench_floor.trial_row` per arm of TRIAL_SCENARIOS: robot, scenario, trials,
+    workers, batches, search_s, trial_s, sim_s_mean, analysis_s_mean, build_s_mean, optuna_s,
+    start_s, ratio, task_round_trip_s, error), startup (`bench_floor.startup_row`, or None),
+    wall_s.
     """
     say = progress or (lambda _msg: None)
     wall0 = time.perf_counter()
@@ -480,6 +485,7 @@ def run_bench(
         "plants": [],
         "loop": [],
         "analysis": [],
+        "trial": [],
         "startup": None,
         "wall_s": None,
     }
@@ -512,6 +518,9 @@ def run_bench(
         if name in bench_floor.ANALYSIS_ROBOTS:  # the design's analysis vs its eigenvalues
             row = bench_floor.analysis_row(name, setup, 1 if quick else 3, say)
             report["analysis"].append(row)
+        if (robots is None if trial is None else trial) and name in bench_floor.TRIAL_SCENARIOS:
+            # a robust design's trial vs its simulation + analysis
+            report["trial"].append(bench_floor.trial_row(name, quick, say))
 
         runs: list[tuple[str, str, int | None, int | None, Callable[..., Controller]]] = [
             ("PD", "pd", None, None, lambda: build_controller(config, robot, "pd")),

@@ -21,6 +21,16 @@ cost, and the command line's start-up.
   analysis costs beyond the eigenvalues of the closed loops its searches ask for; the target is at
   most ANALYSIS_RATIO_LIMIT.
 
+* `trial_row`: a robust design (`analysis.tune.tune` with design=True, the `design` command's
+  search) of a few trials on the local Dask cluster of TRIAL_WORKERS workers, as a user runs it.
+  A trial's wall time is what the search spends per trial slot: workers x (the batches on the
+  dispatcher + Optuna's asks and tells) / trials; its floor is its simulation plus its analysis,
+  timed inside each trial (`evaluate_trial`'s timing) and averaged. The ratio is what a trial
+  costs beyond them (building its setups, Dask's round trips, the wait for a batch's slowest
+  trial, Optuna); the target is at most TRIAL_RATIO_LIMIT. Beside it, Dask's overhead per task:
+  the round trip of an empty task on a local cluster of the same size (median of
+  TASK_ROUND_TRIPS).
+
 These are ratios measured side by side in one bench run, so they compare across machines; the
 absolute times swing with the load on the machine.
 """
@@ -50,6 +60,10 @@ __all__ = [
     "ANALYSIS_RATIO_LIMIT",
     "ANALYSIS_ROBOTS",
     "analysis_row",
+    "trial_row",
+    "TRIAL_RATIO_LIMIT",
+    "TRIAL_SCENARIOS",
+    "TRIAL_WORKERS",
     "loop_rows",
     "startup_row",
     "floor_targets",
@@ -64,6 +78,15 @@ STARTUP_RATIO_LIMIT = 1.5
 ANALYSIS_RATIO_LIMIT = 3.0
 ANALYSIS_ROBOTS = ("panda", "two_link")  # the bench arms whose design's analysis is timed
 STARTUP_SCENARIO = "paper-two-link"
+TRIAL_RATIO_LIMIT = 1.5
+TRIAL_WORKERS = 2
+TASK_ROUND_TRIPS = 20
+# the bench arms whose robust design's trials are timed: the scenario, its overrides and the
+# trials of a full and a quick bench (whole batches of tune's default 4)
+TRIAL_SCENARIOS: dict[str, tuple[str, tuple[str, ...], tuple[int, int]]] = {
+    "panda": ("arm", ("robot.model=panda",), (16, 8)),
+    "two_link": ("paper-two-link", (), (16, 8)),
+}
 BASELINE_CODE = "import pinocchio, scipy"
 # what "imports no plotting library" looks for in sys.modules after a run without --plot
 PLOTTING_MODULES = ("matplotlib", "meshcat", "plotly", "PIL")
@@ -205,6 +228,88 @@ def analysis_row(name: str, setup: Setup, repeats: int = 3, say: Say | None = No
     return row
 
 
+def _empty_task(index: int) -> int:
+    """The task whose round trip is Dask's overhead (module level: pickled by reference)."""
+    return index
+
+
+def task_round_trip_s(workers: int = TRIAL_WORKERS, repeats: int = TASK_ROUND_TRIPS) -> float:
+    """The median seconds of one empty task's round trip (`Dispatcher.map` of one task, submit
+    to result) on a local Dask cluster of `workers` workers, after one untimed."""
+    from npgmv_robotics.analysis.sweep import Dispatcher
+
+    with Dispatcher(workers) as dispatcher:
+        dispatcher.map(_empty_task, list(range(workers)))
+        times = []
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            dispatcher.map(_empty_task, [i])
+            times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def trial_row(name: str, quick: bool = False, say: Say | None = None) -> dict:
+    """A robust design of bench arm `name` (TRIAL_SCENARIOS: its scenario and trial count) on a
+    local cluster of TRIAL_WORKERS, through `tune(..., design=True)`: the search's wall time
+    spent on the trials (the dispatcher's batches and Optuna, s), a trial's wall time (workers x
+    that / trials), the means over its trials of their simulation, analysis and setup building
+    (s), the ratio trial / (simulation + analysis), the cluster's start (s) and an empty task's
+    round trip on a cluster of the same size (s). A search that cannot run is a row with its
+    error."""
+    say = say or (lambda _msg: None)
+    scenario, overrides, counts = TRIAL_SCENARIOS[name]
+    trials = counts[1 if quick else 0]
+    row: dict = {
+        "robot": name,
+        "scenario": scenario + "".join(f" --set {o}" for o in overrides),
+        "trials": trials,
+        "workers": TRIAL_WORKERS,
+        "batches": None,
+        "search_s": None,
+        "trial_s": None,
+        "sim_s_mean": None,
+        "analysis_s_mean": None,
+        "build_s_mean": None,
+        "optuna_s": None,
+        "start_s": None,
+        "ratio": None,
+        "task_round_trip_s": None,
+        "error": None,
+    }
+    say(f"{name}: a robust design of {trials} trials on {TRIAL_WORKERS} Dask workers")
+    try:
+        from npgmv_robotics.analysis.tune import tune
+
+        result = tune(scenario, list(overrides), trials=trials, workers=TRIAL_WORKERS, design=True)
+        row["task_round_trip_s"] = task_round_trip_s(TRIAL_WORKERS)
+    except (ImportError, ConfigError, RunStopped) as exc:
+        row["error"] = one_line(exc)
+        say(f"{name}: trial timing skipped: {row['error']}")
+        return row
+    clock, done = result["timing"], result["trials"]
+    search = clock["dispatch_s"] + clock["optuna_s"]
+    timing = [r["timing"] for r in done]
+    sim = float(np.mean([t["sim_s"] for t in timing]))
+    analysis = float(np.mean([t["analysis_s"] for t in timing]))
+    trial = TRIAL_WORKERS * search / len(done)
+    row.update(
+        batches=clock["batches"],
+        search_s=search,
+        trial_s=trial,
+        sim_s_mean=sim,
+        analysis_s_mean=analysis,
+        build_s_mean=float(np.mean([t["build_s"] for t in timing])),
+        optuna_s=clock["optuna_s"],
+        start_s=clock["start_s"],
+        ratio=trial / (sim + analysis),
+    )
+    say(
+        f"{name}: trial {trial:.3f} s, its simulation {sim:.3f} s + analysis {analysis:.3f} s: "
+        f"{row['ratio']:.2f} x; empty Dask task {row['task_round_trip_s'] * 1e3:.1f} ms"
+    )
+    return row
+
+
 def _first_sample_s(command: list[str]) -> tuple[float | None, float, str]:
     """(seconds from the start of `command` to its first progress line on stderr or None, the
     seconds it ran, the end of its stderr)."""
@@ -338,6 +443,20 @@ def floor_targets(report: dict) -> list[dict]:
                     f"to {row['largest_size']} x {row['largest_size']}",
                 }
             )
+    for row in report.get("trial") or []:
+        if row["error"] is None:
+            targets.append(
+                {
+                    "target": f"{row['robot']} robust design: a trial's wall time / (its "
+                    "simulation + its analysis)",
+                    "value": row["ratio"],
+                    "limit": TRIAL_RATIO_LIMIT,
+                    "unit": "",
+                    "met": row["ratio"] <= TRIAL_RATIO_LIMIT,
+                    "basis": f"{row['trials']} trials on {row['workers']} Dask workers, means; "
+                    f"empty task {row['task_round_trip_s'] * 1e3:.1f} ms",
+                }
+            )
     start = report.get("startup")
     if start and start["error"] is None:
         targets.append(
@@ -399,6 +518,7 @@ def floor_text(report: dict) -> list[str]:
             f"to {r['largest_size']} x {r['largest_size']}) stacked {r['eigvals_s_median']:.3f} s; "
             f"ratio {r['ratio']:.2f}",
         ]
+    lines += _trial_text(report.get("trial") or [])
     start = report.get("startup")
     if start:
         if start["error"]:
@@ -412,6 +532,31 @@ def floor_text(report: dict) -> list[str]:
                 f"{start['baseline_s_median']:.3f} s; ratio {start['ratio']:.2f}; plotting "
                 f"modules imported without --plot: {', '.join(start['plotting_imported']) or 'none'}",
             ]
+    return lines
+
+
+def _trial_text(rows: list[dict]) -> list[str]:
+    """The trial rows as text lines (at most 100 columns)."""
+    lines: list[str] = []
+    if rows:
+        lines += [
+            "",
+            "robust design: trial = workers x search / trials; sim, analysis, build: trials' means",
+        ]
+    for r in rows:
+        if r["error"]:
+            lines.append(f"{r['robot']:<9} skipped: {r['error']}")
+            continue
+        lines.append(
+            f"{r['robot']:<9} {r['trials']} trials on {r['workers']} workers: trial "
+            f"{r['trial_s']:.3f} s, sim {r['sim_s_mean']:.3f} s + analysis "
+            f"{r['analysis_s_mean']:.3f} s: ratio {r['ratio']:.2f}"
+        )
+        lines.append(
+            f"{'':<9} build {r['build_s_mean']:.3f} s, Optuna {r['optuna_s']:.3f} s in all, "
+            f"empty Dask task {r['task_round_trip_s'] * 1e3:.1f} ms, cluster start "
+            f"{r['start_s']:.2f} s"
+        )
     return lines
 
 
@@ -448,6 +593,21 @@ def floor_markdown(report: dict) -> list[str]:
                 f"| {r['robot']}, {r['controller']} | {r['analysis_s_median']:.3f} "
                 f"| {r['eigen_problems']} | {r['largest_size']} | {r['eigvals_s_median']:.3f} "
                 f"| {r['ratio']:.2f} |"
+            )
+    done = [r for r in report.get("trial") or [] if not r["error"]]
+    if done:
+        lines += [
+            "",
+            "| robust design | trials on workers | trial [s] | simulation [s] | analysis [s] "
+            "| setups built [s] | trial / (simulation + analysis) | empty Dask task [ms] "
+            "| cluster start [s] |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in done:
+            lines.append(
+                f"| `{r['scenario']}` | {r['trials']} on {r['workers']} | {r['trial_s']:.3f} "
+                f"| {r['sim_s_mean']:.3f} | {r['analysis_s_mean']:.3f} | {r['build_s_mean']:.3f} "
+                f"| {r['ratio']:.2f} | {r['task_round_trip_s'] * 1e3:.1f} | {r['start_s']:.2f} |"
             )
     start = report.get("startup")
     if start and not start["error"]:
