@@ -43,6 +43,7 @@ def test_the_search_times_its_batches_and_optuna(searched):
 def test_the_local_workers_run_without_the_statistical_profiler():
     """A local cluster of one worker: about 2 s."""
     import dask
+    import distributed  # noqa: F401  (its config defaults, read below)
 
     from npgmv_robotics.analysis.sweep import LOCAL_WORKER_CONFIG, Dispatcher
 
