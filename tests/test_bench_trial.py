@@ -93,3 +93,18 @@ def test_the_trial_rows_are_left_out_unless_every_arm_is_benched(monkeypatch):
     monkeypatch.setattr(bench_floor, "trial_row", refused)
     report = bench.run_bench(robots=["two_link"], horizons=[2], steps=40, aba_calls=200, nmpc=False)
     assert report["trial"] == []
+
+
+def test_a_cluster_that_does_not_start_is_a_row_with_its_error(monkeypatch):
+    from npgmv_robotics.analysis import tune
+
+    def no_cluster(*args, **kwargs):
+        raise RuntimeError("Nanny failed to start.")
+
+    monkeypatch.setattr(tune, "tune", no_cluster)
+    messages: list[str] = []
+    row = bench_floor.trial_row("two_link", quick=True, say=messages.append)
+    assert row["error"] == "Nanny failed to start."
+    assert row["ratio"] is None and row["trial_s"] is None
+    assert messages[-1] == "two_link: trial timing skipped: Nanny failed to start."
+    assert bench_floor.floor_targets({"trial": [row]}) == []

@@ -282,7 +282,8 @@ def trial_row(name: str, quick: bool = False, say: Say | None = None) -> dict:
 
         result = tune(scenario, list(overrides), trials=trials, workers=TRIAL_WORKERS, design=True)
         row["task_round_trip_s"] = task_round_trip_s(TRIAL_WORKERS)
-    except (ImportError, ConfigError, RunStopped) as exc:
+    # RuntimeError: a local cluster that did not start ("Nanny failed to start")
+    except (ImportError, ConfigError, RunStopped, RuntimeError, OSError) as exc:
         row["error"] = one_line(exc)
         say(f"{name}: trial timing skipped: {row['error']}")
         return row
