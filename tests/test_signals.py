@@ -532,3 +532,22 @@ def test_a_signal_pending_while_a_handler_is_swapped_does_not_escape():
         assert signals.getsignal(signals.SIGINT) is quiet
     finally:
         signals.signal(signals.SIGINT, before)
+
+
+@pytest.mark.slow  # a local Dask cluster of one worker
+def test_a_dask_sweep_leaves_distributeds_info_lines_out(monkeypatch):
+    """The INFO lines distributed logs while a cluster closes after a signal (a comm closed,
+    with a CommClosedError traceback: seen under load in test_a_signal_to_the_group_of_a_dask_
+    sweep_is_one_line) are not printed: the command holds distributed's logger at WARNING, its
+    warnings still shown."""
+    import logging
+
+    pytest.importorskip("dask.distributed")
+    from npgmv_robotics.app.cli import main
+
+    logger = logging.getLogger("distributed")
+    monkeypatch.setattr(logger, "level", logging.INFO)
+    args = ["sweep", "paper-two-link", "--grid", "controller.rho=1", "--no-margins"]
+    assert main([*args, "--workers", "1", "--quiet", "--set", "trajectory.settle_s=0.1"]) == 0
+    assert logger.getEffectiveLevel() == logging.WARNING
+    assert not logging.getLogger("distributed.batched").isEnabledFor(logging.INFO)

@@ -171,6 +171,18 @@ def add_tune_parser(sub, name: str = "tune", about: str | None = None, trials: i
     _dispatch(p)
 
 
+def _dask_logs_warnings_only() -> None:
+    """distributed's logger in this process at WARNING: its INFO lines (a comm closed as the
+    cluster shuts down after a Ctrl-C or SIGTERM, with a CommClosedError traceback: seen under
+    load) are not the user's; its warnings (a version mismatch with a scheduler) still are. The
+    cluster's own processes are at CRITICAL already (open_dask's silence_logs)."""
+    import logging
+
+    logger = logging.getLogger("distributed")
+    if logger.getEffectiveLevel() < logging.WARNING:
+        logger.setLevel(logging.WARNING)
+
+
 def _say(args):
     """One line on stderr per stage, unless --quiet or --json."""
     if args.quiet or args.json:
@@ -315,6 +327,7 @@ def sweep_command(args) -> int:
 
     if not args.serial:  # the extra named before any work (and before "runs on ... Dask")
         require("sweep", "dask", "distributed")
+        _dask_logs_warnings_only()
     if args.out and args.out.lower().endswith(".parquet"):
         require(f"--out {args.out}", "pyarrow", extra="sweep")
     check_output_path(args.out, "--out", (".parquet", ".csv"))
@@ -422,6 +435,7 @@ def tune_command(args) -> int:
     from npgmv_robotics.app.text_width import fit
 
     require("design" if args.design else "tune", "optuna", "dask", "distributed")
+    _dask_logs_warnings_only()
     check_output_path(args.out, "--out", (".toml",))
     cache = getattr(args, "cache", False)
     if cache:
