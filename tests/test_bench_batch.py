@@ -78,3 +78,29 @@ def test_the_quick_row_is_smaller_than_the_full_one():
     assert all(q <= f for q, f in zip(bench_batch.QUICK, bench_batch.FULL))
     assert bench_batch.BATCH_ROBOT[0] == "panda"
     assert bench_batch.BATCH_ENGINES == ("mujoco", "rk4")
+
+
+def test_the_target_is_the_rk4_batch_and_names_mujocos_rollout_beside_it():
+    """The bench target of target 4: rk4's batched state against K simulate runs (value = the
+    inverse of its speed-up, at most 1 / PAYS_RATIO); MuJoCo's rollout only in the basis."""
+    rk4 = {"engine": "rk4", "best_loop_ratio": 1.6, "pays": True, "samples": 80, "repeats": 3}
+    mujoco = {"engine": "mujoco", "best_loop_ratio": 1.19, "pays": False}
+    row = {"robot": "panda", "corners": 8, "measurements": [mujoco, rk4]}
+    (target,) = bench_batch.batch_targets(row)
+    assert target["value"] == pytest.approx(1 / 1.6) and target["met"]
+    assert target["limit"] == pytest.approx(1 / bench_batch.PAYS_RATIO)
+    assert "8 corners of the rk4 plant" in target["target"]
+    assert "MuJoCo's rollout 1.19x: does not pay, not used" in target["basis"]
+    slow = {**rk4, "best_loop_ratio": 1.1, "pays": False}
+    assert not bench_batch.batch_targets({**row, "measurements": [slow]})[0]["met"]
+    failed = {"engine": "rk4", "error": "no"}
+    assert bench_batch.batch_targets({**row, "measurements": [failed]}) == []
+    assert bench_batch.batch_targets(None) == []
+
+
+def test_micro_seconds_only_where_us_is_the_unit():
+    from npgmv_robotics.app.bench import _micro
+
+    assert _micro("the targets use these: aba 2.4 us, step 7 us.") == (
+        "the targets use these: aba 2.4 µs, step 7 µs."
+    )

@@ -61,6 +61,9 @@ def test_the_targets_and_tables_carry_the_rows():
         "baseline": bench_floor.BASELINE_CODE,
         "repeats": 3,
         "baseline_s_median": 0.4,
+        "floor": bench_floor.FLOOR_CODE,
+        "floor_s_median": 0.6,
+        "floor_ratio": 0.8 / 0.6,
         "first_sample_s_median": 0.8,
         "run_s_median": 1.2,
         "ratio": 2.0,
@@ -79,7 +82,10 @@ def test_the_targets_and_tables_carry_the_rows():
     assert (
         markdown.count("| two_link |") == 2
         and "| ratio first sample / baseline | 2.00 |" in markdown
+        and "| ratio first sample / that | 1.33 |" in markdown
     )
+    # the floor beside the target: scipy.linalg alone 1.5x the basis, the run 1.33x that
+    assert "alone is 1.50 x the basis, the run 1.33 x that" in targets[2]["basis"]
     assert bench_floor.floor_targets({"loop": [], "startup": None}) == []
 
 
@@ -114,6 +120,10 @@ def test_the_startup_row_is_measured_and_consistent():
     )
     assert row["plotting_imported"] == []
     assert np.isfinite(row["baseline_s_median"])
+    assert row["floor"] == "import pinocchio, scipy.linalg"
+    assert row["floor_ratio"] == pytest.approx(
+        row["first_sample_s_median"] / row["floor_s_median"], rel=1e-12
+    )
 
 
 def test_the_commands_that_build_and_run_hold_blas_to_one_thread():

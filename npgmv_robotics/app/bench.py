@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import os
 import platform
+import re
 import time
 import tracemalloc
 import types
@@ -416,6 +417,7 @@ def run_bench(
     aba_calls: int | None = None,
     startup: bool | None = None,
     trial: bool | None = None,
+    batch: bool | None = None,
     franka: str | None = None,
     franka_overrides: Sequence[str] = (),
 ) -> dict:
@@ -428,7 +430,9 @@ def run_bench(
     nmpc=False leaves the NMPC rows out. `progress` receives one line per stage. startup:
     the start-up row (`bench_floor.startup_row`, about 10 s; default: when every arm is
     benched). trial: the robust design's trial rows (`bench_floor.trial_row`, a few Dask
-    searches, about 20 s; default: when every arm is benched).
+    searches, about 20 s; default: when every arm is benched). batch: the row of many runs at
+    once (`bench_batch.batch_row`: K corners stepped together against K simulate runs, each
+    plant engine, about 5 s quick; default: when every arm is benched).
 
     Keys: quick, ts, horizons, machine, versions, robots (name -> nq, nv, aba_us, n_steps,
     duration_s, scenario), nmpc (included, skipped: robot -> reason, converged_max_iterations),
@@ -451,7 +455,7 @@ def run_bench(
     error), trial (`bench_floor.trial_row` per arm of TRIAL_SCENARIOS: robot, scenario, trials,
     workers, batches, search_s, trial_s, sim_s_mean, analysis_s_mean, build_s_mean, optuna_s,
     start_s, ratio, task_round_trip_s, error), startup (`bench_floor.startup_row`, or None),
-    wall_s.
+    batch (`bench_batch.batch_row`, or None), wall_s.
     """
     say = progress or (lambda _msg: None)
     wall0 = time.perf_counter()
@@ -614,6 +618,12 @@ def run_bench(
     report["franka"] = None if franka is None else franka_row(franka, franka_overrides, say)
     if robots is None if startup is None else startup:
         report["startup"] = bench_floor.startup_row(3 if quick else 5, say)
+    report["batch"] = None
+    if robots is None if batch is None else batch:
+        from npgmv_robotics.app.bench_batch import batch_row, batch_text
+
+        report["batch"] = batch_row(quick)
+        say(batch_text(report["batch"]))
     report["targets"] = _targets(report)
     report["wall_s"] = time.perf_counter() - wall0
     report["machine"]["load_average_end"] = _machine()["load_average"]
@@ -743,6 +753,9 @@ def _targets(report: dict) -> list[dict]:
         add("chain24 NPGMV N=50 memory held", c50["held_mib"], 5.0, "MiB")
         add("chain24 NPGMV N=50 build", c50["build_ms"], 100.0, "ms")
     targets += bench_floor.floor_targets(report)
+    from npgmv_robotics.app.bench_batch import batch_targets
+
+    targets += batch_targets(report.get("batch"))
     return targets
 
 
@@ -861,6 +874,10 @@ def format_table(report: dict) -> str:
             "iterations taken in parentheses"
         )
     lines += bench_floor.floor_text(report)
+    if report.get("batch"):
+        from npgmv_robotics.app.bench_batch import batch_text
+
+        lines += ["", batch_text(report["batch"])]
     side = _side_by_side_text(report)
     if side:
         lines += ["", side]
@@ -922,6 +939,11 @@ def _franka_text(row: dict) -> str:
     )
 
 
+def _micro(text: str) -> str:
+    """ " us" as " µs" where it is the unit (a word of its own), not inside words ("use")."""
+    return re.sub(r" us\b", " µs", text)
+
+
 def format_markdown(report: dict) -> str:
     """The report as the Markdown tables of docs/benchmarks.md: the environment (with the aba time
     of each arm in it), one row per run, the plants, and the targets."""
@@ -974,7 +996,7 @@ def format_markdown(report: dict) -> str:
     lines += bench_floor.floor_markdown(report)
     side = _side_by_side_text(report)
     if side:
-        lines += ["", side[0].upper() + side[1:].replace(" us", " µs") + "."]
+        lines += ["", side[0].upper() + _micro(side[1:]) + "."]
     if report.get("targets"):
         lines += ["", "| target | measured | from | met |", "|---|---|---|---|"]
         for t in report["targets"]:
@@ -984,5 +1006,5 @@ def format_markdown(report: dict) -> str:
                 f"| {t.get('basis', 'the rows')} | {'yes' if t['met'] else '**no**'} |"
             )
     if report.get("franka"):
-        lines += ["", _franka_text(report["franka"]).replace(" us", " µs") + "."]
+        lines += ["", _micro(_franka_text(report["franka"])) + "."]
     return "\n".join(lines)

@@ -436,6 +436,37 @@ _LABELS = {
 }
 
 
+def batch_targets(row: dict | None) -> list[dict]:
+    """Target 4 as a bench target: the rk4 plant's K corners in batched state (RK4Batch, the
+    way that pays) take at most 1 / PAYS_RATIO of K separate simulate runs, whole loop; the
+    MuJoCo plant's rollout, measured beside it and not used (it does not pay), in the basis."""
+    if not row:
+        return []
+    done = {m["engine"]: m for m in row["measurements"] if not m.get("error")}
+    rk4 = done.get("rk4")
+    if rk4 is None:
+        return []
+    mujoco = done.get("mujoco")
+    other = (
+        f"; MuJoCo's rollout {mujoco['best_loop_ratio']:.2f}x: "
+        f"{'pays' if mujoco['pays'] else 'does not pay, not used'}"
+        if mujoco
+        else ""
+    )
+    value = 1.0 / rk4["best_loop_ratio"]
+    return [
+        {
+            "target": f"{row['robot']}: {row['corners']} corners of the rk4 plant in batched "
+            "state, whole loop / as many simulate runs",
+            "value": value,
+            "limit": 1.0 / PAYS_RATIO,
+            "unit": "",
+            "met": value <= 1.0 / PAYS_RATIO,
+            "basis": f"{rk4['samples']} samples, median of {rk4['repeats']}, wall and CPU" + other,
+        }
+    ]
+
+
 def batch_text(row: dict) -> str:
     """`batch_row`'s row as text: each engine's measurement (`measurement_text`)."""
     return "\n".join(measurement_text(m) for m in row["measurements"])

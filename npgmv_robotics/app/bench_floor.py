@@ -12,7 +12,13 @@ cost, and the command line's start-up.
   line on stderr, printed once the first sample's `plant.apply` returned), beside the time a
   fresh interpreter takes for `import pinocchio, scipy`, each started in turn; and the plotting
   modules a run without --plot has imported when it ends (none is the target). The ratio
-  target is at most STARTUP_RATIO_LIMIT.
+  target is at most STARTUP_RATIO_LIMIT. Beside it, the floor the run cannot go below:
+  `import pinocchio, scipy.linalg` (FLOOR_CODE; the step calls SciPy's BLAS and LAPACK
+  wrappers, and importing scipy.linalg pulls SciPy's array-API shim, which clones numpy and so
+  imports numpy.f2py and numpy.ma: about 1.5x the basis on its own, which `import scipy`,
+  lazy, does not pay). Every start runs with Python's bytecode cache on, as a user's does (this
+  machine sets PYTHONDONTWRITEBYTECODE, so an editable install would otherwise compile the
+  package at every start); the one unmeasured start of each command writes it.
 
 * `analysis_row`: `analysis.closed_loop.analyze` of the arm's NPGMV design (the margins worst over
   the poses and the robust margins over the [uncertainty] set), timed, beside the eigenvalue
@@ -38,6 +44,7 @@ absolute times swing with the load on the machine.
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -88,6 +95,7 @@ TRIAL_SCENARIOS: dict[str, tuple[str, tuple[str, ...], tuple[int, int]]] = {
     "two_link": ("paper-two-link", (), (16, 8)),
 }
 BASELINE_CODE = "import pinocchio, scipy"
+FLOOR_CODE = "import pinocchio, scipy.linalg"
 # what "imports no plotting library" looks for in sys.modules after a run without --plot
 PLOTTING_MODULES = ("matplotlib", "meshcat", "plotly", "PIL")
 # stderr_progress's line (loop/simulate.py): "<label> [####....] 25%"
@@ -311,12 +319,18 @@ def trial_row(name: str, quick: bool = False, say: Say | None = None) -> dict:
     return row
 
 
+def _user_env() -> dict[str, str]:
+    """This process's environment with Python's bytecode cache on, as a user's start has it."""
+    return {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def _first_sample_s(command: list[str]) -> tuple[float | None, float, str]:
     """(seconds from the start of `command` to its first progress line on stderr or None, the
     seconds it ran, the end of its stderr)."""
     t0 = time.perf_counter()
     with subprocess.Popen(
         command,
+        env=_user_env(),
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -335,7 +349,9 @@ def _first_sample_s(command: list[str]) -> tuple[float | None, float, str]:
 
 def _wall_s(command: list[str]) -> float:
     t0 = time.perf_counter()
-    subprocess.run(command, stdin=subprocess.DEVNULL, check=True, timeout=_RUN_TIMEOUT_S)
+    subprocess.run(
+        command, env=_user_env(), stdin=subprocess.DEVNULL, check=True, timeout=_RUN_TIMEOUT_S
+    )
     return time.perf_counter() - t0
 
 
@@ -366,17 +382,22 @@ def plotting_modules_after_run(scenario: str = STARTUP_SCENARIO) -> list[str]:
 
 def startup_row(repeats: int = 5, say: Say | None = None) -> dict:
     """`npgmv-robotics run STARTUP_SCENARIO` and `python -c BASELINE_CODE`, each started
-    `repeats` times in turn (after one unmeasured start of each): the median seconds to the
-    run's first sample, of its whole run, and of the baseline, the ratio first sample /
-    baseline, and the plotting modules a run without --plot imported."""
+    `repeats` times in turn with `python -c FLOOR_CODE` (after one unmeasured start of each):
+    the median seconds to the run's first sample, of its whole run, of the baseline and of the
+    floor, the ratios first sample / baseline and first sample / floor, and the plotting
+    modules a run without --plot imported."""
     say = say or (lambda _msg: None)
     run = [sys.executable, "-m", "npgmv_robotics.app.cli", "run", STARTUP_SCENARIO]
     baseline = [sys.executable, "-c", BASELINE_CODE]
+    floor = [sys.executable, "-c", FLOOR_CODE]
     row: dict = {
         "scenario": STARTUP_SCENARIO,
         "baseline": BASELINE_CODE,
+        "floor": FLOOR_CODE,
         "repeats": int(repeats),
         "baseline_s_median": None,
+        "floor_s_median": None,
+        "floor_ratio": None,
         "first_sample_s_median": None,
         "run_s_median": None,
         "ratio": None,
@@ -385,11 +406,13 @@ def startup_row(repeats: int = 5, say: Say | None = None) -> dict:
     }
     say(f"start-up: run {STARTUP_SCENARIO} and '{BASELINE_CODE}', {repeats} times each in turn")
     try:
-        _wall_s(baseline)  # one unmeasured start of each: disk caches warm, as for a user's
-        _first_sample_s(run)  # second start
-        firsts, runs, bases = [], [], []
+        _wall_s(baseline)  # one unmeasured start of each: disk and bytecode caches warm, as
+        _wall_s(floor)  # for a user's second start
+        _first_sample_s(run)
+        firsts, runs, bases, floors = [], [], [], []
         for _ in range(repeats):
             bases.append(_wall_s(baseline))
+            floors.append(_wall_s(floor))
             first, whole, tail = _first_sample_s(run)
             if first is None:
                 raise RuntimeError(f"run {STARTUP_SCENARIO} printed no progress line: {tail}")
@@ -401,15 +424,19 @@ def startup_row(repeats: int = 5, say: Say | None = None) -> dict:
         say(f"start-up skipped: {row['error']}")
         return row
     base, first = float(np.median(bases)), float(np.median(firsts))
+    least = float(np.median(floors))
     row.update(
         baseline_s_median=base,
+        floor_s_median=least,
         first_sample_s_median=first,
         run_s_median=float(np.median(runs)),
         ratio=first / base,
+        floor_ratio=first / least,
     )
     say(
         f"start-up: first sample after {first:.3f} s, '{BASELINE_CODE}' {base:.3f} s: "
-        f"{row['ratio']:.2f} x; plotting modules imported: {row['plotting_imported'] or 'none'}"
+        f"{row['ratio']:.2f} x ('{FLOOR_CODE}' {least:.3f} s: {row['floor_ratio']:.2f} x); "
+        f"plotting modules imported: {row['plotting_imported'] or 'none'}"
     )
     return row
 
@@ -467,7 +494,9 @@ def floor_targets(report: dict) -> list[dict]:
                 "limit": STARTUP_RATIO_LIMIT,
                 "unit": "",
                 "met": start["ratio"] <= STARTUP_RATIO_LIMIT,
-                "basis": f"fresh interpreters, {start['repeats']} starts each in turn, medians",
+                "basis": f"fresh interpreters, {start['repeats']} starts each in turn, medians; "
+                f"'{start['floor']}' alone is {start['floor_s_median'] / start['baseline_s_median']:.2f} "
+                f"x the basis, the run {start['floor_ratio']:.2f} x that",
             }
         )
         plotted = start["plotting_imported"]
@@ -530,8 +559,10 @@ def floor_text(report: dict) -> list[str]:
                 f"start-up (fresh interpreters, medians of {start['repeats']}): run "
                 f"{start['scenario']}: first sample {start['first_sample_s_median']:.3f} s, whole "
                 f"run {start['run_s_median']:.3f} s; '{start['baseline']}' "
-                f"{start['baseline_s_median']:.3f} s; ratio {start['ratio']:.2f}; plotting "
-                f"modules imported without --plot: {', '.join(start['plotting_imported']) or 'none'}",
+                f"{start['baseline_s_median']:.3f} s; ratio {start['ratio']:.2f}; "
+                f"'{start['floor']}' {start['floor_s_median']:.3f} s, the run "
+                f"{start['floor_ratio']:.2f} x that; plotting modules imported without --plot: "
+                f"{', '.join(start['plotting_imported']) or 'none'}",
             ]
     return lines
 
@@ -620,5 +651,7 @@ def floor_markdown(report: dict) -> list[str]:
             f"| `run {start['scenario']}`: first sample | {start['first_sample_s_median']:.3f} |",
             f"| `run {start['scenario']}`: whole run | {start['run_s_median']:.3f} |",
             f"| ratio first sample / baseline | {start['ratio']:.2f} |",
+            f"| `{start['floor']}` (what the run cannot avoid) | {start['floor_s_median']:.3f} |",
+            f"| ratio first sample / that | {start['floor_ratio']:.2f} |",
         ]
     return lines
