@@ -298,22 +298,21 @@ class _Timeout(Exception):
     pass
 
 
-_BASELINE: list[int] = []
-
-
 def _timed(call: Callable[[], Any]) -> Any:
-    """call() within CALL_TIMEOUT_S and MEMORY_CAP_BYTES more address space (a hostile size
-    is then a MemoryError here, not the machine's OOM killer)."""
+    """call() within CALL_TIMEOUT_S and MEMORY_CAP_BYTES more address space than the process
+    has just before it (a hostile size is then a MemoryError here, not the machine's OOM
+    killer). The cap is the call's own: from a baseline fixed at the first call, the address
+    space a long session accumulates reached it after about 600 examples
+    (NPGMV_HYPOTHESIS_EXAMPLES=300), and OpenBLAS, refused memory in an unrelated call,
+    crashed the process."""
 
     def alarm(signum, frame):
         raise _Timeout(f"no answer within {CALL_TIMEOUT_S} s")
 
     previous = signal.signal(signal.SIGALRM, alarm)
     limits = resource.getrlimit(resource.RLIMIT_AS)
-    if not _BASELINE:  # fixed at the first call: what failed examples retain counts against it
-        with open("/proc/self/statm") as statm:
-            _BASELINE.append(int(statm.read().split()[0]) * resource.getpagesize())
-    cap = _BASELINE[0] + MEMORY_CAP_BYTES
+    with open("/proc/self/statm") as statm:
+        cap = int(statm.read().split()[0]) * resource.getpagesize() + MEMORY_CAP_BYTES
     if limits[1] == resource.RLIM_INFINITY or cap < limits[1]:
         resource.setrlimit(resource.RLIMIT_AS, (cap, limits[1]))
     signal.alarm(CALL_TIMEOUT_S)
@@ -343,6 +342,7 @@ def check_call(
 ) -> None:
     """The property: the call succeeds with finite results (of `shape` when given), or raises
     ValueError / TypeError in one line."""
+    failure = None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -352,9 +352,11 @@ def check_call(
         assert text and "\n" not in text, f"{type(exc).__name__} not in one line: {text!r}"
         return
     except _Timeout:
-        pytest.fail("the call hung")
+        failure = "the call hung"
     except MemoryError:
-        pytest.fail("the call allocated beyond 2 GiB: a size without a bound")
+        failure = "the call allocated beyond 2 GiB: a size without a bound"
+    if failure is not None:  # failed outside the handler: Hypothesis keeps no frame of the call
+        pytest.fail(failure)  # (its arrays), which a long run's failing examples piled up
     if isinstance(out, Exception):  # a run stopped (RunStopped) is a clean outcome too
         return
     assert _finite(out), f"non-finite result {out!r}"

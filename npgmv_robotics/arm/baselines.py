@@ -7,17 +7,10 @@ from typing import Literal, cast
 import numpy as np
 
 from npgmv_robotics.errors import BadArgument, show
-from npgmv_robotics.law.linear import MAX_JOINTS, as_gain
+from npgmv_robotics.law.linear import MAX_JOINTS, as_gain, sample_time
 from npgmv_robotics.loop.interfaces import LinearController, Preview
 
-
-def _ts(ts) -> float:
-    """The sample time as a float, finite and > 0; one BadArgument naming ts otherwise."""
-    if isinstance(ts, bool) or not isinstance(ts, (int, float, np.integer, np.floating)):
-        raise BadArgument("ts", f"must be a number of seconds > 0, got {show(ts)}")
-    if not (np.isfinite(ts) and ts > 0):
-        raise BadArgument("ts", f"must be finite and > 0 s, got {show(ts)}")
-    return float(ts)
+_ts = sample_time  # the sample time checked once, one BadArgument naming ts
 
 
 class PDController:

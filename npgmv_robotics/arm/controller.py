@@ -35,6 +35,7 @@ from npgmv_robotics.law.linear import (
     augment_weighting,
     double_integrator,
     pd_weighting,
+    sample_time,
 )
 from npgmv_robotics.law.npgmv import NPGMV
 from npgmv_robotics.law.step_plan import StepPlan, plan_step
@@ -205,6 +206,7 @@ class ArmNPGMVController:
         feedforward: bool = False,
     ) -> None:
         n = robot.nv
+        ts = sample_time(ts)
         Kp, Kd = as_gain(Kp, n, "Kp"), as_gain(Kd, n, "Kd")
         # the defaults are what the scenario builds (scenario/setup.py `build_controller`)
         b_v = cast("np.ndarray | None", robot.damping if _is(damping, "urdf") else damping)

@@ -14,7 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from npgmv_robotics.errors import BadArgument
+from npgmv_robotics.errors import BadArgument, show
+
+#: the largest delay k a design takes (samples): its fused step's matrices grow as k^2
+#: (a two-link arm: 130 MB at 2000, over 2 GiB at 8000)
+MAX_DELAY = 1000
 
 
 def as_matrix(value, rows: int | None, cols: int | None, field: str) -> np.ndarray:
@@ -68,8 +72,14 @@ class LinearSubsystem:
         p = C.shape[0]
         D = np.zeros((n, 1)) if D is None else as_matrix(D, n, None, "D")
         E = np.zeros((p, m)) if E is None else as_matrix(E, p, m, "E")
-        if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-            raise BadArgument("delay", f"must be an integer >= 0 (samples), got {delay!r}")
+        if (
+            isinstance(delay, bool)
+            or not isinstance(delay, (int, np.integer))
+            or not 0 <= delay <= MAX_DELAY
+        ):
+            raise BadArgument(
+                "delay", f"must be an integer in [0, {MAX_DELAY}] (samples), got {delay!r}"
+            )
         if C_meas is None:
             C_meas, E_meas = C, E
         else:
@@ -219,6 +229,16 @@ def filtered_pd_weighting(Kp, Kd, ts: float, tf: float) -> Weighting:
 
 #: the most joints `double_integrator` builds a model for (its matrices are (3n)^2)
 MAX_JOINTS = 1000
+
+
+def sample_time(ts: object) -> float:
+    """The sample time as a float, finite, > 0 and at most 1e6 s (ts**2 overflows beyond
+    1e154); one BadArgument naming ts otherwise (bool, strings, arrays refused)."""
+    if isinstance(ts, bool) or not isinstance(ts, (int, float, np.integer, np.floating)):
+        raise BadArgument("ts", f"must be a number of seconds > 0, got {show(ts)}")
+    if not (np.isfinite(ts) and 0 < ts <= 1e6):
+        raise BadArgument("ts", f"must be finite, > 0 and <= 1e6 s, got {show(ts)}")
+    return float(ts)
 
 
 def double_integrator(

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg import lapack
 
-from npgmv_robotics.errors import BadArgument
+from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.law.estimation import KStepPredictor
 from npgmv_robotics.law.linear import LinearSubsystem, as_matrix
 from npgmv_robotics.law.step_plan import StepFacts, plan_step
@@ -444,9 +444,34 @@ class NPGMV:
         x_hat: x^(t|t); references: (N+1, p) weighted references r_p(t+preview_offset+i);
         past_u0: (k, m) last k values of u0, oldest first (eq. 9).
         """
-        past = np.zeros((self.delay, self.n_inputs)) if past_u0 is None else past_u0
+        x_hat, references, past = self._checked(x_hat, references, past_u0)
         x_pred = self.predictor.predict(x_hat, past) if self.delay else x_hat
-        return self.control_at(x_pred, self.weighted_error_term(x_pred, np.asarray(references)))
+        return self.control_at(x_pred, self.weighted_error_term(x_pred, references))
+
+    def _checked(
+        self, x_hat: np.ndarray, references: np.ndarray, past_u0: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The arguments of `control` and `future_controls` as float arrays of their shapes,
+        finite (a NaN state would give NaN controls); one BadArgument naming the first that is
+        not."""
+        n, N1, m = self.linear.A.shape[0], self.horizon + 1, self.n_inputs
+        past = np.zeros((self.delay, m)) if past_u0 is None else past_u0
+        shapes = {"x_hat": (n,), "references": (N1, self.n_outputs), "past_u0": (self.delay, m)}
+        out = []
+        for name, value in (("x_hat", x_hat), ("references", references), ("past_u0", past)):
+            try:
+                raw = np.asarray(value)
+            except (TypeError, ValueError):
+                raw = np.asarray(None, dtype=object)
+            if raw.dtype.kind not in "iuf":  # not bool, complex (cast would drop it), objects
+                raise BadArgument(name, f"must be real numbers, got {show(value)}")
+            array, shape = raw.astype(float, copy=False), shapes[name]
+            if name == "references" and array.size == N1 * self.n_outputs:
+                array = array.reshape(shape)
+            if array.shape != shape or not np.all(np.isfinite(array)):
+                raise BadArgument(name, f"must be {shape} finite values, got {show(value)}")
+            out.append(array)
+        return out[0], out[1], out[2]
 
     def control_at(self, x_pred: np.ndarray, b: np.ndarray) -> np.ndarray:
         """u(t) from the predicted state x^(t+k|t) and b = P_CN (R - C_N A_N x^(t+k|t))
@@ -501,11 +526,9 @@ class NPGMV:
         x_hat: x^(t|t); references: (N+1, p) weighted references r_p(t+preview_offset+i);
         past_u0: (k, m) last k values of u0, oldest first (eq. 9).
         """
-        past = np.zeros((self.delay, self.n_inputs)) if past_u0 is None else past_u0
+        x_hat, references, past = self._checked(x_hat, references, past_u0)
         x_pred = self.predictor.predict(x_hat, past)
-        return self._general_controls(
-            x_pred, self.weighted_error_term(x_pred, np.asarray(references))
-        )
+        return self._general_controls(x_pred, self.weighted_error_term(x_pred, references))
 
     def _general_controls(self, x_pred: np.ndarray, b: np.ndarray) -> np.ndarray:
         """U_t,N from x^(t+k|t) and b = P_CN (R - C_N A_N x^(t+k|t)): block back-substitution

@@ -22,6 +22,8 @@ from npgmv_robotics.errors import BadArgument, RunStopped, show
 from npgmv_robotics.loop.interfaces import Controller, Plant, ReferenceLike, make_preview
 
 _F64 = np.dtype(np.float64)
+#: the longest actuation delay the loop holds (samples), as a design's (law.linear.MAX_DELAY)
+MAX_ACTUATION_DELAY = 1000
 
 
 class SimulationError(RunStopped):
@@ -34,8 +36,8 @@ class LoopOptions:
 
     tau_limit: (nv,) or scalar symmetric torque saturation (N·m or N; inf: none);
     actuation_delay: samples between a command and its effect on the plant (0: the command acts
-    over the sample it was computed in); meas_noise_std: white noise added to the measured joint
-    coordinates (rad or m); seed: of that noise.
+    over the sample it was computed in; at most MAX_ACTUATION_DELAY); meas_noise_std: white
+    noise added to the measured joint coordinates (rad or m); seed: of that noise.
     """
 
     tau_limit: np.ndarray | float = np.inf
@@ -62,7 +64,13 @@ class LoopOptions:
             limit = limit.copy()
             limit.flags.writeable = False
             object.__setattr__(self, "tau_limit", limit)
-        object.__setattr__(self, "actuation_delay", _count("actuation_delay", self.actuation_delay))
+        delay = _count("actuation_delay", self.actuation_delay)
+        if delay > MAX_ACTUATION_DELAY:
+            raise BadArgument(
+                "actuation_delay",
+                f"must be at most {MAX_ACTUATION_DELAY} samples, got {delay}",
+            )
+        object.__setattr__(self, "actuation_delay", delay)
         object.__setattr__(self, "seed", _count("seed", self.seed))
         noise = self.meas_noise_std
         if isinstance(noise, bool) or not isinstance(noise, (int, float, np.integer, np.floating)):
