@@ -94,7 +94,7 @@ def test_rk4_plant_refuses_bad_input_in_one_line(tmp_path):
         RK4Plant(plant.robot, viscous_friction=-1.0)
     with pytest.raises(BadArgument, match="^substeps: must be an integer >= 1, got 0"):
         RK4Plant(plant.robot, substeps=0)
-    with pytest.raises(BadArgument, match="^duration: must be > 0 s, got 0.0"):
+    with pytest.raises(BadArgument, match="^duration: must be > 0 s and finite, got 0.0"):
         plant.apply(np.zeros(1), 0.0)
 
 
@@ -291,3 +291,24 @@ def test_torques_and_frictions_that_are_not_real_numbers_are_refused(value):
         mj = MuJoCoPlant(robot, integrator="euler")
     with pytest.raises(BadArgument, match=r"^tau: must be real numbers, got "):
         mj.apply(np.resize(value, robot.nv) if isinstance(value, np.ndarray) else value, TS)
+
+
+@pytest.mark.parametrize("duration", [np.array([0.002j]), "2 ms", np.nan, -0.002, 0.0])
+def test_a_duration_that_is_not_a_positive_number_of_seconds_is_one_line(duration):
+    """RK4Plant passed a complex duration on to Pinocchio, whose type error is many lines
+    (found by the API fuzz at 3000 examples); both simulated plants check it alike
+    (plants.base.checked_duration)."""
+    from pathlib import Path
+
+    import npgmv_robotics as npg
+
+    arm = npg.Robot.load(str(Path(npg.__file__).parent / "data" / "urdf" / "two_link_planar.urdf"))
+    plants = [npg.RK4Plant(arm)]
+    try:
+        plants.append(npg.MuJoCoPlant(arm))
+    except ImportError:
+        pass
+    for plant in plants:
+        with pytest.raises(ValueError, match=r"^duration: must be ") as info:
+            plant.apply(np.zeros(2), duration)
+        assert "\n" not in str(info.value)

@@ -11,6 +11,9 @@ so a plant implements only these four methods and applies exactly the torque it 
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
 from npgmv_robotics.errors import BadArgument, RunStopped, show
@@ -82,3 +85,16 @@ def checked_vector(name: str, x, nv: int) -> np.ndarray:
 class PlantStopped(RunStopped):
     """The plant cannot go on: it became unstable or returned something non-finite. The message
     says what, where and when."""
+
+
+def checked_duration(duration: Any) -> float:
+    """`duration` as a float number of seconds, > 0 and finite; one BadArgument otherwise."""
+    try:
+        duration = float(duration)
+    except (TypeError, ValueError):
+        raise BadArgument(
+            "duration", f"must be a number of seconds > 0, got {show(duration)}"
+        ) from None
+    if not (duration > 0 and math.isfinite(duration)):
+        raise BadArgument("duration", f"must be > 0 s and finite, got {show(duration)}")
+    return duration

@@ -97,6 +97,7 @@ from npgmv_robotics.errors import BadArgument, Notice, folded_c_output, notify, 
 from npgmv_robotics.plants.base import (
     MAX_SUBSTEPS,
     PlantStopped,
+    checked_duration,
     checked_substeps,
     checked_vector,
     per_joint_friction,
@@ -606,7 +607,7 @@ class MuJoCoPlant:
         """The MuJoCo steps `apply(tau, duration)` takes: `substeps`, raised for RK4 on stiff
         damping to ceil(duration / h_max) (the module docstring); known before any step, for the
         scenario's budget. One BadArgument naming substeps when that is beyond MAX_SUBSTEPS."""
-        duration = _checked_duration(duration)
+        duration = checked_duration(duration)
         n = self.substeps
         if duration > n * self.h_max:
             n = math.ceil(duration / self.h_max)
@@ -628,7 +629,7 @@ class MuJoCoPlant:
         return 3.0 if self.integrator == "rk4" else 1.0
 
     def _set_duration(self, duration) -> None:
-        duration = _checked_duration(duration)
+        duration = checked_duration(duration)
         n = self.substeps_for(duration)
         if n > self.substeps:
             if not self._told_substeps:
@@ -684,19 +685,6 @@ class MuJoCoPlant:
     def _dof_name(self, dof: int) -> str | None:
         hits = np.flatnonzero(self.dof_address == dof)
         return self.robot.joint_names_v[int(hits[0])] if hits.size else None
-
-
-def _checked_duration(duration) -> float:
-    """`duration` as a float number of seconds, > 0 and finite; one BadArgument otherwise."""
-    try:
-        duration = float(duration)
-    except (TypeError, ValueError):
-        raise BadArgument(
-            "duration", f"must be a number of seconds > 0, got {show(duration)}"
-        ) from None
-    if not (duration > 0 and math.isfinite(duration)):
-        raise BadArgument("duration", f"must be > 0 s and finite, got {show(duration)}")
-    return duration
 
 
 def _compiled(spec: mujoco.MjSpec) -> mujoco.MjModel:

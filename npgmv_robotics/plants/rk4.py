@@ -38,9 +38,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.plants.base import (
     PlantStopped,
+    checked_duration,
     checked_substeps,
     checked_vector,
     per_joint_friction,
@@ -146,8 +146,7 @@ class RK4Plant:
     def apply(self, tau: np.ndarray, duration: float) -> None:
         """Hold tau (nv,) for `duration` s: `substeps` RK4 steps with implicit friction."""
         tau = self._checked("tau", tau)
-        if not duration > 0 or not np.isfinite(duration):
-            raise BadArgument("duration", f"must be > 0 s, got {show(duration)}")
+        duration = checked_duration(duration)
         h = duration / self.substeps
         q, v = self._q, self._v
         stiff = self._stiff(h)
