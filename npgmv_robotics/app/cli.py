@@ -939,6 +939,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     parser = _parser()
                 args = parser.parse_args(argv)
                 with signals_deferred():  # Pinocchio, NumPy, SciPy: a second or so
+                    from npgmv_robotics.app.deferred_imports import defer_unused_numpy_modules
+
+                    defer_unused_numpy_modules()  # what SciPy's shim imports and nothing uses
                     import npgmv_robotics.scenario.setup  # noqa: F401
                 debug = args.debug
                 warnings.showwarning = _one_line_warning_printer()
