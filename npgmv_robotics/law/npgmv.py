@@ -453,22 +453,32 @@ class NPGMV:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The arguments of `control` and `future_controls` as float arrays of their shapes,
         finite (a NaN state would give NaN controls); one BadArgument naming the first that is
-        not."""
-        n, N1, m = self.linear.A.shape[0], self.horizon + 1, self.n_inputs
+        not. Float arrays of the right shape (the controller's own calls) cost a finiteness
+        check each."""
+        N1, m = self.horizon + 1, self.n_inputs
         past = np.zeros((self.delay, m)) if past_u0 is None else past_u0
-        shapes = {"x_hat": (n,), "references": (N1, self.n_outputs), "past_u0": (self.delay, m)}
+        wanted = (
+            ("x_hat", x_hat, (self.linear.A.shape[0],)),
+            ("references", references, (N1, self.n_outputs)),
+            ("past_u0", past, (self.delay, m)),
+        )
         out = []
-        for name, value in (("x_hat", x_hat), ("references", references), ("past_u0", past)):
-            try:
-                raw = np.asarray(value)
-            except (TypeError, ValueError):
-                raw = np.asarray(None, dtype=object)
-            if raw.dtype.kind not in "iuf":  # not bool, complex (cast would drop it), objects
-                raise BadArgument(name, f"must be real numbers, got {show(value)}")
-            array, shape = raw.astype(float, copy=False), shapes[name]
-            if name == "references" and array.size == N1 * self.n_outputs:
-                array = array.reshape(shape)
-            if array.shape != shape or not np.all(np.isfinite(array)):
+        for name, value, shape in wanted:
+            if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape:
+                array = value
+            else:
+                try:
+                    raw = np.asarray(value)
+                except (TypeError, ValueError):
+                    raw = np.asarray(None, dtype=object)
+                if raw.dtype.kind not in "iuf":  # not bool, complex (a cast drops it), objects
+                    raise BadArgument(name, f"must be real numbers, got {show(value)}")
+                array = raw.astype(float, copy=False)
+                if name == "references" and array.size == N1 * self.n_outputs:
+                    array = array.reshape(shape)
+                if array.shape != shape:
+                    raise BadArgument(name, f"must be {shape} finite values, got {show(value)}")
+            if not np.isfinite(array).all():
                 raise BadArgument(name, f"must be {shape} finite values, got {show(value)}")
             out.append(array)
         return out[0], out[1], out[2]
