@@ -10,8 +10,6 @@ from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.law.linear import MAX_JOINTS, as_gain, sample_time
 from npgmv_robotics.loop.interfaces import LinearController, Preview
 
-_ts = sample_time  # the sample time checked once, one BadArgument naming ts
-
 
 class PDController:
     """The discrete PD the paper's NPGMV design starts from (section V):
@@ -40,7 +38,11 @@ class PDController:
         if not 1 <= size <= MAX_JOINTS:
             raise BadArgument("n", f"must be in [1, {MAX_JOINTS}] joints, got {size}")
         size = int(size)
-        self.Kp, self.Kd, self.ts = as_gain(Kp, size, "Kp"), as_gain(Kd, size, "Kd"), _ts(ts)
+        self.Kp, self.Kd, self.ts = (
+            as_gain(Kp, size, "Kp"),
+            as_gain(Kd, size, "Kd"),
+            sample_time(ts),
+        )
         self._e_prev: np.ndarray | None = None
 
     @classmethod
@@ -63,7 +65,7 @@ class PDController:
         from npgmv_robotics.arm.controller import _torque_scale, inertia_torque_scale
 
         n = robot.nv
-        ts = _ts(ts)
+        ts = sample_time(ts)
         if isinstance(torque_scale, str) and torque_scale == "inertia":
             b_v = robot.damping if isinstance(damping, str) and damping == "urdf" else damping
             torque_scale = inertia_torque_scale(robot, b_v, ts)
@@ -113,7 +115,7 @@ class ComputedTorqueController:
     ) -> None:
         """damping, coulomb_friction: "urdf" (default, as the scenario builds it) the URDF's
         (`Robot.damping`, `Robot.coulomb_friction`); None models none."""
-        self.robot, self.ts = robot, _ts(ts)
+        self.robot, self.ts = robot, sample_time(ts)
         n = robot.nv
         if isinstance(damping, str) and damping == "urdf":
             damping = robot.damping

@@ -236,9 +236,10 @@ class ClosedLoop:
             cmd_rec[i] = tau_cmd
             cmd = cmd_rec[i]
             if estimate is not None:
+                believed = estimate()
                 if i == 0:
-                    self._check_estimate(estimate())
-                est_rec[i] = estimate()
+                    self._check_estimate(believed)
+                est_rec[i] = believed
             if ddot(cmd, zeros) != 0.0 and not np.all(isfinite(tau_cmd)):
                 raise SimulationError(
                     f"{self.controller.name}: non-finite torque at t = {i * ts:.4f} s; "

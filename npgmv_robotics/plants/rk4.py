@@ -35,6 +35,9 @@ and stick-slip under a slow torque sine to 5e-6 rad on a 0.01 kg·m² link, 5e-4
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import numpy as np
 import pinocchio as pin
 
@@ -46,7 +49,7 @@ from npgmv_robotics.plants.base import (
     per_joint_friction,
 )
 
-__all__ = ["RK4Plant", "MILD_DAMPING"]
+__all__ = ["RK4Plant", "MILD_DAMPING", "rk4_step"]
 
 MILD_DAMPING = 0.1  # h * lambda_max(H^-1 B_v) below which viscous damping is left explicit
 # the most active-set iterations of one substep's Coulomb step (nearly always 1: warm-started;
@@ -180,23 +183,11 @@ class RK4Plant:
         if self._has_viscous and not stiff:
             b = self.viscous
 
-            def aba(model, data, q, v, tau):
+            def acceleration(q, v, tau):
                 return pin.aba(model, data, q, v, tau - b * v)
         else:
-            aba = pin.aba
-        half = 0.5 * h
-        a1 = aba(model, data, q, v, tau)
-        v2 = v + half * a1
-        a2 = aba(model, data, integ(q, half * v), v2, tau)
-        v3 = v + half * a2
-        a3 = aba(model, data, integ(q, half * v2), v3, tau)
-        v4 = v + h * a3
-        a4 = aba(model, data, integ(q, h * v3), v4, tau)
-        sixth = h / 6.0
-        return (
-            integ(q, sixth * (v + 2.0 * (v2 + v3) + v4)),
-            v + sixth * (a1 + 2.0 * (a2 + a3) + a4),
-        )
+            acceleration = functools.partial(pin.aba, model, data)
+        return rk4_step(q, v, tau, h, acceleration, integ)
 
     def _friction_torque(
         self, q: np.ndarray, v: np.ndarray, tau: np.ndarray, h: float, viscous: bool
@@ -270,3 +261,30 @@ def _solve_mode(
         w[slide] = np.linalg.solve(K[np.ix_(slide, slide)], rhs[slide] - p[slide])
     p = np.where(slide, p, rhs - K @ w)
     return w, p
+
+
+def rk4_step(
+    q: np.ndarray,
+    v: np.ndarray,
+    tau: np.ndarray,
+    h: float,
+    acceleration: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    integrate: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """One classical RK4 step of length h of q_dot = v, v_dot = acceleration(q, v, tau) (eq. 47
+    solved for the accelerations), tau held; integrate(q, dv) moves a configuration by dv (q + dv
+    for revolute and prismatic joints). The arithmetic of `RK4Plant` and of the batched corners
+    (plants/rk4_batch.py: rows of (K, nv) arrays), which therefore agree bit for bit."""
+    half = 0.5 * h
+    a1 = acceleration(q, v, tau)
+    v2 = v + half * a1
+    a2 = acceleration(integrate(q, half * v), v2, tau)
+    v3 = v + half * a2
+    a3 = acceleration(integrate(q, half * v2), v3, tau)
+    v4 = v + h * a3
+    a4 = acceleration(integrate(q, h * v3), v4, tau)
+    sixth = h / 6.0
+    return (
+        integrate(q, sixth * (v + 2.0 * (v2 + v3) + v4)),
+        v + sixth * (a1 + 2.0 * (a2 + a3) + a4),
+    )

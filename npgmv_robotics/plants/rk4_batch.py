@@ -27,6 +27,7 @@ Panda's 0.003 N·m·s/rad); a corner that needs the implicit friction step is re
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 
 import numpy as np
@@ -34,7 +35,7 @@ import pinocchio as pin
 
 from npgmv_robotics.errors import BadArgument, show
 from npgmv_robotics.plants.base import PlantStopped, checked_vector
-from npgmv_robotics.plants.rk4 import RK4Plant
+from npgmv_robotics.plants.rk4 import RK4Plant, rk4_step
 
 __all__ = ["RK4Batch", "CornerPlant"]
 
@@ -93,19 +94,11 @@ class RK4Batch:
 
     def step(self) -> None:
         """Advance every corner one control sample under the torque its view was given:
-        `substeps` RK4 steps, as `RK4Plant._substep` (explicit)."""
+        `substeps` RK4 steps, `RK4Plant`'s own (`rk4_step`) on the rows at once."""
         h = self.duration / self.substeps
-        half, sixth = 0.5 * h, h / 6.0
         q, v, tau, acc = self.q, self.v, self.tau, self._accelerations
         for _ in range(self.substeps):
-            a1 = acc(q, v, tau)
-            v2 = v + half * a1
-            a2 = acc(q + half * v, v2, tau)
-            v3 = v + half * a2
-            a3 = acc(q + half * v2, v3, tau)
-            v4 = v + h * a3
-            a4 = acc(q + h * v3, v4, tau)
-            q, v = q + sixth * (v + 2.0 * (v2 + v3) + v4), v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            q, v = rk4_step(q, v, tau, h, acc, operator.add)
         if not (math.isfinite(float(q.sum())) and math.isfinite(float(v.sum()))):
             bad = [k for k in range(len(q)) if not np.all(np.isfinite(q[k]) & np.isfinite(v[k]))]
             raise PlantStopped(
